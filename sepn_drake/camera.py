@@ -1,0 +1,82 @@
+"""Pinhole camera geometry shared by the station, the ground truth and the models.
+
+Conventions are Drake's: the camera frame C has +x right, +y down, +z forward (optical
+axis); pixel (col, row) has its centre at integer coordinates, so a point (x, y, z) in C
+lands at col = fx x / z + cx, row = fy y / z + cy. Depth images hold z, not ray length.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Intrinsics:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def scaled_intrinsics(camera_config) -> Intrinsics:
+    """The reference camera's intrinsics resized to the configured resolution.
+
+    A resize by s maps pixel edges, not centres: c' = (c + 0.5) s - 0.5.
+    """
+    c = camera_config
+    sx = c.width / c.reference_width
+    sy = c.height / c.reference_height
+    return Intrinsics(width=c.width, height=c.height,
+                      fx=c.reference_focal * sx, fy=c.reference_focal * sy,
+                      cx=(c.reference_center[0] + 0.5) * sx - 0.5,
+                      cy=(c.reference_center[1] + 0.5) * sy - 0.5)
+
+
+def look_at(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """4x4 pose X_WC of a camera at ``position`` whose optical axis points at ``target``."""
+    p = np.asarray(position, float)
+    z = np.asarray(target, float) - p
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, float))
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("camera up direction is parallel to its line of sight.")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    X = np.eye(4)
+    X[:3, :3] = np.stack([x, y, z], axis=1)
+    X[:3, 3] = p
+    return X
+
+
+def valid_depth(depth: np.ndarray) -> np.ndarray:
+    """Pixels with a measured depth (Drake writes 0 for too near and inf for too far)."""
+    return np.isfinite(depth) & (depth > 0)
+
+
+def depth_to_xyz(depth: np.ndarray, K: Intrinsics) -> np.ndarray:
+    """(H, W) depth in metres -> (3, H, W) float32 points in the camera frame, 0 where none."""
+    depth = np.asarray(depth, dtype=np.float32).reshape(K.height, K.width)
+    ok = valid_depth(depth)
+    z = np.where(ok, depth, 0.0).astype(np.float32)
+    rows, cols = np.indices((K.height, K.width), dtype=np.float32)
+    x = (cols - K.cx) / K.fx * z
+    y = (rows - K.cy) / K.fy * z
+    return np.stack([x, y, z]).astype(np.float32)
+
+
+def project(points: np.ndarray, K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """(3, ...) camera-frame points -> (col, row) float pixel coordinates (nan if z <= 0)."""
+    x, y, z = points[0], points[1], points[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        safe = np.where(z > 0, z, np.nan)
+        return K.fx * x / safe + K.cx, K.fy * y / safe + K.cy

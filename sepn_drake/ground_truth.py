@@ -1,0 +1,94 @@
+"""Ground truth from kinematics: part ids, 3D flow and visibility, for any pair of frames.
+
+This is the one implementation used by the station, the recorder, the dataset and the
+evaluation. Inputs are what the station outputs and the recorder stores: the XYZ image
+(3, H, W) in the camera frame, the part-id image (H, W) (0 background, 1..7 the right-arm
+links s0..w2, hand and gripper merged into w2) and the seven link poses in the camera frame
+(7, 4, 4). A pixel of part k moves with D_k = X_k(t+s) X_k(t)^-1; background stays put.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Intrinsics, project
+from .se3 import relative_motion
+
+NUM_PARTS = 7  # right-arm links; part id 0 is the background
+
+
+def part_ids_from_labels(label: np.ndarray, label_to_part: np.ndarray) -> np.ndarray:
+    """Label image (render labels = body indices) -> part ids (uint8, 0 = background)."""
+    label = np.asarray(label).reshape(label.shape[0], label.shape[1]).astype(np.int64)
+    inside = (label >= 0) & (label < len(label_to_part))
+    return np.where(inside, label_to_part[np.clip(label, 0, len(label_to_part) - 1)],
+                    0).astype(np.uint8)
+
+
+def part_motions(poses_t: np.ndarray, poses_ts: np.ndarray) -> np.ndarray:
+    """(8, 4, 4) motions indexed by part id: identity for background, D_k for link k."""
+    D = np.empty((NUM_PARTS + 1, 4, 4))
+    D[0] = np.eye(4)
+    D[1:] = relative_motion(np.asarray(poses_t, float), np.asarray(poses_ts, float))
+    return D
+
+
+def flow_from_link_poses(points_t: np.ndarray, part_ids_t: np.ndarray,
+                         poses_t: np.ndarray, poses_ts: np.ndarray) -> np.ndarray:
+    """Per-pixel 3D flow (3, H, W), camera frame, metres, from frame t to frame t+s.
+
+    Background pixels and pixels without depth have exactly zero flow.
+    """
+    D = part_motions(poses_t, poses_ts)
+    points_t = np.asarray(points_t, np.float32)
+    ids = np.where(points_t[2] > 0, part_ids_t, 0)
+    flow = np.zeros_like(points_t)
+    for k in range(1, NUM_PARTS + 1):  # a loop over parts, not pixels
+        mask = ids == k
+        if mask.any():
+            p = points_t[:, mask].astype(np.float64)
+            flow[:, mask] = (D[k, :3, :3] - np.eye(3)) @ p + D[k, :3, 3:4]
+    return flow
+
+
+def visibility_mask(points_t: np.ndarray, part_ids_t: np.ndarray, flow: np.ndarray,
+                    points_ts: np.ndarray, part_ids_ts: np.ndarray, K: Intrinsics,
+                    window: int = 5, tolerance: float = 0.01) -> np.ndarray:
+    """Which pixels of frame t are seen again at t+s (the data association).
+
+    An arm pixel is visible when, within a ``window`` x ``window`` neighbourhood of where
+    its moved point x_t + flow projects at t+s, some pixel of the same part holds a point
+    within ``tolerance`` metres of it (the distance in the link's frame equals the
+    camera-frame distance, since the link moves rigidly). The background does not move: a
+    background pixel is visible when the same pixel at t+s is background within
+    ``tolerance``. Pixels without depth are never visible.
+    """
+    H, W = part_ids_t.shape
+    has_point = points_t[2] > 0
+    visible = np.zeros((H, W), dtype=bool)
+
+    background = has_point & (part_ids_t == 0)
+    same = ((points_ts - points_t) ** 2).sum(axis=0) < tolerance**2
+    visible[background] = (same & (part_ids_ts == 0) & (points_ts[2] > 0))[background]
+
+    rows, cols = np.nonzero(has_point & (part_ids_t > 0))
+    moved = points_t[:, rows, cols] + flow[:, rows, cols]
+    col, row = project(moved, K)
+    ok = np.isfinite(col) & np.isfinite(row)
+    col = np.where(ok, np.rint(col), -10**6).astype(np.int64)
+    row = np.where(ok, np.rint(row), -10**6).astype(np.int64)
+    ids = part_ids_t[rows, cols]
+    seen = np.zeros(len(rows), dtype=bool)
+    half = window // 2
+    for dr in range(-half, half + 1):
+        for dc in range(-half, half + 1):
+            r = row + dr
+            c = col + dc
+            inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+            rr = np.where(inside, r, 0)
+            cc = np.where(inside, c, 0)
+            target = points_ts[:, rr, cc]
+            close = ((target - moved) ** 2).sum(axis=0) < tolerance**2
+            seen |= inside & (part_ids_ts[rr, cc] == ids) & close & (target[2] > 0)
+    visible[rows, cols] = seen
+    return visible

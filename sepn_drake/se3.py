@@ -1,0 +1,34 @@
+"""Rigid-transform helpers on 4x4 homogeneous matrices (numpy, batched over leading axes)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def inverse(X: np.ndarray) -> np.ndarray:
+    """Inverse of (..., 4, 4) rigid transforms."""
+    R = X[..., :3, :3]
+    t = X[..., :3, 3]
+    out = np.zeros_like(X)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def relative_motion(X_t: np.ndarray, X_ts: np.ndarray) -> np.ndarray:
+    """The camera-frame motion D with D X_t = X_ts, i.e. D = X_ts X_t^-1."""
+    return X_ts @ inverse(X_t)
+
+
+def transform_points(X: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Applies (4, 4) X to (3, ...) points."""
+    shape = points.shape
+    p = points.reshape(3, -1)
+    return (X[:3, :3] @ p + X[:3, 3:4]).reshape(shape)
+
+
+def from_rigid_transform(X) -> np.ndarray:
+    """pydrake RigidTransform -> 4x4 array."""
+    return np.asarray(X.GetAsMatrix4())

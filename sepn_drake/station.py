@@ -1,0 +1,343 @@
+"""The Baxter station: right arm, depth camera, velocity commands, ground-truth outputs.
+
+``make_station(config)`` returns a Diagram in the style of ``MakeHardwareStation``. Its
+exported ports:
+
+==================================  ====  ===============================================
+port                                 dir   value
+==================================  ====  ===============================================
+``baxter.velocity_command``          in    7 joint velocities (rad/s), s0..w2
+``baxter.position_commanded``        out   7 integrated, clamped position commands (rad)
+``baxter.position_measured``         out   7 joint positions (rad)
+``baxter.velocity_measured``         out   7 joint velocities (rad/s)
+``baxter.link_poses_in_camera``      out   (7, 4, 4) poses of links s0..w2 in the camera
+``camera.depth_image``               out   ImageDepth32F, metres (0 near, inf far)
+``camera.label_image``               out   ImageLabel16I, render label = body index
+``camera.point_cloud_image``         out   (3, H, W) float32 XYZ in the camera frame, 0 = none
+``camera.part_image``                out   (H, W) uint8 part ids, 0 background, 1..7 links
+``camera.pose``                      out   RigidTransform X_WC of the camera
+``plant.body_poses``                 out   poses of every body in the world
+``query_object``                     out   SceneGraph's query object
+==================================  ====  ===============================================
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import (
+    Box,
+    ClippingRange,
+    DepthRange,
+    DepthRenderCamera,
+    MakeRenderEngineVtk,
+    RenderCameraCore,
+    RenderEngineVtkParams,
+)
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.tree import PdControllerGains
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Demultiplexer
+from pydrake.systems.sensors import CameraInfo, RgbdSensor
+
+from .baxter_model import PART_NAMES, RIGHT_ARM_JOINTS, baxter_urdf
+from .camera import depth_to_xyz, look_at, scaled_intrinsics
+from .config import StationConfig
+from .ground_truth import part_ids_from_labels
+from .se3 import from_rigid_transform, inverse
+
+RENDERER = "vtk_egl"
+NUM_JOINTS = len(RIGHT_ARM_JOINTS)
+
+
+class VelocityCommandIntegrator(LeafSystem):
+    """Integrates joint-velocity commands into position commands clamped to joint limits.
+
+    State (discrete, in the Context): the commanded positions and the velocity actually
+    applied (zeroed on a joint held at a limit). Outputs the position command and the PD
+    desired state [q_d, v_d]. A NaN or infinite command is refused with an error instead of
+    being integrated.
+    """
+
+    def __init__(self, lower, upper, period: float):
+        super().__init__()
+        self._lower = np.asarray(lower, float)
+        self._upper = np.asarray(upper, float)
+        self._period = period
+        n = len(self._lower)
+        self._n = n
+        self._command = self.DeclareVectorInputPort("velocity_command", n)
+        self._state = self.DeclareDiscreteState(2 * n)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._integrate)
+        self.DeclareVectorOutputPort("position_commanded", n, self._calc_position,
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareStateOutputPort("desired_state", self._state)
+
+    def _integrate(self, context, discrete_state):
+        x = context.get_discrete_state(self._state).get_value()
+        q = x[:self._n]
+        if not self._command.HasValue(context):
+            v = np.zeros(self._n)
+        else:
+            v = self._command.Eval(context)
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"baxter.velocity_command holds a non-finite value {v.tolist()} "
+                             f"at t = {context.get_time():.4f} s; it was not integrated. "
+                             "Send finite joint velocities (rad/s).")
+        q_next = np.clip(q + self._period * v, self._lower, self._upper)
+        v_applied = (q_next - q) / self._period
+        discrete_state.get_mutable_vector(self._state).set_value(
+            np.concatenate([q_next, v_applied]))
+
+    def _calc_position(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[:self._n])
+
+    def set_positions(self, context, q) -> None:
+        q = np.asarray(q, float)
+        if q.shape != (self._n,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"commanded positions must be {self._n} finite values, got {q}.")
+        q = np.clip(q, self._lower, self._upper)
+        context.get_mutable_discrete_state(self._state).set_value(
+            np.concatenate([q, np.zeros(self._n)]))
+
+
+class DepthToPointCloudImage(LeafSystem):
+    """Depth image -> (3, H, W) XYZ image in the camera frame (the networks' input)."""
+
+    def __init__(self, intrinsics):
+        super().__init__()
+        self._K = intrinsics
+        from pydrake.systems.sensors import ImageDepth32F
+
+        self._depth = self.DeclareAbstractInputPort(
+            "depth_image", AbstractValue.Make(ImageDepth32F(intrinsics.width, intrinsics.height)))
+        self.DeclareAbstractOutputPort(
+            "point_cloud_image",
+            lambda: AbstractValue.Make(np.zeros((3, intrinsics.height, intrinsics.width),
+                                                np.float32)),
+            self._calc)
+
+    def _calc(self, context, output):
+        depth = self._depth.Eval(context).data[:, :, 0]
+        output.set_value(depth_to_xyz(depth, self._K))
+
+
+class LabelToPartImage(LeafSystem):
+    """Label image (body indices) -> part ids (0 background, 1..7 right-arm links)."""
+
+    def __init__(self, intrinsics, label_to_part: np.ndarray):
+        super().__init__()
+        from pydrake.systems.sensors import ImageLabel16I
+
+        self._lookup = np.asarray(label_to_part, np.uint8)
+        self._label = self.DeclareAbstractInputPort(
+            "label_image", AbstractValue.Make(ImageLabel16I(intrinsics.width, intrinsics.height)))
+        self.DeclareAbstractOutputPort(
+            "part_image",
+            lambda: AbstractValue.Make(np.zeros((intrinsics.height, intrinsics.width), np.uint8)),
+            self._calc)
+
+    def _calc(self, context, output):
+        output.set_value(part_ids_from_labels(self._label.Eval(context).data[:, :, 0],
+                                              self._lookup))
+
+
+class LinkPosesInCamera(LeafSystem):
+    """Poses (7, 4, 4) of the right-arm links s0..w2 in the camera frame."""
+
+    def __init__(self, link_body_indices):
+        super().__init__()
+        self._indices = [int(i) for i in link_body_indices]
+        self._body_poses = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()]))
+        self._camera_pose = self.DeclareAbstractInputPort(
+            "camera_pose", AbstractValue.Make(RigidTransform()))
+        self.DeclareAbstractOutputPort(
+            "link_poses_in_camera",
+            lambda: AbstractValue.Make(np.zeros((len(self._indices), 4, 4))), self._calc)
+
+    def _calc(self, context, output):
+        poses = self._body_poses.Eval(context)
+        X_CW = inverse(from_rigid_transform(self._camera_pose.Eval(context)))
+        output.set_value(np.stack([X_CW @ poses[i].GetAsMatrix4() for i in self._indices]))
+
+
+def arm_link_bodies(plant, instance):
+    """The child bodies of the seven right-arm joints, in order s0..w2."""
+    return [plant.GetJointByName(j, instance).child_body() for j in RIGHT_ARM_JOINTS]
+
+
+def label_to_part_lookup(plant) -> np.ndarray:
+    """Lookup table: render label (body index) -> part id.
+
+    A body belongs to the part of the nearest right-arm joint above it in the kinematic
+    tree, so the hand, gripper and fingers (welded to the wrist) all map to w2.
+    """
+    arm_joint_to_part = {}
+    parent_joint = {}
+    for joint_index in plant.GetJointIndices():
+        joint = plant.get_joint(joint_index)
+        parent_joint[int(joint.child_body().index())] = joint
+        if joint.name() in RIGHT_ARM_JOINTS:
+            arm_joint_to_part[int(joint.index())] = RIGHT_ARM_JOINTS.index(joint.name()) + 1
+    lookup = np.zeros(plant.num_bodies(), np.uint8)
+    for b in range(plant.num_bodies()):
+        body = b
+        while body in parent_joint:
+            joint = parent_joint[body]
+            if int(joint.index()) in arm_joint_to_part:
+                lookup[b] = arm_joint_to_part[int(joint.index())]
+                break
+            body = int(joint.parent_body().index())
+    return lookup
+
+
+def _add_room(plant, config: StationConfig) -> None:
+    room = config.room
+    if not room.include:
+        return
+    world = plant.world_body()
+    grey = np.array([0.6, 0.6, 0.6, 1.0])
+    plant.RegisterVisualGeometry(world, RigidTransform([0.5, 0.0, room.floor_z - 0.05]),
+                                 Box(12.0, 12.0, 0.1), "floor", grey)
+    plant.RegisterVisualGeometry(world, RigidTransform([0.5, room.back_wall_y + 0.05, 1.0]),
+                                 Box(12.0, 0.1, 8.0), "back_wall", np.array([0.7, 0.7, 0.65, 1.0]))
+
+
+def _camera(config: StationConfig, scene_graph) -> tuple[RgbdSensor, RigidTransform]:
+    c = config.camera
+    K = scaled_intrinsics(c)
+    core = RenderCameraCore(RENDERER, CameraInfo(K.width, K.height, K.fx, K.fy, K.cx, K.cy),
+                            ClippingRange(0.05, 20.0), RigidTransform())
+    depth_camera = DepthRenderCamera(core, DepthRange(c.depth_range[0], c.depth_range[1]))
+    X_WC = RigidTransform(look_at(c.position, c.target, c.up))
+    sensor = RgbdSensor(parent_id=scene_graph.world_frame_id(), X_PB=X_WC,
+                        depth_camera=depth_camera, show_window=False)
+    return sensor, X_WC
+
+
+def make_station(config: StationConfig | None = None, meshcat=None):
+    """Builds the station Diagram (see the module docstring for its ports)."""
+    config = config or StationConfig()
+    config.validate()
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(
+        MultibodyPlantConfig(time_step=config.arm.time_step,
+                             discrete_contact_approximation="sap"), builder)
+    plant.set_name("plant")
+    scene_graph.set_name("scene_graph")
+    (instance,) = Parser(plant).AddModels(str(baxter_urdf(config.model)))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", instance))
+    # Perfect gravity compensation: the PD actuators only track the command.
+    plant.set_gravity_enabled(instance, False)
+    for j, name in enumerate(RIGHT_ARM_JOINTS):
+        joint = plant.GetJointByName(name, instance)
+        actuator = plant.AddJointActuator(f"{name}_actuator", joint,
+                                          effort_limit=float("inf"))
+        actuator.set_controller_gains(PdControllerGains(p=config.arm.kp[j],
+                                                        d=config.arm.kd[j]))
+    _add_room(plant, config)
+    plant.Finalize()
+
+    lower = plant.GetPositionLowerLimits()
+    upper = plant.GetPositionUpperLimits()
+    integrator = builder.AddNamedSystem(
+        "velocity_integrator",
+        VelocityCommandIntegrator(lower, upper, config.arm.command_period))
+    builder.Connect(integrator.GetOutputPort("desired_state"),
+                    plant.get_desired_state_input_port(instance))
+    builder.ExportInput(integrator.get_input_port(), "baxter.velocity_command")
+    builder.ExportOutput(integrator.GetOutputPort("position_commanded"),
+                         "baxter.position_commanded")
+
+    demux = builder.AddNamedSystem("state_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
+    builder.Connect(plant.get_state_output_port(instance), demux.get_input_port())
+    builder.ExportOutput(demux.get_output_port(0), "baxter.position_measured")
+    builder.ExportOutput(demux.get_output_port(1), "baxter.velocity_measured")
+
+    scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL")))
+    sensor, _ = _camera(config, scene_graph)
+    builder.AddNamedSystem("camera", sensor)
+    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+    builder.ExportOutput(sensor.depth_image_32F_output_port(), "camera.depth_image")
+    builder.ExportOutput(sensor.label_image_output_port(), "camera.label_image")
+    builder.ExportOutput(sensor.body_pose_in_world_output_port(), "camera.pose")
+
+    K = scaled_intrinsics(config.camera)
+    to_xyz = builder.AddNamedSystem("point_cloud_image", DepthToPointCloudImage(K))
+    builder.Connect(sensor.depth_image_32F_output_port(), to_xyz.get_input_port())
+    builder.ExportOutput(to_xyz.get_output_port(), "camera.point_cloud_image")
+
+    to_parts = builder.AddNamedSystem("part_image",
+                                      LabelToPartImage(K, label_to_part_lookup(plant)))
+    builder.Connect(sensor.label_image_output_port(), to_parts.get_input_port())
+    builder.ExportOutput(to_parts.get_output_port(), "camera.part_image")
+
+    link_poses = builder.AddNamedSystem(
+        "link_poses", LinkPosesInCamera([b.index() for b in arm_link_bodies(plant, instance)]))
+    builder.Connect(plant.get_body_poses_output_port(), link_poses.GetInputPort("body_poses"))
+    builder.Connect(sensor.body_pose_in_world_output_port(),
+                    link_poses.GetInputPort("camera_pose"))
+    builder.ExportOutput(link_poses.get_output_port(), "baxter.link_poses_in_camera")
+
+    builder.ExportOutput(plant.get_body_poses_output_port(), "plant.body_poses")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+
+    if meshcat is not None:
+        from pydrake.geometry import MeshcatVisualizer
+
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
+
+    diagram = builder.Build()
+    diagram.set_name("baxter_station")
+    q0 = np.asarray(config.arm.initial_positions, float)
+    plant.SetDefaultPositions(instance, q0)
+    return diagram
+
+
+def station_plant(station):
+    return station.GetSubsystemByName("plant")
+
+
+def arm_instance(plant):
+    return plant.GetJointByName(RIGHT_ARM_JOINTS[0]).model_instance()
+
+
+def joint_limits(station) -> tuple[np.ndarray, np.ndarray]:
+    plant = station_plant(station)
+    return plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+
+
+def set_arm_positions(station, station_context, q) -> None:
+    """Puts the arm at q (rad) at rest, with the position command equal to q.
+
+    ``station_context`` is the station's own context (the root context when the station
+    is the root system; otherwise ``station.GetMyMutableContextFromRoot(root)``).
+    """
+    q = np.asarray(q, float)
+    lower, upper = joint_limits(station)
+    if q.shape != (NUM_JOINTS,):
+        raise ValueError(f"expected {NUM_JOINTS} joint positions, got shape {q.shape}.")
+    if np.any(q < lower - 1e-9) or np.any(q > upper + 1e-9):
+        bad = [RIGHT_ARM_JOINTS[i] for i in np.flatnonzero((q < lower) | (q > upper))]
+        raise ValueError(f"joint positions {q.tolist()} leave the joint limits at {bad}.")
+    plant = station_plant(station)
+    plant_context = station.GetMutableSubsystemContext(plant, station_context)
+    plant.SetPositions(plant_context, arm_instance(plant), q)
+    plant.SetVelocities(plant_context, arm_instance(plant), np.zeros(NUM_JOINTS))
+    integrator = station.GetSubsystemByName("velocity_integrator")
+    integrator.set_positions(station.GetMutableSubsystemContext(integrator, station_context), q)
+
+
+def camera_intrinsics(config: StationConfig):
+    return scaled_intrinsics(config.camera)
+
+
+def label_lookup(station) -> np.ndarray:
+    return label_to_part_lookup(station_plant(station))
+
+
+__all__ = ["make_station", "set_arm_positions", "joint_limits", "label_lookup",
+           "camera_intrinsics", "PART_NAMES", "RIGHT_ARM_JOINTS", "VelocityCommandIntegrator"]
