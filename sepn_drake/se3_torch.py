@@ -1,0 +1,58 @@
+"""Batched, differentiable SE(3) in torch.
+
+Transforms are (..., 3, 4) matrices [R | t] (the models' working form) or (..., 4, 4)
+homogeneous matrices; a 6-D pose is [t (3), axis-angle (3)]. Rotation conversions come
+from ``roma`` (unit-quaternion based, stable near 0 and pi); the numpy counterparts for
+4x4 arrays are in ``sepn_drake.se3``.
+"""
+
+import roma
+import torch
+
+
+def axis_angle_to_rotation(rotvec: torch.Tensor) -> torch.Tensor:
+    """(..., 3) axis-angle vectors -> (..., 3, 3) rotation matrices."""
+    return roma.rotvec_to_rotmat(rotvec)
+
+
+def rotation_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotation matrices -> (..., 3) axis-angle vectors, angle in [0, pi]."""
+    return roma.rotmat_to_rotvec(R)
+
+
+def pose_to_matrix(pose: torch.Tensor) -> torch.Tensor:
+    """(..., 6) poses [t, axis-angle] -> (..., 3, 4) transforms [R | t]."""
+    if pose.shape[-1] != 6:
+        raise ValueError(f"a pose has 6 numbers [t, axis-angle], got shape {tuple(pose.shape)}")
+    R = axis_angle_to_rotation(pose[..., 3:])
+    return torch.cat([R, pose[..., :3, None]], dim=-1)
+
+
+def matrix_to_pose(T: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 4) or (..., 4, 4) transforms -> (..., 6) poses [t, axis-angle]."""
+    return torch.cat([T[..., :3, 3], rotation_to_axis_angle(T[..., :3, :3])], dim=-1)
+
+
+def to_homogeneous(T: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 4) -> (..., 4, 4), appending the row [0, 0, 0, 1]."""
+    bottom = torch.zeros(*T.shape[:-2], 1, 4, dtype=T.dtype, device=T.device)
+    bottom[..., 0, 3] = 1
+    return torch.cat([T[..., :3, :], bottom], dim=-2)
+
+
+def compose(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """A B for (..., 3, 4) transforms (broadcasting over the leading axes): apply B, then A."""
+    R = A[..., :3, :3] @ B[..., :3, :3]
+    t = (A[..., :3, :3] @ B[..., :3, 3:4] + A[..., :3, 3:4])
+    return torch.cat([R, t], dim=-1)
+
+
+def inverse(T: torch.Tensor) -> torch.Tensor:
+    """Inverse of (..., 3, 4) rigid transforms."""
+    Rt = T[..., :3, :3].transpose(-1, -2)
+    return torch.cat([Rt, -Rt @ T[..., :3, 3:4]], dim=-1)
+
+
+def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Applies (B, 3, 4) transforms to (B, 3, N) points."""
+    return T[..., :3, :3] @ points + T[..., :3, 3:4]
