@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 # Bump when the conversion below changes what it writes.
-MODEL_FORMAT_VERSION = 3
+MODEL_FORMAT_VERSION = 5
 
 RIGHT_ARM_JOINTS = ("right_s0", "right_s1", "right_e0", "right_e1",
                     "right_w0", "right_w1", "right_w2")
@@ -156,7 +156,31 @@ def _load_mesh(path: Path):
     return mesh
 
 
+def _cluster_vertices(mesh, voxel: float):
+    """Vertex clustering on a grid of ``voxel`` metres: robust, never opens a surface."""
+    import trimesh
+
+    cells = np.floor(mesh.vertices / voxel).astype(np.int64)
+    _, cluster, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    cluster = cluster.reshape(-1)
+    centres = np.zeros((len(counts), 3))
+    np.add.at(centres, cluster, mesh.vertices)
+    centres /= counts[:, None]
+    faces = cluster[mesh.faces]
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2])
+                  & (faces[:, 0] != faces[:, 2])]
+    _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    faces = faces[np.sort(first)]  # each collapsed triangle once, original winding
+    return trimesh.Trimesh(centres, faces, process=True)
+
+
 def _decimate(mesh, target: int):
+    """Cuts ``mesh`` to about ``target`` triangles without losing visible surface.
+
+    Quadric decimation keeps shapes best, but on meshes with nested or doubled surfaces
+    (the pedestal's column) it deletes whole faces; when it loses more than 3% of the
+    surface area, vertex clustering with the coarsest grid that meets the budget is used.
+    """
     import fast_simplification
     import trimesh
 
@@ -164,7 +188,15 @@ def _decimate(mesh, target: int):
         return mesh
     v, f = fast_simplification.simplify(mesh.vertices.astype(np.float32),
                                         mesh.faces.astype(np.int32), target_count=target)
-    return trimesh.Trimesh(v.astype(np.float64), f, process=True)
+    quadric = trimesh.Trimesh(v.astype(np.float64), f, process=True)
+    if quadric.area >= 0.97 * mesh.area:
+        return quadric
+    voxel = float(mesh.extents.max()) / 400.0
+    clustered = _cluster_vertices(mesh, voxel)
+    while len(clustered.faces) > target:
+        voxel *= 1.25
+        clustered = _cluster_vertices(mesh, voxel)
+    return clustered
 
 
 def _write_obj(mesh, path: Path) -> None:
@@ -211,12 +243,28 @@ def _weld_at(joint: ET.Element, q: float) -> None:
 
 def _triangle_budget(counts: dict[str, int], instances: dict[str, int],
                      config: BaxterModelConfig) -> dict[str, int]:
+    """Triangles per mesh: proportional to its size, never below the per-mesh floor.
+
+    Meshes whose share would fall below the floor keep min(size, floor); the rest of the
+    budget is shared among the others in proportion to their size.
+    """
     if not config.decimate:
         return dict(counts)
-    total = sum(counts[u] * instances[u] for u in counts)
-    ratio = min(1.0, config.target_triangles / max(total, 1))
-    return {u: min(n, max(config.min_triangles_per_mesh, int(n * ratio)))
-            for u, n in counts.items()}
+    floor = config.min_triangles_per_mesh
+    fixed: dict[str, int] = {}
+    while True:
+        free = [u for u in counts if u not in fixed]
+        spent = sum(fixed[u] * instances[u] for u in fixed)
+        total = sum(counts[u] * instances[u] for u in free)
+        ratio = min(1.0, max(config.target_triangles - spent, 0) / max(total, 1))
+        small = [u for u in free if counts[u] * ratio < min(counts[u], floor)]
+        if not small:
+            break
+        for u in small:
+            fixed[u] = min(counts[u], floor)
+    budget = {u: int(counts[u] * ratio) for u in counts if u not in fixed}
+    budget.update(fixed)
+    return budget
 
 
 def _build(config: BaxterModelConfig, description_dir: Path, out: Path) -> None:
@@ -289,14 +337,16 @@ def _check(model_dir: Path) -> dict:
 
 
 def baxter_urdf(config: BaxterModelConfig | None = None, *,
-                build_if_missing: bool = True) -> Path:
+                build_if_missing: bool = True, description_dir: Path | None = None) -> Path:
     """Path of the renderable Baxter URDF, building it on first use.
 
     With ``build_if_missing=False`` a model that is not in the cache raises
     ``ModelBuildError`` naming the expected directory instead of building it.
+    ``description_dir`` overrides where Baxter's description is read from (default: the
+    installed example-robot-data package).
     """
     config = config or BaxterModelConfig()
-    description_dir = example_robot_data_baxter()
+    description_dir = Path(description_dir) if description_dir else example_robot_data_baxter()
     root = cache_root(config)
     model_dir = root / f"baxter-{model_key(config, description_dir)}"
     if not (model_dir / "manifest.json").is_file():

@@ -81,6 +81,88 @@ class SamplingConfig:
 
 
 @dataclasses.dataclass
+class MotionConfig:
+    """The motions the data is recorded from (``sepn_drake.motions``).
+
+    Each trajectory starts at rest in a configuration drawn from ``sampling`` and runs
+    motions back to back; every motion keeps the arm inside the sampling box (in view).
+    """
+
+    # Fraction of motions that are whole-arm moves to an IK end-effector target; the rest
+    # are babbling (random subsets of joints, or a single joint, with velocity ramps).
+    whole_arm_fraction: float = 0.5
+    # Fraction of babbling motions that drive a single joint.
+    single_joint_fraction: float = 0.3
+    # How often each joint s0..w2 is picked for babbling (relative weights). The wrist
+    # (w0 w1 w2) is under-learned with equal weights: give it more.
+    joint_weights: list[float] = dataclasses.field(
+        default_factory=lambda: [1.0, 1.0, 1.0, 1.0, 1.5, 1.5, 1.5])
+    # Babbling peak speed (rad/s), drawn uniformly, times the joint's speed scale (the
+    # original drove joints 3-4 x1.25 and 5-6 x1.5, counting from 0), capped at the
+    # joint's velocity limit times ``velocity_limit_fraction``.
+    babble_speed: list[float] = dataclasses.field(default_factory=lambda: [0.5, 1.5])
+    speed_scale: list[float] = dataclasses.field(
+        default_factory=lambda: [1.0, 1.0, 1.0, 1.25, 1.25, 1.5, 1.5])
+    # Ramp-up and ramp-down time (s) of a babbling motion, and its duration range (s).
+    ramp_time: float = 1.0
+    babble_duration: list[float] = dataclasses.field(default_factory=lambda: [2.0, 3.5])
+    # Whole-arm moves: peak joint speed (rad/s) of the smooth (minimum-jerk) trajectory,
+    # and the shortest duration (s).
+    whole_arm_speed: float = 1.0
+    whole_arm_min_duration: float = 1.0
+    # Every joint speed stays below this fraction of the plant's velocity limit.
+    velocity_limit_fraction: float = 0.9
+    # An end-effector target must project this many pixels inside the image border.
+    target_margin_px: float = 2.0
+
+
+@dataclasses.dataclass
+class RecordingConfig:
+    """How recordings are cut into trajectories and HDF5 shards (``sepn_drake.recording``).
+
+    Frames are recorded at ``camera.fps``. A shard holds ``trajectories_per_shard``
+    trajectories of ``trajectory_frames`` frames each; shard i's data depends only on
+    ``seed`` and i, so any split of the shards across workers gives identical data.
+    """
+
+    seed: int = 0
+    trajectory_frames: int = 600
+    trajectories_per_shard: int = 4
+    # Depth is stored as uint16 in units of this many metres (0 = no depth), as the original.
+    depth_scale: float = 0.0001
+    # gzip level of the image datasets (0-9); chunks hold one frame.
+    compression_level: int = 4
+
+
+@dataclasses.dataclass
+class NoiseConfig:
+    """The noisy-sensor condition (``sepn_drake.noise``); ``enabled: false`` is a clean sensor.
+
+    Ground truth (link poses, part labels, joint angles) stays exact; the depth, the
+    camera pose and the commands that reach the arm are perturbed.
+    """
+
+    enabled: bool = False
+    # Axial depth noise of a structured-light sensor:
+    # sigma_z = depth_sigma_base + depth_sigma_quadratic (z - depth_sigma_offset)^2 (metres);
+    # the defaults are the published Kinect fit.
+    depth_sigma_base: float = 0.0012
+    depth_sigma_quadratic: float = 0.0019
+    depth_sigma_offset: float = 0.4
+    # Pixels whose 3x3 neighbourhood spans more than ``edge_threshold`` metres of depth are
+    # dropped with probability ``edge_dropout``; any pixel with ``random_dropout``.
+    edge_threshold: float = 0.03
+    edge_dropout: float = 0.5
+    random_dropout: float = 0.01
+    # Camera-pose jitter drawn once per trajectory: position sigma (m), rotation sigma (rad).
+    camera_position_sigma: float = 0.005
+    camera_rotation_sigma: float = 0.005
+    # Commands reach the arm this many frames late, with Gaussian noise (rad/s) added.
+    command_latency_frames: int = 0
+    velocity_noise_sigma: float = 0.0
+
+
+@dataclasses.dataclass
 class StationConfig:
     """Everything the station builder needs."""
 
@@ -89,6 +171,9 @@ class StationConfig:
     camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
     room: RoomConfig = dataclasses.field(default_factory=RoomConfig)
     sampling: SamplingConfig = dataclasses.field(default_factory=SamplingConfig)
+    motions: MotionConfig = dataclasses.field(default_factory=MotionConfig)
+    recording: RecordingConfig = dataclasses.field(default_factory=RecordingConfig)
+    noise: NoiseConfig = dataclasses.field(default_factory=NoiseConfig)
 
     def validate(self) -> None:
         for name, value, n in (("arm.kp", self.arm.kp, 7), ("arm.kd", self.arm.kd, 7),
@@ -100,6 +185,21 @@ class StationConfig:
                                ("camera.depth_range", self.camera.depth_range, 2)):
             if len(value) != n:
                 raise ValueError(f"{name} must have {n} values, got {len(value)}.")
+        for name, value, n in (("motions.joint_weights", self.motions.joint_weights, 7),
+                               ("motions.speed_scale", self.motions.speed_scale, 7),
+                               ("motions.babble_speed", self.motions.babble_speed, 2),
+                               ("motions.babble_duration", self.motions.babble_duration, 2)):
+            if len(value) != n:
+                raise ValueError(f"{name} must have {n} values, got {len(value)}.")
+        if not 0.0 <= self.motions.whole_arm_fraction <= 1.0:
+            raise ValueError("motions.whole_arm_fraction must lie in [0, 1].")
+        if min(self.motions.joint_weights) < 0 or sum(self.motions.joint_weights) <= 0:
+            raise ValueError("motions.joint_weights must be >= 0 with a positive sum.")
+        if self.recording.trajectory_frames < 2 or self.recording.trajectories_per_shard < 1:
+            raise ValueError("recording.trajectory_frames must be >= 2 and "
+                             "recording.trajectories_per_shard >= 1.")
+        if self.noise.command_latency_frames < 0:
+            raise ValueError("noise.command_latency_frames must be >= 0.")
         if self.camera.width <= 0 or self.camera.height <= 0:
             raise ValueError("camera.width and camera.height must be positive.")
         if self.arm.time_step <= 0 or self.arm.command_period <= 0:

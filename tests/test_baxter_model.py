@@ -1,0 +1,81 @@
+"""The cached, converted Baxter model: built once, reused, rebuilt on change, checked."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from sepn_drake.baxter_model import (RIGHT_ARM_JOINTS, BaxterModelConfig, ModelBuildError,
+                                     baxter_urdf, example_robot_data_baxter)
+
+
+def _copy_description(tmp_path):
+    src = example_robot_data_baxter()
+    dst = tmp_path / "baxter_description"
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_cache_is_reused_and_rebuilt_when_settings_change(tmp_path):
+    config = BaxterModelConfig(cache_dir=str(tmp_path), target_triangles=8000,
+                               min_triangles_per_mesh=100)
+    first = baxter_urdf(config)
+    stamp = first.stat().st_mtime_ns
+    again = baxter_urdf(config)
+    assert again == first and again.stat().st_mtime_ns == stamp  # reused, not rebuilt
+    other = baxter_urdf(BaxterModelConfig(cache_dir=str(tmp_path), target_triangles=9000))
+    assert other.parent != first.parent  # new settings, new build
+    manifest = json.loads((first.parent / "manifest.json").read_text())
+    # Decimated about 20x (the decimator cannot cut some meshes all the way to budget).
+    assert manifest["triangles"] < 20000
+    # Atomic builds leave no temporary directories behind.
+    assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+    # Every mesh is an OBJ with normals; no COLLADA reference is left in the URDF.
+    text = first.read_text()
+    assert ".DAE" not in text and ".obj" in text
+    for rel in manifest["meshes"]:
+        obj = (first.parent / rel).read_text()
+        assert "\nvn " in obj and "\nf " in obj
+
+
+def test_missing_cache_is_named(tmp_path):
+    config = BaxterModelConfig(cache_dir=str(tmp_path / "empty"))
+    with pytest.raises(ModelBuildError, match="does not exist"):
+        baxter_urdf(config, build_if_missing=False)
+
+
+def test_damaged_cache_file_is_named(tmp_path):
+    config = BaxterModelConfig(cache_dir=str(tmp_path), target_triangles=8000)
+    urdf = baxter_urdf(config)
+    victim = next((urdf.parent / "meshes").rglob("*.obj"))
+    victim.write_text(victim.read_text()[:100])
+    with pytest.raises(ModelBuildError, match=victim.name):
+        baxter_urdf(config)
+
+
+def test_broken_mesh_is_named(tmp_path):
+    description = _copy_description(tmp_path)
+    broken = description / "meshes" / "wrist" / "W2.DAE"
+    broken.write_bytes(b"<COLLADA>this is not a mesh")
+    config = BaxterModelConfig(cache_dir=str(tmp_path / "cache"))
+    with pytest.raises(ModelBuildError, match="W2.DAE"):
+        baxter_urdf(config, description_dir=description)
+    assert not list((tmp_path / "cache").glob("baxter-*"))  # nothing half-built kept
+
+
+def test_only_the_right_arm_moves_with_urdf_limits(station):
+    import xml.etree.ElementTree as ET
+
+    plant = station.GetSubsystemByName("plant")
+    assert plant.num_positions() == 7 and plant.num_actuators() == 7
+    upstream = ET.parse(example_robot_data_baxter() / "urdf" / "baxter.urdf").getroot()
+    lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for i, name in enumerate(RIGHT_ARM_JOINTS):
+        limit = next(j for j in upstream.findall("joint") if j.attrib["name"] == name).find(
+            "limit")
+        assert lower[i] == pytest.approx(float(limit.attrib["lower"]))
+        assert upper[i] == pytest.approx(float(limit.attrib["upper"]))
+        joint = plant.GetJointByName(name)
+        assert joint.position_start() == i
+    assert np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))

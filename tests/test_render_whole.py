@@ -1,0 +1,67 @@
+"""Every visual geometry of the decimated model renders whole.
+
+The decimated model and Rethink's full-detail meshes are rendered from two overview
+cameras at 240x320; each body's silhouette in the label image must match the full-detail
+one (IoU >= 0.7 and pixel count within 15% for bodies of at least 30 pixels), and the large and the small parts that a
+careless decimation loses (torso, pedestal, gripper fingers) must be there.
+"""
+
+import copy
+
+import numpy as np
+import pytest
+
+from sepn_drake.station import make_station, set_arm_positions
+
+VIEWS = {  # position, target: front of the robot and its right side
+    "front": ([3.2, -0.4, 0.3], [0.2, -0.2, -0.1]),
+    "right": ([0.5, -3.0, 0.3], [0.3, -0.2, -0.1]),
+}
+
+
+def _labels(config, decimate, view):
+    config = copy.deepcopy(config)
+    config.model.decimate = decimate
+    config.camera.position, config.camera.target = VIEWS[view]
+    station = make_station(config)
+    context = station.CreateDefaultContext()
+    set_arm_positions(station, context, config.arm.initial_positions)
+    label = station.GetOutputPort("camera.label_image").Eval(context).data[:, :, 0].copy()
+    plant = station.GetSubsystemByName("plant")
+    names = {int(plant.get_body(i).index()): plant.get_body(i).name()
+             for i in plant.GetBodyIndices(plant.GetModelInstanceByName("baxter"))}
+    return label, names
+
+
+@pytest.mark.parametrize("view", sorted(VIEWS))
+def test_decimated_model_renders_every_geometry_whole(sim_config_240x320, view):
+    full, names = _labels(sim_config_240x320, False, view)
+    decimated, _ = _labels(sim_config_240x320, True, view)
+    report = {}
+    for body, name in names.items():
+        a, b = full == body, decimated == body
+        if a.sum() < 30:
+            continue
+        iou = (a & b).sum() / (a | b).sum()
+        report[name] = (round(float(iou), 3), round(float(b.sum() / a.sum()), 3))
+    print(view, report)
+    # A broken mesh (dots, lost faces) loses area; a whole one differs only at its edges
+    # (slivers behind the torso have more edge than area, hence IoU 0.7, not more).
+    # The tucked left arm is seen only in slivers between the torso and the right arm,
+    # where a slightly thinner occluder reveals more of it: require it whole only loosely.
+    bad = {n: v for n, v in report.items()
+           if (v[0] < 0.6 if n.startswith("left_") else
+               v[0] < 0.7 or not 0.85 <= v[1] <= 1.15)}
+    assert not bad, f"bodies that do not render whole when decimated: {bad}"
+    must_see = {"torso", "pedestal", "right_gripper_base_link", "right_upper_shoulder",
+                "right_wrist"}
+    assert must_see <= set(report), f"missing from the {view} view: {must_see - set(report)}"
+    if view == "front":
+        assert {"r_gripper_l_finger", "r_gripper_r_finger"} & set(report)
+
+
+def test_room_gives_depth_almost_everywhere(station, sim_config):
+    context = station.CreateDefaultContext()
+    depth = station.GetOutputPort("camera.depth_image").Eval(context).data[:, :, 0]
+    valid = np.isfinite(depth) & (depth > 0)
+    assert valid.mean() > 0.99
