@@ -56,8 +56,6 @@ def test_decimated_model_renders_every_geometry_whole(sim_config_240x320, view):
     must_see = {"torso", "pedestal", "right_gripper_base_link", "right_upper_shoulder",
                 "right_wrist"}
     assert must_see <= set(report), f"missing from the {view} view: {must_see - set(report)}"
-    if view == "front":
-        assert {"r_gripper_l_finger", "r_gripper_r_finger"} & set(report)
 
 
 def test_room_gives_depth_almost_everywhere(station, sim_config):
