@@ -1,0 +1,380 @@
+"""SE3-Pose-Nets (Byravan et al., ICRA 2018) and the paper's baselines, in one readable file.
+
+Read top to bottom: the configuration; the building blocks (the conv encoder, the mask
+decoder, small MLPs, mask sharpening, the transform layer of eq. (4)); then the three model
+families, all built on the same ``Encoder`` and ``Decoder``:
+
+- ``SE3PoseNet`` ("sepn"): encoder -> masks M_t and K poses P_t; a pose transition net
+  predicts per-part deltas D_t = h_trans(P_t, u_t); X_{t+1} = h_tfm(X_t, M_t, D_t).
+- ``SE3Net`` ("se3net"): masks and deltas straight from (X_t, u_t); no pose space.
+- ``FlowNet`` ("flow"): per-point 3D flow regressed directly.
+
+A "_ja" suffix adds the robot's joint angles as an input (to the pose head, or next to the
+control). Points are (B, 3, H, W) XYZ images in the camera frame (metres); transforms are
+(B, K, 3, 4) matrices [R | t] in the camera frame.
+
+Precision: the convolutions may run under bf16 autocast; the vector heads, the SE(3) maths
+and the transform layer always run in fp32 (small pose deltas deserve it).
+"""
+
+import dataclasses
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from . import se3_torch
+
+KINDS = ("sepn", "sepn_ja", "se3net", "se3net_ja", "flow", "flow_ja")
+CHANNELS = {"narrow": (8, 16, 32, 64, 128), "wide": (32, 64, 128, 256, 256)}
+KERNELS = (9, 7, 5, 3, 3)
+EMBED = 256  # width of the control / joint-angle embeddings and of the FC layers
+
+
+@dataclasses.dataclass
+class ModelConfig:
+    # One of KINDS.
+    kind: str = "sepn"
+    # Encoder channel widths: "narrow" (8..128) or "wide" (32..256, the paper's).
+    channels: str = "narrow"
+    # Number of parts K, background included.
+    num_parts: int = 8
+    # Input resolution; the fully connected layers depend on it.
+    height: int = 60
+    width: int = 80
+    # Size of the control vector u_t, and of the joint-angle vector for "_ja" kinds.
+    num_joints: int = 7
+    # Mask normalisation: "power" (the paper's sharpening schedule) or "softmax".
+    masks: str = "power"
+    # Power sharpening, with c the training iteration:
+    # noise sigma = min(c * noise_rate, noise_max), power p = min(1 + c * power_rate, power_max).
+    noise_rate: float = 1.0 / 125000
+    noise_max: float = 0.1
+    power_rate: float = 1.0 / 500
+    power_max: float = 100.0
+
+    @property
+    def family(self) -> str:
+        return self.kind.removesuffix("_ja")
+
+    @property
+    def joint_angles(self) -> bool:
+        return self.kind.endswith("_ja")
+
+    def validate(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"model kind {self.kind!r} is not one of {KINDS}")
+        if self.channels not in CHANNELS:
+            raise ValueError(f"channels {self.channels!r} is not one of {tuple(CHANNELS)}")
+        if self.masks not in ("power", "softmax"):
+            raise ValueError(f"masks {self.masks!r} is not 'power' or 'softmax'")
+        if min(self.height, self.width) < 32:
+            raise ValueError(f"the encoder halves the input five times: {self.height}x"
+                             f"{self.width} is below the minimum 32x32")
+
+
+def bottleneck_size(height: int, width: int) -> tuple[int, int]:
+    """Spatial size after the encoder's five 2x max-pools (floor, as MaxPool2d does)."""
+    for _ in KERNELS:
+        height, width = height // 2, width // 2
+    return height, width
+
+
+def full_precision(x: torch.Tensor):
+    """A context that switches autocast off, for the vector heads and the SE(3) maths."""
+    return torch.autocast(x.device.type, enabled=False)
+
+
+# ----------------------------------------------------------------------------------------
+# Building blocks
+
+
+class Encoder(nn.Module):
+    """Five blocks Conv(k, "same") -> MaxPool(2) -> BatchNorm -> PReLU, kernels 9, 7, 5, 3, 3.
+
+    Returns every block's output (for the decoder's skips); the last is the bottleneck.
+    """
+
+    def __init__(self, channels: tuple[int, ...], in_channels: int = 3):
+        super().__init__()
+        blocks, c_in = [], in_channels
+        for c, k in zip(channels, KERNELS, strict=True):
+            blocks.append(nn.Sequential(
+                nn.Conv2d(c_in, c, k, padding=k // 2, bias=False),  # BN supplies the bias
+                nn.MaxPool2d(2), nn.BatchNorm2d(c), nn.PReLU(c)))
+            c_in = c
+        self.blocks = nn.ModuleList(blocks)
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        features = []
+        for block in self.blocks:
+            x = block(x)
+            features.append(x)
+        return features
+
+
+def _deconv(c_in: int, c_out: int) -> nn.ConvTranspose2d:
+    # Kernel 4 (a multiple of the stride) avoids the checkerboard of kernel-3 deconvolutions.
+    return nn.ConvTranspose2d(c_in, c_out, kernel_size=4, stride=2, padding=1)
+
+
+class Decoder(nn.Module):
+    """Bottleneck -> full-resolution map with ``out_channels`` channels.
+
+    A 1x1 conv on the bottleneck, then four stride-2 deconvolutions, each added to the
+    encoder map of the same size (skip-add) before BN and PReLU, and a last deconvolution to
+    the input resolution. Sizes that are not multiples of 32 work: each deconvolution is told
+    its output size (the skip's, or the input's), which picks the output padding.
+    """
+
+    def __init__(self, channels: tuple[int, ...], out_channels: int):
+        super().__init__()
+        c = channels
+        self.bottleneck = nn.Sequential(nn.Conv2d(c[4], c[4], 1), nn.PReLU(c[4]))
+        self.ups = nn.ModuleList([_deconv(c[i + 1], c[i]) for i in (3, 2, 1, 0)])
+        self.norms = nn.ModuleList(
+            [nn.Sequential(nn.BatchNorm2d(c[i]), nn.PReLU(c[i])) for i in (3, 2, 1, 0)])
+        self.out = _deconv(c[0], out_channels)
+
+    def forward(self, features: list[torch.Tensor], size: tuple[int, int]) -> torch.Tensor:
+        x = self.bottleneck(features[-1])
+        for up, norm, skip in zip(self.ups, self.norms, reversed(features[:-1]), strict=True):
+            x = norm(up(x, output_size=skip.shape[-2:]) + skip)
+        return self.out(x, output_size=size)
+
+
+def mlp(*sizes: int, last_activation: bool = False, small_last: bool = False) -> nn.Sequential:
+    """Linear layers with PReLU between them (and after the last if ``last_activation``).
+
+    ``small_last`` initialises the last layer near zero, so that predicted poses / deltas
+    start at the identity transform.
+    """
+    layers = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2 or last_activation:
+            layers.append(nn.PReLU())
+    if small_last:
+        nn.init.uniform_(layers[-1].weight, -1e-3, 1e-3)
+        nn.init.zeros_(layers[-1].bias)
+    return nn.Sequential(*layers)
+
+
+class VectorInputs(nn.Module):
+    """The flattened bottleneck, concatenated with 256-d embeddings (FC 128 -> 256, PReLU)
+    of the control and/or the joint angles."""
+
+    def __init__(self, flat: int, num_joints: int, control: bool, joint_angles: bool):
+        super().__init__()
+        self.control = mlp(num_joints, 128, EMBED, last_activation=True) if control else None
+        self.joints = mlp(num_joints, 128, EMBED, last_activation=True) if joint_angles else None
+        self.out_features = flat + EMBED * (control + joint_angles)
+
+    def forward(self, bottleneck, control=None, joint_angles=None) -> torch.Tensor:
+        parts = [bottleneck.flatten(1).float()]
+        if self.control is not None:
+            parts.append(self.control(control.float()))
+        if self.joints is not None:
+            parts.append(self.joints(joint_angles.float()))
+        return torch.cat(parts, dim=1)
+
+
+class MaskSharpener(nn.Module):
+    """Mask logits (B, K, H, W) -> soft masks that sum to 1 over the K channels.
+
+    "power" is the original's sharpening: sigmoid, plus N(0, sigma) noise while training,
+    clamped at 0, raised to the power p, normalised over K; sigma and p grow with the
+    training iteration, kept in a buffer (saved with the weights) that the trainer advances
+    with ``set_iteration``. It is computed in log space, softmax(p log s) = s^p / sum s^p,
+    which gives the same masks without the denormals and underflow of s^p for p up to 100.
+    "softmax" is a plain softmax over K.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        self.register_buffer("iteration", torch.zeros((), dtype=torch.long))
+
+    def schedule(self) -> tuple[float, float]:
+        c, cfg = float(self.iteration), self.config
+        return (min(c * cfg.noise_rate, cfg.noise_max),
+                min(1.0 + c * cfg.power_rate, cfg.power_max))
+
+    def forward(self, logits: torch.Tensor) -> torch.Tensor:
+        logits = logits.float()
+        if self.config.masks == "softmax":
+            return torch.softmax(logits, dim=1)
+        sigma, power = self.schedule()
+        if self.training and sigma > 0:
+            s = torch.sigmoid(logits) + sigma * torch.randn_like(logits)
+            log_s = torch.log(s.clamp_min(1e-30))  # the clamp at 0, in log space
+        else:
+            log_s = F.logsigmoid(logits)
+        return torch.softmax(power * log_s, dim=1)
+
+
+def set_iteration(model: nn.Module, iteration: int) -> None:
+    """Advances the mask-sharpening schedule of ``model`` (if it has masks) to ``iteration``."""
+    for m in model.modules():
+        if isinstance(m, MaskSharpener):
+            m.iteration.fill_(iteration)
+
+
+def transform_layer(points: torch.Tensor, masks: torch.Tensor,
+                    transforms: torch.Tensor) -> torch.Tensor:
+    """Eq. (4): x_j' = sum_k m_kj (R_k x_j + T_k).
+
+    points (B, 3, H, W), masks (B, K, H, W), transforms (B, K, 3, 4) -> (B, 3, H, W).
+    """
+    B, _, H, W = points.shape
+    x = points.float().flatten(2)[:, None]  # (B, 1, 3, N)
+    moved = transforms[..., :3] @ x + transforms[..., 3:]  # (B, K, 3, N)
+    return (masks.float().flatten(2)[:, :, None] * moved).sum(1).view(B, 3, H, W)
+
+
+class PoseTransition(nn.Module):
+    """h_trans: (P_t, u_t) -> per-part deltas D_t (camera frame), so that P_{t+1} = D_t P_t.
+
+    Poses (K x 12) and control each go through FC 128 -> FC 256; the two are concatenated
+    and go through FC 256 -> FC 128 -> FC K x 6 ([t, axis-angle]; last layer near zero).
+    """
+
+    def __init__(self, num_parts: int, num_joints: int):
+        super().__init__()
+        self.poses = mlp(num_parts * 12, 128, EMBED, last_activation=True)
+        self.control = mlp(num_joints, 128, EMBED, last_activation=True)
+        self.out = mlp(2 * EMBED, 256, 128, num_parts * 6, small_last=True)
+
+    def forward(self, poses: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
+        with full_precision(poses):
+            h = torch.cat([self.poses(poses.float().flatten(1)),
+                           self.control(control.float())], dim=1)
+            return se3_torch.pose_to_matrix(self.out(h).view(len(poses), -1, 6))
+
+
+# ----------------------------------------------------------------------------------------
+# Models
+
+
+class _Model(nn.Module):
+    """What every model shares: its config, the encoder, and the input-size check."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        config.validate()
+        self.config = config
+        ch = CHANNELS[config.channels]
+        self.encoder = Encoder(ch)
+        h, w = bottleneck_size(config.height, config.width)
+        self.flat = ch[-1] * h * w
+
+    def check_input(self, points: torch.Tensor) -> None:
+        size = (self.config.height, self.config.width)
+        if points.ndim != 4 or points.shape[1] != 3 or tuple(points.shape[-2:]) != size:
+            raise ValueError(f"{self.config.kind} model expects points of shape (B, 3, "
+                             f"{size[0]}, {size[1]}), got {tuple(points.shape)}")
+
+
+class SE3PoseNet(_Model):
+    """SE3-Pose-Net: encoder (masks + poses), pose transition net, transform layer."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__(config)
+        K, n = config.num_parts, config.num_joints
+        self.mask_decoder = Decoder(CHANNELS[config.channels], K)
+        self.sharpen = MaskSharpener(config)
+        self.pose_inputs = VectorInputs(self.flat, n, control=False,
+                                        joint_angles=config.joint_angles)
+        # Flattened bottleneck (+ joint angles) -> FC 256 -> PReLU -> FC K x 6.
+        self.pose_head = mlp(self.pose_inputs.out_features, EMBED, K * 6, small_last=True)
+        self.transition = PoseTransition(K, n)
+
+    def _poses(self, bottleneck, joint_angles) -> torch.Tensor:
+        with full_precision(bottleneck):
+            p = self.pose_head(self.pose_inputs(bottleneck, joint_angles=joint_angles))
+            return se3_torch.pose_to_matrix(p.view(len(p), -1, 6))
+
+    def poses(self, points: torch.Tensor, joint_angles: torch.Tensor | None = None):
+        """The pose path (encoder + pose head, no mask decoder): all the controller needs.
+
+        Returns (B, K, 3, 4) poses.
+        """
+        self.check_input(points)
+        return self._poses(self.encoder(points)[-1], joint_angles)
+
+    def encode(self, points: torch.Tensor, joint_angles: torch.Tensor | None = None):
+        """h_enc: points -> (poses (B, K, 3, 4), masks (B, K, H, W))."""
+        self.check_input(points)
+        features = self.encoder(points)
+        masks = self.sharpen(self.mask_decoder(features, points.shape[-2:]))
+        return self._poses(features[-1], joint_angles), masks
+
+    def forward(self, batch: dict) -> dict:
+        x, x_next = batch["points"], batch["next_points"]
+        self.check_input(x)
+        B = len(x)
+        # One encoder pass over X_t and X_{t+1} together; only M_t is decoded (M_{t+1} is
+        # discarded in the paper).
+        features = self.encoder(torch.cat([x, x_next]))
+        joint_angles = None
+        if self.config.joint_angles:
+            joint_angles = torch.cat([batch["joint_angles"], batch["next_joint_angles"]])
+        poses, next_poses = self._poses(features[-1], joint_angles).split(B)
+        masks = self.sharpen(self.mask_decoder([f[:B] for f in features], x.shape[-2:]))
+        deltas = self.transition(poses, batch["control"])
+        flow = transform_layer(x, masks, deltas) - x.float()
+        return {"flow": flow, "masks": masks, "poses": poses, "next_poses": next_poses,
+                "deltas": deltas}
+
+
+class SE3Net(_Model):
+    """SE3-Net (prior work): masks and per-part deltas from (X_t, u_t[, q_t]); no poses."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__(config)
+        K, n = config.num_parts, config.num_joints
+        self.mask_decoder = Decoder(CHANNELS[config.channels], K)
+        self.sharpen = MaskSharpener(config)
+        self.inputs = VectorInputs(self.flat, n, control=True, joint_angles=config.joint_angles)
+        self.delta_head = mlp(self.inputs.out_features, EMBED, 128, K * 6, small_last=True)
+
+    def forward(self, batch: dict) -> dict:
+        x = batch["points"]
+        self.check_input(x)
+        features = self.encoder(x)
+        masks = self.sharpen(self.mask_decoder(features, x.shape[-2:]))
+        with full_precision(x):
+            h = self.inputs(features[-1], batch["control"], batch.get("joint_angles"))
+            deltas = se3_torch.pose_to_matrix(self.delta_head(h).view(len(x), -1, 6))
+        flow = transform_layer(x, masks, deltas) - x.float()
+        return {"flow": flow, "masks": masks, "deltas": deltas}
+
+
+class FlowNet(_Model):
+    """Flow baseline: the control (and joint angles) are fused into the bottleneck, and the
+    decoder regresses 3 channels of per-point flow directly."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__(config)
+        self.inputs = VectorInputs(self.flat, config.num_joints, control=True,
+                                   joint_angles=config.joint_angles)
+        self.fuse = mlp(self.inputs.out_features, EMBED, self.flat, last_activation=True)
+        self.decoder = Decoder(CHANNELS[config.channels], 3)
+        with torch.no_grad():
+            self.decoder.out.weight.mul_(0.01)  # start near zero flow
+            self.decoder.out.bias.zero_()
+
+    def forward(self, batch: dict) -> dict:
+        x = batch["points"]
+        self.check_input(x)
+        features = self.encoder(x)
+        bottleneck = features[-1]
+        with full_precision(x):
+            z = self.fuse(self.inputs(bottleneck, batch["control"], batch.get("joint_angles")))
+        features[-1] = bottleneck + z.view(bottleneck.shape).to(bottleneck.dtype)
+        return {"flow": self.decoder(features, x.shape[-2:]).float()}
+
+
+def build_model(config: ModelConfig) -> nn.Module:
+    config.validate()
+    return {"sepn": SE3PoseNet, "se3net": SE3Net, "flow": FlowNet}[config.family](config)
