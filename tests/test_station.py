@@ -1,0 +1,110 @@
+"""The station diagram: ports, velocity-command tracking, limits, bad input."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
+
+from sepn_drake.camera import depth_to_xyz
+from sepn_drake.config import ConfigError, load_station_config
+from sepn_drake.station import joint_limits, make_station, set_arm_positions
+
+PORTS_OUT = ["baxter.position_commanded", "baxter.position_measured",
+             "baxter.velocity_measured", "baxter.link_poses_in_camera", "camera.depth_image",
+             "camera.label_image", "camera.point_cloud_image", "camera.part_image",
+             "camera.pose"]
+
+
+def _run_constant_command(config, velocity, duration):
+    builder = DiagramBuilder()
+    station = builder.AddSystem(make_station(config))
+    source = builder.AddSystem(ConstantVectorSource(np.asarray(velocity, float)))
+    builder.Connect(source.get_output_port(), station.GetInputPort("baxter.velocity_command"))
+    measured = builder.AddSystem(VectorLogSink(7))
+    commanded = builder.AddSystem(VectorLogSink(7))
+    builder.Connect(station.GetOutputPort("baxter.position_measured"),
+                    measured.get_input_port())
+    builder.Connect(station.GetOutputPort("baxter.position_commanded"),
+                    commanded.get_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    set_arm_positions(station, station.GetMyMutableContextFromRoot(context),
+                      config.arm.initial_positions)
+    simulator.AdvanceTo(duration)
+    return (station, measured.FindLog(context), commanded.FindLog(context))
+
+
+def test_exported_ports(station):
+    assert station.GetInputPort("baxter.velocity_command").size() == 7
+    for name in PORTS_OUT:
+        assert station.HasOutputPort(name), name
+    for name in ("plant", "scene_graph", "camera", "velocity_integrator"):
+        assert station.HasSubsystemNamed(name)
+
+
+def test_measured_angle_tracks_integrated_command(sim_config):
+    velocity = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0])  # rad/s on every joint
+    _, measured, commanded = _run_constant_command(sim_config, velocity, 0.6)
+    t = measured.sample_times()
+    error_deg = np.degrees(np.abs(measured.data() - commanded.data()))[:, t > 0.2]
+    assert error_deg.max() < 2.0, error_deg.max(axis=1)
+    # The command really is the integral of the input.
+    q0 = np.asarray(sim_config.arm.initial_positions)
+    np.testing.assert_allclose(commanded.data()[:, -1], q0 + velocity * t[-1], atol=0.01)
+
+
+def test_commanded_positions_never_leave_the_limits(sim_config):
+    station, measured, commanded = _run_constant_command(sim_config, np.full(7, 4.0), 1.5)
+    lower, upper = joint_limits(station)
+    assert np.all(commanded.data() >= lower[:, None] - 1e-12)
+    assert np.all(commanded.data() <= upper[:, None] + 1e-12)
+    np.testing.assert_allclose(commanded.data()[:, -1], upper)  # driven into the limit
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_command_is_refused(sim_config, bad):
+    velocity = np.zeros(7)
+    velocity[3] = bad
+    with pytest.raises(Exception, match="non-finite"):
+        _run_constant_command(sim_config, velocity, 0.01)
+
+
+def test_setting_positions_outside_limits_is_refused(station):
+    context = station.CreateDefaultContext()
+    with pytest.raises(ValueError, match="right_e1"):
+        set_arm_positions(station, context, [0, 0, 0, -1.0, 0, 0, 0])
+
+
+def test_unknown_config_key_is_named(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("camera:\n  widht: 80\n")
+    with pytest.raises(ConfigError, match="widht"):
+        load_station_config(path)
+
+
+def test_wrong_length_setting_is_named(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("arm:\n  kp: [1.0, 2.0]\n")
+    with pytest.raises(ValueError, match="arm.kp"):
+        load_station_config(path)
+
+
+def test_point_cloud_and_link_poses_agree_with_the_plant(station, sim_config):
+    context = station.CreateDefaultContext()
+    set_arm_positions(station, context, sim_config.arm.initial_positions)
+    depth = station.GetOutputPort("camera.depth_image").Eval(context).data[:, :, 0]
+    xyz = station.GetOutputPort("camera.point_cloud_image").Eval(context)
+    assert xyz.shape == (3, sim_config.camera.height, sim_config.camera.width)
+    from sepn_drake.station import camera_intrinsics
+
+    np.testing.assert_array_equal(xyz, depth_to_xyz(depth, camera_intrinsics(sim_config)))
+    poses = station.GetOutputPort("baxter.link_poses_in_camera").Eval(context)
+    plant = station.GetSubsystemByName("plant")
+    plant_context = station.GetSubsystemContext(plant, context)
+    X_WC = station.GetOutputPort("camera.pose").Eval(context)
+    X_WL = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName("right_wrist"))
+    np.testing.assert_allclose(poses[6], (X_WC.inverse() @ X_WL).GetAsMatrix4(), atol=1e-12)
+    # The camera sees the wrist in front of it.
+    assert poses[6][2, 3] > 0.3
