@@ -6,8 +6,13 @@ import shutil
 import numpy as np
 import pytest
 
-from sepn_drake.baxter_model import (RIGHT_ARM_JOINTS, BaxterModelConfig, ModelBuildError,
-                                     baxter_urdf, example_robot_data_baxter)
+from sepn_drake.baxter_model import (
+    RIGHT_ARM_JOINTS,
+    BaxterModelConfig,
+    ModelBuildError,
+    baxter_urdf,
+    example_robot_data_baxter,
+)
 
 
 def _copy_description(tmp_path):

@@ -1,6 +1,7 @@
 """Ground-truth flow and visibility from kinematics, checked against independent renders."""
 
 import numpy as np
+
 from sepn_drake.camera import project
 from sepn_drake.ground_truth import flow_from_link_poses, visibility_mask
 from sepn_drake.sampling import sample_configurations
