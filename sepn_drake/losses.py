@@ -1,0 +1,69 @@
+"""Training losses (paper eqs. (8)-(9)) and the flow-error metric of Table I.
+
+Shapes: flow and points (B, 3, H, W) in metres; masks of pixels (B, H, W) bool; transforms
+(B, K, 3, 4).
+"""
+
+import torch
+
+from . import se3_torch
+
+
+def moving(flow: torch.Tensor, threshold: float) -> torch.Tensor:
+    """(B, H, W) pixels whose true motion, summed |flow| over xyz, exceeds ``threshold`` (m)."""
+    return flow.abs().sum(1) > threshold
+
+
+def normalized_3d_loss(pred_flow: torch.Tensor, true_flow: torch.Tensor, visible: torch.Tensor,
+                       alpha: float = 0.5, beta: float = 1e-3, motion_threshold: float = 2.5e-3,
+                       min_moving: int = 100) -> torch.Tensor:
+    """Eq. (8): L_x = 1/N sum_i (x_hat_i - x~_i)^2 / (alpha |f~_i| + beta), averaged over the batch.
+
+    Per point and per dimension (x_hat - x~ = predicted - true flow), summed over the points
+    visible at t+1, divided by N, the number of visible points that move (|f~|_1 above
+    ``motion_threshold``), at least ``min_moving`` so that pairs where little moves do not
+    blow up.
+    """
+    pred_flow, true_flow = pred_flow.float(), true_flow.float()
+    err = (pred_flow - true_flow).square() / (alpha * true_flow.abs() + beta)
+    err = (err.sum(1) * visible).flatten(1).sum(1)
+    n = (moving(true_flow, motion_threshold) & visible).flatten(1).sum(1).clamp_min(min_moving)
+    return (err / n).mean()
+
+
+def pose_consistency_loss(poses: torch.Tensor, deltas: torch.Tensor,
+                          next_poses: torch.Tensor) -> torch.Tensor:
+    """Eq. (9): 0.5 * mean squared difference of the 3x4 matrices of D_t P_t and P_{t+1}.
+
+    The deltas D_t are detached, as in the original: the consistency loss shapes both
+    encoder passes, and the transition net learns from the 3D loss alone.
+    """
+    predicted = se3_torch.compose(deltas.detach(), poses)
+    return 0.5 * (predicted - next_poses).square().mean()
+
+
+def has_depth(points: torch.Tensor) -> torch.Tensor:
+    """(B, H, W) pixels with a depth reading (z > 0); the others hold no point."""
+    return points[:, 2] > 0
+
+
+def flow_error_terms(pred_flow: torch.Tensor, true_flow: torch.Tensor, valid: torch.Tensor,
+                     threshold: float = 1e-3) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per pair: the summed squared flow error in cm^2 over pixels with depth, and the
+    number of those pixels that move (|f~|_1 > ``threshold``, 1 mm)."""
+    sq = ((pred_flow.float() - true_flow.float()) * 100).square().sum(1)
+    return ((sq * valid).flatten(1).sum(1),
+            (moving(true_flow, threshold) & valid).flatten(1).sum(1))
+
+
+def flow_error(pred_flow: torch.Tensor, true_flow: torch.Tensor, valid: torch.Tensor,
+               threshold: float = 1e-3) -> torch.Tensor:
+    """Table I's flow error: cm^2 per moving pixel, averaged over the pairs in which some
+    pixel moves (NaN if none does). Pixels without depth are ignored.
+
+    Per-pair normalisation is noisy when few pixels move; for a data set, pooling
+    ``flow_error_terms`` (total error / total moving pixels) is the steadier summary.
+    """
+    err, n = flow_error_terms(pred_flow, true_flow, valid, threshold)
+    keep = n > 0
+    return (err[keep] / n[keep]).mean()

@@ -1,0 +1,90 @@
+import math
+
+import pytest
+import torch
+
+from sepn_drake import se3_torch
+from sepn_drake.losses import (
+    flow_error,
+    flow_error_terms,
+    has_depth,
+    normalized_3d_loss,
+    pose_consistency_loss,
+)
+
+
+def test_3d_loss_by_hand():
+    # One pair, 1x3 pixels: a moving pixel, a static one, and an invisible moving one.
+    true = torch.zeros(1, 3, 1, 3)
+    true[0, 0, 0, 0] = 0.01  # 1 cm along x
+    true[0, 0, 0, 2] = 0.02
+    pred = torch.zeros(1, 3, 1, 3)
+    pred[0, 0, 0, 0] = 0.008  # 2 mm short
+    pred[0, 1, 0, 1] = 0.001  # 1 mm of spurious motion on the static pixel
+    pred[0, 2, 0, 2] = 5.0  # wildly wrong, but not visible
+    visible = torch.tensor([[[True, True, False]]])
+    loss = normalized_3d_loss(pred, true, visible, min_moving=1)
+    expected = (0.002**2 / (0.5 * 0.01 + 1e-3) + 0.001**2 / 1e-3) / 1  # N = 1 moving visible
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    # With the default minimum of 100 moving points, N is 100.
+    assert normalized_3d_loss(pred, true, visible).item() == pytest.approx(expected / 100, rel=1e-5)
+    assert normalized_3d_loss(true, true, visible).item() == 0.0
+
+
+def test_3d_loss_treats_small_and_large_motions_alike():
+    # Scale invariance: the same relative error on a 10x larger motion costs about the same.
+    visible = torch.ones(1, 8, 8, dtype=torch.bool)
+    small = torch.full((1, 3, 8, 8), 0.005)
+    large = 10 * small
+    a = normalized_3d_loss(1.1 * small, small, visible, beta=1e-9, min_moving=1)
+    b = normalized_3d_loss(1.1 * large, large, visible, beta=1e-9, min_moving=1)
+    assert a.item() == pytest.approx(b.item() / 10, rel=1e-4)  # err^2/|f| scales with |f|
+    # Dividing by the moving count: a scene with twice the moving area, same per-point error.
+    half = small.clone()
+    half[..., 4:] = 0
+    c = normalized_3d_loss(1.1 * half, half, visible, beta=1e-9, min_moving=1)
+    assert c.item() == pytest.approx(a.item(), rel=1e-4)
+
+
+def test_3d_loss_averages_over_batch():
+    torch.manual_seed(0)
+    true = torch.randn(2, 3, 12, 12) * 0.01
+    pred = torch.randn(2, 3, 12, 12) * 0.01
+    visible = torch.rand(2, 12, 12) > 0.2
+    both = normalized_3d_loss(pred, true, visible)
+    each = [normalized_3d_loss(pred[i:i + 1], true[i:i + 1], visible[i:i + 1]) for i in (0, 1)]
+    assert both.item() == pytest.approx(sum(e.item() for e in each) / 2, rel=1e-5)
+
+
+def test_pose_consistency_loss_and_its_gradients():
+    torch.manual_seed(0)
+    poses = se3_torch.pose_to_matrix(torch.randn(2, 8, 6)).requires_grad_(True)
+    deltas = se3_torch.pose_to_matrix(0.1 * torch.randn(2, 8, 6)).requires_grad_(True)
+    consistent = se3_torch.compose(deltas, poses).detach()
+    assert pose_consistency_loss(poses, deltas, consistent).item() == pytest.approx(0, abs=1e-12)
+    next_poses = (consistent + 0.1).requires_grad_(True)
+    loss = pose_consistency_loss(poses, deltas, next_poses)
+    assert loss.item() == pytest.approx(0.5 * 0.01, rel=1e-4)
+    loss.backward()
+    assert deltas.grad is None  # D is detached
+    assert poses.grad.abs().sum() > 0 and next_poses.grad.abs().sum() > 0
+
+
+def test_flow_error_ignores_pixels_without_depth():
+    points = torch.ones(1, 3, 1, 4)
+    points[0, 2, 0, 3] = 0.0  # no depth
+    true = torch.zeros(1, 3, 1, 4)
+    true[0, 0, 0, :2] = 0.01  # two moving pixels
+    true[0, 0, 0, 3] = 0.05  # would move, but has no depth
+    pred = true.clone()
+    pred[0, 1, 0, 0] = 0.02  # 2 cm error -> 4 cm^2
+    pred[0, 0, 0, 2] = 0.01  # 1 cm error on a static pixel -> 1 cm^2
+    pred[0, :, 0, 3] = 9.0  # ignored
+    valid = has_depth(points)
+    err, n = flow_error_terms(pred, true, valid)
+    assert err.item() == pytest.approx(5.0) and n.item() == 2
+    assert flow_error(pred, true, valid).item() == pytest.approx(2.5)
+    # The zero-flow predictor's error: (1 + 1) cm^2 over 2 moving pixels.
+    assert flow_error(torch.zeros_like(true), true, valid).item() == pytest.approx(1.0)
+    # Sub-millimetre motion does not count as moving.
+    assert math.isnan(flow_error(pred, true * 0.05, valid).item())
