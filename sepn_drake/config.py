@@ -20,14 +20,14 @@ class ArmConfig:
     """The plant and the right arm's position control."""
 
     # Discrete MultibodyPlant step (s).
-    time_step: float = 0.002
+    time_step: float = 0.004
     # PD gains of the seven right-arm actuators (s0 s1 e0 e1 w0 w1 w2), N m/rad and N m s/rad.
     kp: list[float] = dataclasses.field(
         default_factory=lambda: [800.0, 800.0, 500.0, 500.0, 200.0, 200.0, 100.0])
     kd: list[float] = dataclasses.field(
         default_factory=lambda: [60.0, 60.0, 30.0, 30.0, 10.0, 10.0, 5.0])
     # Period (s) of the velocity-command integrator that makes the position command.
-    command_period: float = 0.002
+    command_period: float = 0.004
     # Initial right-arm joint positions (rad).
     initial_positions: list[float] = dataclasses.field(
         default_factory=lambda: [0.75, -0.3, 0.0, 1.3, 0.0, 0.5, 0.0])

@@ -53,22 +53,27 @@ def flow_from_link_poses(points_t: np.ndarray, part_ids_t: np.ndarray,
 
 def visibility_mask(points_t: np.ndarray, part_ids_t: np.ndarray, flow: np.ndarray,
                     points_ts: np.ndarray, part_ids_ts: np.ndarray, K: Intrinsics,
-                    window: int = 5, tolerance: float = 0.01) -> np.ndarray:
+                    window: int = 5, tolerance: float = 0.01,
+                    footprints: float = 1.5) -> np.ndarray:
     """Which pixels of frame t are seen again at t+s (the data association).
 
     An arm pixel is visible when, within a ``window`` x ``window`` neighbourhood of where
     its moved point x_t + flow projects at t+s, some pixel of the same part holds a point
-    within ``tolerance`` metres of it (the distance in the link's frame equals the
-    camera-frame distance, since the link moves rigidly). The background does not move: a
-    background pixel is visible when the same pixel at t+s is background within
-    ``tolerance``. Pixels without depth are never visible.
+    within the tolerance of it (the distance in the link's frame equals the camera-frame
+    distance, since the link moves rigidly). The tolerance is ``tolerance`` metres (the
+    original's 1 cm at 240x320) or ``footprints`` pixel footprints (z / f) at the point's
+    depth, whichever is larger: at 60x80 one pixel spans ~1.5 cm at 1 m, and a fixed 1 cm
+    would call a fifth of the arm invisible. The background does not move: a background
+    pixel is visible when the same pixel at t+s is background within the tolerance.
+    Pixels without depth are never visible.
     """
     H, W = part_ids_t.shape
     has_point = points_t[2] > 0
     visible = np.zeros((H, W), dtype=bool)
 
     background = has_point & (part_ids_t == 0)
-    same = ((points_ts - points_t) ** 2).sum(axis=0) < tolerance**2
+    tol = np.maximum(tolerance, footprints * points_t[2] / K.fx)
+    same = ((points_ts - points_t) ** 2).sum(axis=0) < tol**2
     visible[background] = (same & (part_ids_ts == 0) & (points_ts[2] > 0))[background]
 
     rows, cols = np.nonzero(has_point & (part_ids_t > 0))
@@ -78,6 +83,7 @@ def visibility_mask(points_t: np.ndarray, part_ids_t: np.ndarray, flow: np.ndarr
     col = np.where(ok, np.rint(col), -10**6).astype(np.int64)
     row = np.where(ok, np.rint(row), -10**6).astype(np.int64)
     ids = part_ids_t[rows, cols]
+    tol2 = tol[rows, cols] ** 2
     seen = np.zeros(len(rows), dtype=bool)
     half = window // 2
     for dr in range(-half, half + 1):
@@ -88,7 +94,7 @@ def visibility_mask(points_t: np.ndarray, part_ids_t: np.ndarray, flow: np.ndarr
             rr = np.where(inside, r, 0)
             cc = np.where(inside, c, 0)
             target = points_ts[:, rr, cc]
-            close = ((target - moved) ** 2).sum(axis=0) < tolerance**2
+            close = ((target - moved) ** 2).sum(axis=0) < tol2
             seen |= inside & (part_ids_ts[rr, cc] == ids) & close & (target[2] > 0)
     visible[rows, cols] = seen
     return visible

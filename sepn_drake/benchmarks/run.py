@@ -1,0 +1,77 @@
+"""Runs the benchmarks by name; ``scripts/benchmark.py`` is its command line."""
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+from ..config import DIAGRAMS_DIR
+
+SIM = str(DIAGRAMS_DIR / "sim.yaml")
+
+
+def machine_info() -> dict:
+    flags = ""
+    model = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name") and not model:
+                    model = line.split(":", 1)[1].strip()
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                if line.startswith("flags"):
+                    flags = line
+                    break
+    except OSError:
+        pass
+    import torch
+
+    return {"cpu": model, "cores": os.cpu_count(), "amx": "amx_bf16" in flags,
+            "avx512_bf16": "avx512_bf16" in flags, "python": sys.version.split()[0],
+            "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+
+
+def benchmarks(quick: bool) -> dict:
+    """name -> zero-argument function returning the measured number."""
+    from . import station
+
+    n = 20 if quick else 200
+    table = {
+        "render_fps_60x80": lambda: station.render_fps(SIM, 60, 80, n),
+        "render_fps_240x320": lambda: station.render_fps(SIM, 240, 320, n),
+        "station_fps_60x80": lambda: station.station_fps(SIM, 60, 80, n),
+        "station_fps_240x320": lambda: station.station_fps(SIM, 240, 320, n),
+    }
+    return table
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--json", help="write the results to this file")
+    parser.add_argument("--quick", action="store_true", help="few repetitions (smoke test)")
+    parser.add_argument("--only", nargs="*", help="run only these benchmarks")
+    args = parser.parse_args(argv)
+    table = benchmarks(args.quick)
+    names = args.only or list(table)
+    unknown = set(names) - set(table)
+    if unknown:
+        parser.error(f"unknown benchmarks {sorted(unknown)}; known: {sorted(table)}")
+    results = {"machine": machine_info(), "quick": args.quick,
+               "date": time.strftime("%Y-%m-%d %H:%M:%S"), "results": {}}
+    for name in names:
+        value = table[name]()
+        results["results"][name] = round(float(value), 3)
+        print(f"{name}: {value:.2f}", flush=True)
+    r = results["results"]
+    for res in ("60x80", "240x320"):
+        if f"render_fps_{res}" in r and f"station_fps_{res}" in r:
+            overhead = r[f"render_fps_{res}"] / r[f"station_fps_{res}"] - 1.0
+            r[f"station_overhead_{res}"] = round(overhead, 3)
+            print(f"station_overhead_{res}: {overhead:.1%} (goal <= 25%)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)

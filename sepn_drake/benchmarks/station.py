@@ -1,0 +1,66 @@
+"""Station benchmarks: rendering alone, and a full station frame with ground truth."""
+
+import time
+
+import numpy as np
+
+from ..config import load_station_config
+from ..ground_truth import flow_from_link_poses, visibility_mask
+from ..sampling import sample_configurations
+from ..station import camera_intrinsics, joint_limits, make_station, set_arm_positions
+
+
+def _config(config_path, height, width):
+    config = load_station_config(config_path)
+    config.camera.height, config.camera.width = height, width
+    return config
+
+
+def render_fps(config_path, height: int, width: int, frames: int = 100, seed: int = 0) -> float:
+    """Depth + label renders per second at random configurations (no dynamics)."""
+    config = _config(config_path, height, width)
+    station = make_station(config)
+    context = station.CreateDefaultContext()
+    lower, upper = joint_limits(station)
+    qs = sample_configurations(config.sampling, lower, upper, frames + 5,
+                               np.random.default_rng(seed))
+    depth = station.GetOutputPort("camera.depth_image")
+    label = station.GetOutputPort("camera.label_image")
+    for i, q in enumerate(qs):
+        if i == 5:
+            start = time.perf_counter()
+        set_arm_positions(station, context, q)
+        depth.Eval(context)
+        label.Eval(context)
+    return frames / (time.perf_counter() - start)
+
+
+def station_fps(config_path, height: int, width: int, frames: int = 100) -> float:
+    """Frames per second of the whole station at the camera rate: simulate 1/30 s under a
+    velocity command, render depth + labels, read XYZ, parts and link poses, and compute
+    flow and visibility against the previous frame."""
+    from pydrake.systems.analysis import Simulator
+
+    config = _config(config_path, height, width)
+    station = make_station(config)
+    simulator = Simulator(station)
+    context = simulator.get_mutable_context()
+    set_arm_positions(station, context, config.arm.initial_positions)
+    command = station.GetInputPort("baxter.velocity_command")
+    K = camera_intrinsics(config)
+    dt = 1.0 / config.camera.fps
+    ports = [station.GetOutputPort(n) for n in ("camera.point_cloud_image", "camera.part_image",
+                                                "baxter.link_poses_in_camera")]
+    previous = None
+    for i in range(frames + 5):
+        if i == 5:
+            start = time.perf_counter()
+        t = context.get_time()
+        command.FixValue(context, 0.5 * np.sin(np.arange(1, 8) * 0.7 * t + np.arange(7)))
+        simulator.AdvanceTo(t + dt)
+        current = [p.Eval(context).copy() for p in ports]
+        if previous is not None:
+            flow = flow_from_link_poses(previous[0], previous[1], previous[2], current[2])
+            visibility_mask(previous[0], previous[1], flow, current[0], current[1], K)
+        previous = current
+    return frames / (time.perf_counter() - start)

@@ -1,0 +1,36 @@
+"""Fast smoke runs of the station's command-line scripts, in subprocesses."""
+
+import json
+import os
+import subprocess
+import sys
+
+from sepn_drake.config import REPO_ROOT
+
+ENV = {**os.environ, "MPLBACKEND": "Agg"}
+
+
+def _run(*args, timeout=300):
+    return subprocess.run([sys.executable, *args], cwd=REPO_ROOT, env=ENV, timeout=timeout,
+                          capture_output=True, text=True, check=True)
+
+
+def test_build_and_sim_writes_its_outputs(tmp_path):
+    _run("scripts/build_and_sim.py", "--out", str(tmp_path), "--duration", "0.5")
+    for name in ("frames.png", "diagram.dot", "replay.html", "summary.json", "config.yaml"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["arm_pixel_share"] > 0.05
+    assert summary["mean_arm_flow_cm"] > 0.0  # the scripted motion moves the arm
+    assert summary["visible_arm_fraction"] > 0.8
+    assert "<html" in (tmp_path / "replay.html").read_text()[:2000].lower()
+
+
+def test_benchmark_quick_writes_json(tmp_path):
+    out = tmp_path / "bench.json"
+    _run("scripts/benchmark.py", "--quick", "--only", "render_fps_60x80", "station_fps_60x80",
+         "--json", str(out))
+    results = json.loads(out.read_text())
+    assert results["results"]["render_fps_60x80"] > 0
+    assert "station_overhead_60x80" in results["results"]
+    assert results["machine"]["cores"] >= 1
