@@ -1,0 +1,105 @@
+"""Closed-loop servo runs: the station and a servo composed in one Diagram, one task."""
+
+import dataclasses
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from .control import OraclePoseModel, PoseSpaceServo, ServoConfig
+from .station import make_station, set_arm_positions
+from .tasks import ServoTask, check_task
+
+SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the original's rule)
+
+
+def servo_config_for(model_name: str, method: str, **overrides) -> ServoConfig:
+    """Top six joints for models without joint angles, all seven with (and the oracle)."""
+    joints = list(range(7)) if model_name.endswith("_ja") or model_name == "oracle" \
+        else list(range(6))
+    return dataclasses.replace(ServoConfig(method=method, controlled_joints=joints),
+                               **overrides)
+
+
+def make_servo_model(model_name: str, station, dt: float):
+    if model_name == "oracle":
+        return OraclePoseModel(station.GetSubsystemByName("plant"), dt)
+    raise ValueError(f"unknown servo model {model_name!r}; known: 'oracle' (learned models "
+                     "load from a checkpoint)")
+
+
+def build_servo_diagram(station_config, model_name: str, servo_config: ServoConfig,
+                        meshcat=None):
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", make_station(station_config, meshcat=meshcat))
+    model = make_servo_model(model_name, station, 1.0 / servo_config.rate_hz)
+    servo = builder.AddNamedSystem("servo", PoseSpaceServo(
+        model, servo_config, (station_config.camera.height, station_config.camera.width)))
+    builder.Connect(station.GetOutputPort("camera.point_cloud_image"),
+                    servo.GetInputPort("point_cloud"))
+    builder.Connect(station.GetOutputPort("baxter.position_measured"),
+                    servo.GetInputPort("joint_angles"))
+    builder.Connect(station.GetOutputPort("camera.pose"), servo.GetInputPort("camera_pose"))
+    builder.Connect(servo.GetOutputPort("joint_velocities"),
+                    station.GetInputPort("baxter.velocity_command"))
+    for name in ("pose_error", "done", "failed"):
+        builder.ExportOutput(servo.GetOutputPort(name), f"servo.{name}")
+    diagram = builder.Build()
+    diagram.set_name("servo_loop")
+    return diagram, station, servo, model
+
+
+def run_task(station_config, model_name: str, method: str, task: ServoTask,
+             servo_overrides: dict | None = None, meshcat=None, progress=None) -> dict:
+    """Servos ``task`` to completion and returns its record (joint errors per iteration)."""
+    config = servo_config_for(model_name, method, **(servo_overrides or {}))
+    diagram, station, servo, model = build_servo_diagram(station_config, model_name, config,
+                                                         meshcat)
+    check_task(station, task)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    station_context = station.GetMyMutableContextFromRoot(context)
+    servo_context = servo.GetMyMutableContextFromRoot(context)
+
+    # The target: what the servo's model makes of the goal configuration.
+    X_CW = station.GetOutputPort("camera.pose").Eval(station_context).inverse().GetAsMatrix4()
+    target = model.target_from(np.asarray(task.goal), X_CW)
+    set_arm_positions(station, station_context, task.start)
+    servo.set_target(servo_context, target)
+
+    period = 1.0 / config.rate_hz
+    start = time.perf_counter()
+    if meshcat is not None:
+        meshcat.StartRecording(frames_per_second=30.0)
+    steps = 0
+    while not servo.state(servo_context).done and steps <= config.max_steps + 1:
+        simulator.AdvanceTo((steps + 1) * period - 1e-9)
+        steps += 1
+        if progress is not None:
+            progress(servo.state(servo_context))
+    wall = time.perf_counter() - start
+    if meshcat is not None:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+    state = servo.state(servo_context)
+    q_final = station.GetOutputPort("baxter.position_measured").Eval(station_context)
+    goal = np.asarray(task.goal)
+    history = np.array(state.joint_history + [q_final])
+    joint_errors_deg = np.degrees(np.abs(history - goal))
+    final = joint_errors_deg[-1]
+    joints = config.controlled_joints
+    return {
+        "task": task.name, "model": model_name, "method": method,
+        "success": bool(np.all(final[joints] < SUCCESS_DEG)),
+        "iterations": len(state.errors), "stop_reason": state.reason,
+        "servo_failed": bool(state.failed),
+        "final_joint_error_deg": final.round(3).tolist(),
+        "initial_mean_error_deg": float(joint_errors_deg[0][joints].mean()),
+        "final_mean_error_deg": float(final[joints].mean()),
+        "pose_errors": [float(e) for e in state.errors],
+        "joint_errors_deg": joint_errors_deg.round(4).tolist(),
+        "controlled_joints": list(joints),
+        "control_hz": len(state.errors) / wall if wall > 0 else float("nan"),
+        "wall_s": wall,
+    }

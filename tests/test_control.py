@@ -1,0 +1,168 @@
+"""The servo: its step math, its stop rules, bad observations, and composing it anywhere."""
+
+import numpy as np
+import pytest
+import torch
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
+
+from sepn_drake.control import (
+    PoseSpaceServo,
+    ServoConfig,
+    ServoLogic,
+    ServoState,
+    backprop_step,
+    error_of,
+    finite_difference_jacobian,
+    gauss_newton_step,
+)
+
+
+class LinearModel:
+    """r(u) = r0 + A^T u: a known linear transition model in a 'pose space' of size m."""
+
+    inputs = ("point_cloud",)
+
+    def __init__(self, n=6, m=24, seed=0):
+        rng = np.random.default_rng(seed)
+        self.A = rng.normal(size=(n, m))
+        self.r0 = rng.normal(size=m)
+
+    def residuals(self, observation, target, joints):
+        return lambda U: self.r0 + np.asarray(U) @ self.A
+
+
+def test_gauss_newton_step_is_the_damped_least_squares_solution():
+    model = LinearModel()
+    r0, J = finite_difference_jacobian(model.residuals({}, None, None), 6, 1e-3)
+    np.testing.assert_allclose(J, model.A, atol=1e-8)
+    step = gauss_newton_step(r0, J, damping=1e-4)
+    # Damped least squares: minimise ||r0 + A^T u||^2 + lambda ||u||^2.
+    stacked = np.vstack([model.A.T, np.sqrt(1e-4) * np.eye(6)])
+    expected = np.linalg.lstsq(stacked, np.concatenate([-model.r0, np.zeros(6)]), rcond=None)[0]
+    np.testing.assert_allclose(step, expected, rtol=1e-8, atol=1e-10)
+
+
+def test_backprop_step_is_the_error_gradient():
+    model = LinearModel()
+    r0, J = finite_difference_jacobian(model.residuals({}, None, None), 6, 1e-3)
+    u = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+    r = torch.as_tensor(model.r0) + u @ torch.as_tensor(model.A)
+    error = 1000.0 * 0.5 * (r**2).mean()
+    error.backward()
+    np.testing.assert_allclose(backprop_step(r0, J, 1000.0), -u.grad.numpy(), rtol=1e-6)
+    assert error_of(r0, 1000.0) == pytest.approx(error.item())
+
+
+def test_finite_difference_jacobian_matches_autograd_on_the_transition_net():
+    from sepn_drake import se3_torch
+    from sepn_drake.models import PoseTransition
+
+    torch.manual_seed(0)
+    net = PoseTransition(num_parts=8, num_joints=7)  # runs in float32, like the servo
+    last = [m for m in net.modules() if isinstance(m, torch.nn.Linear)][-1]
+    last.weight.data.normal_(0, 0.1)  # a transition that is not near identity
+    poses = se3_torch.pose_to_matrix(0.3 * torch.randn(1, 8, 6, dtype=torch.float32))
+    target = se3_torch.pose_to_matrix(0.3 * torch.randn(1, 8, 6, dtype=torch.float32))
+
+    def residual(u):  # u (B, 7) -> (B, 96): poses after one step minus the goal
+        deltas = net(poses.expand(len(u), -1, -1, -1), u)
+        return (se3_torch.compose(deltas, poses.expand(len(u), -1, -1, -1)) - target).flatten(1)
+
+    with torch.no_grad():
+        r0, J = finite_difference_jacobian(
+            lambda U: residual(torch.as_tensor(U, dtype=torch.float32)).numpy(), 7, 1e-3)
+    exact = torch.autograd.functional.jacobian(lambda u: residual(u[None])[0],
+                                               torch.zeros(7, dtype=torch.float32))
+    # float32 residuals differenced over eps = 1e-3: agreement to ~1% of the largest entry.
+    np.testing.assert_allclose(J, exact.numpy().T, atol=1e-2 * np.abs(exact.numpy()).max())
+
+
+def _run(logic, residual_fn, steps=300):
+    state = ServoState(target=np.zeros(1))
+    for _ in range(steps):
+        state = logic.step(state, residual_fn)
+        if state.done:
+            break
+    return state
+
+
+def test_linear_servo_converges_and_never_at_step_zero():
+    # A plant that integrates the command: r_{k+1} = r_k + A^T u_k dt.
+    model = LinearModel(n=6, m=12)
+    logic = ServoLogic(ServoConfig())
+    r = model.A.T @ np.random.default_rng(1).normal(size=6)  # a goal the controls can reach
+    state = ServoState(target=np.zeros(1))
+    for _ in range(300):
+        state = logic.step(state, lambda U, r=r: r + np.asarray(U) @ model.A / 30.0)
+        if state.done:
+            break
+        r = r + state.command[:6] @ model.A / 30.0
+    assert state.reason == "converged" and not state.failed
+    assert len(state.errors) > 1 and state.errors[-1] < 1e-4 * state.errors[0]
+
+
+def test_collapsed_pose_space_fails_instead_of_converging():
+    """A collapsed pose space puts start and goal at the same poses: e0 ~ 0. A loose
+    absolute threshold would call that convergence at step 0; the servo must fail."""
+    logic = ServoLogic(ServoConfig())
+    state = _run(logic, lambda U: np.full((len(U), 24), 1e-9))
+    assert state.done and state.failed and len(state.errors) == 1
+    assert "does not distinguish" in state.reason
+
+
+def test_rising_error_stops_the_servo():
+    calls = {"n": 0}
+
+    def worsening(U):
+        calls["n"] += 1
+        return np.full((len(U), 4), 1.0 + 0.1 * calls["n"]) + np.asarray(U)[:, :1]
+
+    state = _run(ServoLogic(ServoConfig()), worsening)
+    assert state.failed and "rose" in state.reason and len(state.errors) == 11
+
+
+def _fresh_diagram(cloud, model):
+    """The servo in a diagram the station builder did not make: constant sources."""
+    builder = DiagramBuilder()
+    servo = builder.AddSystem(PoseSpaceServo(model, ServoConfig(), image_shape=cloud.shape[1:]))
+    cloud_source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(cloud)))
+    q_source = builder.AddSystem(ConstantVectorSource(np.zeros(7)))
+    pose_source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(RigidTransform())))
+    builder.Connect(cloud_source.get_output_port(), servo.GetInputPort("point_cloud"))
+    builder.Connect(q_source.get_output_port(), servo.GetInputPort("joint_angles"))
+    builder.Connect(pose_source.get_output_port(), servo.GetInputPort("camera_pose"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    servo_context = servo.GetMyMutableContextFromRoot(context)
+    servo.set_target(servo_context, np.zeros(24))
+    return simulator, servo, servo_context
+
+
+def test_servo_composes_into_a_fresh_diagram():
+    cloud = np.ones((3, 8, 10), np.float32)
+    simulator, servo, ctx = _fresh_diagram(cloud, LinearModel())
+    simulator.AdvanceTo(0.19)
+    u = servo.GetOutputPort("joint_velocities").Eval(ctx)
+    assert np.all(np.isfinite(u)) and 0 < np.linalg.norm(u) <= 1.0 + 1e-9
+    assert u[6] == 0.0  # w2 is not controlled without joint angles
+    assert len(servo.state(ctx).errors) == 6  # steps at 0, 1/30, ..., 5/30 s; in the Context
+    assert servo.GetOutputPort("done").Eval(ctx)[0] == 0.0
+
+
+@pytest.mark.parametrize("bad", ["nan", "empty"])
+def test_bad_depth_frame_holds_zero_velocity_and_raises_the_flag(bad):
+    cloud = np.ones((3, 8, 10), np.float32)
+    if bad == "nan":
+        cloud[0, 2, 3] = np.nan
+    else:
+        cloud[:] = 0.0
+    simulator, servo, ctx = _fresh_diagram(cloud, LinearModel())
+    simulator.AdvanceTo(0.1)
+    assert np.all(servo.GetOutputPort("joint_velocities").Eval(ctx) == 0.0)
+    assert servo.GetOutputPort("failed").Eval(ctx)[0] == 1.0
+    assert "bad observation" in servo.state(ctx).reason
