@@ -227,9 +227,10 @@ def transform_layer(points: torch.Tensor, masks: torch.Tensor,
     points (B, 3, H, W), masks (B, K, H, W), transforms (B, K, 3, 4) -> (B, 3, H, W).
     """
     B, _, H, W = points.shape
-    x = points.float().flatten(2)[:, None]  # (B, 1, 3, N)
-    moved = transforms[..., :3] @ x + transforms[..., 3:]  # (B, K, 3, N)
-    return (masks.float().flatten(2)[:, :, None] * moved).sum(1).view(B, 3, H, W)
+    with full_precision(points):  # autocast would run the matmul in bf16: mm-size errors
+        x = points.float().flatten(2)[:, None]  # (B, 1, 3, N)
+        moved = transforms.float()[..., :3] @ x + transforms.float()[..., 3:]  # (B, K, 3, N)
+        return (masks.float().flatten(2)[:, :, None] * moved).sum(1).view(B, 3, H, W)
 
 
 class PoseTransition(nn.Module):
