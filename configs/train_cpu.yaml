@@ -1,0 +1,31 @@
+# CPU default: 60x80, narrow, meant for ~2 hours of background training on 2 cores.
+# Loaded into sepn_drake.training.TrainConfig; scripts/train.py --model sets model.kind.
+# Departures from the paper's recipe follow ../shared/notes/cpu-probe.md: the paper's
+# gamma = 10 with a short run collapsed the pose space to constants; gamma = 1000 and a
+# larger learning rate with step decay did not.
+model:
+  channels: narrow
+  num_parts: 8
+  height: 60
+  width: 80
+  masks: power
+iterations: 80000
+batch_size: 16
+learning_rate: 0.001
+weight_decay: 0.0001
+lr_milestones: [40000, 65000]
+lr_decay: 0.3
+consistency_weight: 1000.0
+frame_step: 2
+num_workers: 1
+val_every: 2000
+val_batches: 20
+checkpoint_every: 1000
+log_every: 50
+seed: 0
+# bf16 autocast for the convolutions + channels-last: faster on CPUs with AMX/avx512_bf16
+# (set fp32 / false elsewhere). Heads, SE(3) maths and losses stay in fp32.
+precision: bf16
+channels_last: true
+threads: 0
+device: auto

@@ -1,0 +1,60 @@
+#!/usr/bin/env python
+"""Trains one model on recorded frame pairs.
+
+    python scripts/train.py --model sepn --data data/sim --out runs/sepn
+    python scripts/train.py --model flow_ja --data data/sim --out runs/flow_ja \\
+        --config configs/train_paper.yaml --iterations 1000
+    torchrun --nproc_per_node 2 scripts/train.py --model sepn --data data/sim --out runs/sepn
+
+Every setting lives in the config file (``sepn_drake.training.TrainConfig``; default
+configs/train_cpu.yaml); --model and --iterations override its model.kind and iterations.
+Running again into the same --out resumes from its last.pt.
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+from sepn_drake.config import ConfigError
+from sepn_drake.models import KINDS
+from sepn_drake.training import (
+    CheckpointMismatch,
+    TrainingDiverged,
+    load_train_config,
+    train,
+)
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_cpu.yaml"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", required=True, choices=KINDS)
+    parser.add_argument("--data", required=True, type=Path, help="directory of shards")
+    parser.add_argument("--out", required=True, type=Path, help="run directory")
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    parser.add_argument("--iterations", type=int, help="overrides the config's iterations")
+    args = parser.parse_args(argv)
+
+    from sepn_drake.dataset import FramePairDataset, ShardError
+
+    try:
+        config = load_train_config(args.config)
+        config.model.kind = args.model
+        if args.iterations is not None:
+            config.iterations = args.iterations
+        config.validate()
+        train_set = FramePairDataset(args.data, split="train", step=config.frame_step)
+        val_set = FramePairDataset(args.data, split="val", step=config.frame_step)
+        result = train(config, train_set, val_set, args.out)
+    except (ConfigError, ShardError, ValueError, CheckpointMismatch, TrainingDiverged) as e:
+        print(f"train.py: error: {e}", file=sys.stderr)
+        return 1
+    print(f"done: {result.iteration} iterations; best validation loss {result.best_val_loss:.6g}"
+          f" at iteration {result.best_iteration} ({result.best}); last: {result.last}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

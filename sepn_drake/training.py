@@ -1,0 +1,563 @@
+"""One training loop for all six models.
+
+``train(config, train_set, val_set, out_dir)`` trains ``config.model`` on frame pairs and
+writes into ``out_dir``:
+
+- ``config.yaml``: the resolved ``TrainConfig``;
+- ``last.pt`` (every ``checkpoint_every`` iterations and at the end) and ``best.pt`` (lowest
+  validation loss): self-describing checkpoints (model config, resolution, camera
+  intrinsics, training config, data description) that ``load_model`` rebuilds without flags;
+- ``train_log.csv`` and ``val_log.csv`` (plus TensorBoard events if tensorboard is installed).
+
+A run whose ``out_dir`` holds a ``last.pt`` resumes from it exactly: data order is a
+function of the iteration number, and the checkpoint carries the optimiser, scheduler and
+every random generator's state, so an interrupted and resumed run follows the same loss
+curve as an uninterrupted one. Under ``torchrun`` the loop runs data-parallel (DDP; gloo on
+CPU, NCCL on GPU); rank 0 validates, logs and writes checkpoints.
+
+Datasets yield dicts with "points", "next_points" (3, H, W), "control", "joint_angles",
+"next_joint_angles" (7,), "flow" (3, H, W), "visible" (H, W) bool, and have
+``.intrinsics``, ``.resolution`` (H, W) and ``.metadata`` (as ``FramePairDataset``).
+"""
+
+import csv
+import dataclasses
+import hashlib
+import math
+import os
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, Sampler
+from tqdm import tqdm
+
+from . import losses, se3_torch
+from .config import dump_yaml, load_yaml
+from .models import ModelConfig, build_model, set_iteration
+
+CHECKPOINT_FORMAT = "sepn_drake checkpoint 1"
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    iterations: int = 100000
+    batch_size: int = 16  # per process
+    learning_rate: float = 1e-4
+    weight_decay: float = 1e-4
+    # The learning rate is multiplied by lr_decay at each of these iterations.
+    lr_milestones: list[int] = dataclasses.field(default_factory=lambda: [75000])
+    lr_decay: float = 0.1
+    # L = L_x + consistency_weight * L_p (gamma; the paper's 10).
+    consistency_weight: float = 10.0
+    # Normalised 3D loss: alpha |f| + beta per dimension; N counts points moving more than
+    # motion_threshold (m), at least min_moving.
+    loss_alpha: float = 0.5
+    loss_beta: float = 1e-3
+    motion_threshold: float = 2.5e-3
+    min_moving: int = 100
+    # Frames between the two of a pair (2 at 30 Hz in the paper).
+    frame_step: int = 2
+    num_workers: int = 0
+    val_every: int = 1000
+    # Validation frame pairs: val_batches batches spread over the validation split.
+    val_batches: int = 20
+    checkpoint_every: int = 1000
+    log_every: int = 10
+    seed: int = 0
+    # "fp32", or "bf16": convolutions under bf16 autocast (heads and SE(3) stay fp32).
+    precision: str = "fp32"
+    channels_last: bool = False
+    # torch threads per process (0: torch's default).
+    threads: int = 0
+    # "auto" (CUDA when present), "cpu" or "cuda".
+    device: str = "auto"
+
+    def validate(self) -> None:
+        self.model.validate()
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision {self.precision!r} is not 'fp32' or 'bf16'")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"device {self.device!r} is not 'auto', 'cpu' or 'cuda'")
+        for name in ("iterations", "batch_size", "val_every", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+
+# Settings that may differ when a run is resumed: they do not change what is computed.
+RESUMABLE_CHANGES = {"iterations", "num_workers", "threads", "log_every", "device"}
+
+
+def load_train_config(path) -> TrainConfig:
+    config = load_yaml(path, TrainConfig)
+    config.validate()
+    return config
+
+
+class TrainingDiverged(RuntimeError):
+    pass
+
+
+class CheckpointMismatch(ValueError):
+    pass
+
+
+# ----------------------------------------------------------------------------------------
+# Data
+
+
+class IterationBatches(Sampler):
+    """Index batches for iterations ``start`` .. ``stop - 1``: a fresh permutation each
+    epoch, seeded by (seed, epoch), so the data order depends on the iteration number alone
+    and a resumed run sees what the uninterrupted one would have. With ``world`` processes,
+    each iteration draws one global batch of ``world * batch_size`` and rank r takes its
+    r-th slice."""
+
+    def __init__(self, n: int, batch_size: int, seed: int, start: int, stop: int,
+                 rank: int = 0, world: int = 1):
+        self.n, self.batch_size, self.seed = n, batch_size, seed
+        self.start, self.stop, self.rank, self.world = start, stop, rank, world
+        self.per_epoch = n // (batch_size * world)
+        if self.per_epoch == 0:
+            raise ValueError(f"the training split has {n} pairs, fewer than one batch of "
+                             f"{batch_size * world} ({world} process(es) x {batch_size})")
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+    def __iter__(self):
+        epoch, perm = None, None
+        global_batch = self.batch_size * self.world
+        for it in range(self.start, self.stop):
+            e, j = divmod(it, self.per_epoch)
+            if e != epoch:
+                epoch = e
+                perm = torch.randperm(self.n, generator=torch.Generator().manual_seed(
+                    self.seed * 1_000_003 + e))
+            lo = j * global_batch + self.rank * self.batch_size
+            yield perm[lo:lo + self.batch_size].tolist()
+
+
+def check_dataset(dataset, config: TrainConfig, name: str) -> None:
+    """Refuses an empty dataset or one whose resolution differs from the model's."""
+    if len(dataset) == 0:
+        raise ValueError(f"the {name} split is empty: no frame pairs to train on")
+    want = (config.model.height, config.model.width)
+    if tuple(dataset.resolution) != want:
+        raise ValueError(f"the {name} data is {dataset.resolution[0]}x{dataset.resolution[1]} "
+                         f"but the model config expects {want[0]}x{want[1]}: set model.height "
+                         "and model.width in the config, or use matching data")
+
+
+def describe_data(dataset) -> dict:
+    """A JSON-friendly description of a dataset for checkpoints: its metadata, with arrays
+    as lists and long strings (e.g. the collection config) replaced by a short hash."""
+    def plain(v):
+        if isinstance(v, np.ndarray):
+            return v.tolist()
+        if isinstance(v, str) and len(v) > 200:
+            return "sha256:" + hashlib.sha256(v.encode()).hexdigest()[:16]
+        if isinstance(v, (list, tuple)):
+            return [plain(x) for x in v]
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return v
+    return {**plain(dict(dataset.metadata)), "pairs": len(dataset)}
+
+
+def _intrinsics_dict(intrinsics) -> dict:
+    if dataclasses.is_dataclass(intrinsics):
+        intrinsics = dataclasses.asdict(intrinsics)
+    return {k: float(v) for k, v in dict(intrinsics).items()}
+
+
+def _to_device(batch: dict, device, channels_last: bool) -> dict:
+    out = {}
+    for k, v in batch.items():
+        v = v.to(device, non_blocking=True)
+        if channels_last and k in ("points", "next_points"):
+            v = v.contiguous(memory_format=torch.channels_last)
+        out[k] = v
+    return out
+
+
+# ----------------------------------------------------------------------------------------
+# Losses and validation
+
+
+def compute_losses(out: dict, batch: dict, config: TrainConfig) -> dict:
+    visible = batch["visible"] & losses.has_depth(batch["points"])
+    loss_3d = losses.normalized_3d_loss(
+        out["flow"], batch["flow"], visible, alpha=config.loss_alpha, beta=config.loss_beta,
+        motion_threshold=config.motion_threshold, min_moving=config.min_moving)
+    result = {"loss": loss_3d, "loss_3d": loss_3d}
+    if "poses" in out:
+        loss_pose = losses.pose_consistency_loss(out["poses"], out["deltas"], out["next_poses"])
+        result["loss_pose"] = loss_pose
+        result["loss"] = loss_3d + config.consistency_weight * loss_pose
+    return result
+
+
+@torch.no_grad()
+def validate(model, loader, config: TrainConfig, device) -> dict:
+    """Mean losses, pooled flow error (cm^2 per moving pixel, and the zero-flow predictor's)
+    and pose-space diagnostics over ``loader``.
+
+    Pose diagnostics (SE3-Pose-Nets): the variance across validation frames of each
+    channel's 6-D pose, summed over its 6 numbers; a channel whose variance is ~0 does not
+    see the configuration (pose collapse). ``masks_used`` counts channels that own at least
+    1% of the pixels with depth.
+    """
+    was_training = model.training
+    model.eval()
+    sums, count, err, zero_err, moving_px = {}, 0, 0.0, 0.0, 0
+    poses, usage = [], None
+    for batch in loader:
+        batch = _to_device(batch, device, config.channels_last)
+        with _autocast(config, device):
+            out = model(batch)
+        for k, v in compute_losses(out, batch, config).items():
+            sums[k] = sums.get(k, 0.0) + v.item() * len(batch["points"])
+        count += len(batch["points"])
+        valid = losses.has_depth(batch["points"])
+        e, n = losses.flow_error_terms(out["flow"], batch["flow"], valid)
+        z, _ = losses.flow_error_terms(torch.zeros_like(batch["flow"]), batch["flow"], valid)
+        err, zero_err, moving_px = err + e.sum().item(), zero_err + z.sum().item(), \
+            moving_px + n.sum().item()
+        if "poses" in out:
+            poses.append(se3_torch.matrix_to_pose(out["poses"]).cpu())
+        if "masks" in out:
+            owner = out["masks"].argmax(1)[valid]
+            u = torch.bincount(owner, minlength=out["masks"].shape[1]).cpu()
+            usage = u if usage is None else usage + u
+    model.train(was_training)
+    metrics = {k: v / count for k, v in sums.items()}
+    metrics["flow_error"] = err / max(moving_px, 1)
+    metrics["zero_flow_error"] = zero_err / max(moving_px, 1)
+    if poses:
+        var = torch.cat(poses).var(0).sum(-1)  # (K,)
+        metrics.update({f"pose_var_{k}": v.item() for k, v in enumerate(var)})
+        metrics["pose_var_min"] = var.min().item()
+    if usage is not None:
+        metrics["masks_used"] = int((usage >= 0.01 * usage.sum()).sum())
+    return metrics
+
+
+def _autocast(config: TrainConfig, device):
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.precision == "bf16")
+
+
+# ----------------------------------------------------------------------------------------
+# Checkpoints
+
+
+def _rng_state() -> dict:
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
+             "python": random.getstate()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _save(path: Path, checkpoint: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(checkpoint, tmp)
+    os.replace(tmp, path)  # never a half-written checkpoint
+
+
+def load_checkpoint(path, map_location="cpu") -> dict:
+    """Loads a checkpoint written by ``train`` (it holds random-generator states, so it is
+    unpickled in full: load only checkpoints you trust)."""
+    checkpoint = torch.load(path, map_location=map_location, weights_only=False)
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointMismatch(f"{path} is not a sepn_drake checkpoint")
+    return checkpoint
+
+
+def check_checkpoint(checkpoint: dict, resolution=None, intrinsics=None, where="") -> None:
+    """Raises ``CheckpointMismatch`` if the checkpoint's resolution or camera differs."""
+    if resolution is not None and tuple(resolution) != tuple(checkpoint["resolution"]):
+        raise CheckpointMismatch(
+            f"checkpoint {where} was trained at {checkpoint['resolution'][0]}x"
+            f"{checkpoint['resolution'][1]}, but this setting is {resolution[0]}x"
+            f"{resolution[1]}")
+    if intrinsics is not None:
+        want, have = _intrinsics_dict(intrinsics), checkpoint["intrinsics"]
+        diff = {k: (have.get(k), v) for k, v in want.items()
+                if have.get(k) is None or not math.isclose(have[k], v, rel_tol=1e-6)}
+        if diff:
+            raise CheckpointMismatch(
+                f"checkpoint {where} was trained with another camera: "
+                + ", ".join(f"{k} {a} (checkpoint) vs {b} (here)" for k, (a, b) in diff.items()))
+
+
+def load_model(path, resolution=None, intrinsics=None, device="cpu"):
+    """Rebuilds the model a checkpoint describes, in eval mode; returns (model, checkpoint).
+
+    Given the resolution and/or intrinsics of the setting it is for, refuses a checkpoint
+    trained for another."""
+    checkpoint = load_checkpoint(path, map_location=device)
+    check_checkpoint(checkpoint, resolution, intrinsics, where=str(path))
+    model = build_model(ModelConfig(**checkpoint["model_config"]))
+    model.load_state_dict(checkpoint["model"])
+    return model.to(device).eval(), checkpoint
+
+
+# ----------------------------------------------------------------------------------------
+# Logs
+
+
+class CsvLog:
+    """A CSV file of rows keyed by "iteration"; on resume, rows after ``keep_until`` (written
+    after the checkpoint being resumed) are dropped."""
+
+    def __init__(self, path: Path, fields: list[str], keep_until: int | None):
+        self.path, self.fields = path, fields
+        rows = []
+        if keep_until is not None and path.exists():
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= keep_until]
+        with open(path, "w", newline="") as f:
+            writer = csv.DictWriter(f, fields)
+            writer.writeheader()
+            writer.writerows(rows)
+
+    def write(self, row: dict) -> None:
+        with open(self.path, "a", newline="") as f:
+            csv.DictWriter(f, self.fields, restval="", extrasaction="ignore").writerow(row)
+
+
+def _tensorboard(out_dir: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        print("tensorboard is not installed: logging to CSV only")
+        return None
+    return SummaryWriter(str(out_dir / "tensorboard"))
+
+
+# ----------------------------------------------------------------------------------------
+# The loop
+
+
+@dataclasses.dataclass
+class TrainResult:
+    model: torch.nn.Module  # the trained model (unwrapped from DDP), in train mode
+    iteration: int
+    best_val_loss: float
+    best_iteration: int
+    last: Path
+    best: Path
+
+
+def _distributed() -> tuple[int, int, bool]:
+    """(rank, world size, whether this call started the process group)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world == 1:
+        return 0, 1, False
+    started = not dist.is_initialized()
+    if started:
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return dist.get_rank(), world, started
+
+
+def _device(config: TrainConfig):
+    if config.device == "cuda" or (config.device == "auto" and torch.cuda.is_available()):
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    return torch.device("cpu")
+
+
+def train(config: TrainConfig, train_set, val_set, out_dir, progress: bool = True) -> TrainResult:
+    config.validate()
+    check_dataset(train_set, config, "training")
+    check_dataset(val_set, config, "validation")
+    if tuple(train_set.resolution) != tuple(val_set.resolution):
+        raise ValueError("the training and validation data differ in resolution")
+    out_dir = Path(out_dir)
+    rank, world, started_group = _distributed()
+    try:
+        return _train(config, train_set, val_set, out_dir, rank, world, progress)
+    finally:
+        if started_group:
+            dist.destroy_process_group()
+
+
+def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainResult:
+    torch.set_flush_denormal(True)  # the probe's 4x slowdown from denormals
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    device = _device(config)
+    lead = rank == 0
+    out_dir.mkdir(parents=True, exist_ok=True)
+    last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
+
+    torch.manual_seed(config.seed + rank)
+    np.random.seed(config.seed + rank)
+    random.seed(config.seed + rank)
+    model = build_model(config.model).to(device)
+    if config.channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate,
+                                 weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, config.lr_milestones,
+                                                     config.lr_decay)
+    description = {
+        "format": CHECKPOINT_FORMAT,
+        "model_config": dataclasses.asdict(config.model),
+        "train_config": dataclasses.asdict(config),
+        "resolution": list(train_set.resolution),
+        "intrinsics": _intrinsics_dict(train_set.intrinsics),
+        "data": describe_data(train_set),
+        "torch_version": torch.__version__,
+    }
+
+    start, best_val, best_it, rng_states = 0, math.inf, 0, None
+    if last_path.exists():
+        checkpoint = load_checkpoint(last_path)  # on the CPU, where RNG states live
+        _check_resumable(checkpoint, config, train_set, last_path)
+        model.load_state_dict(checkpoint["model"])
+        optimizer.load_state_dict(checkpoint["optimizer"])
+        scheduler.load_state_dict(checkpoint["scheduler"])
+        start, best_val = checkpoint["iteration"], checkpoint["best_val_loss"]
+        best_it = checkpoint["best_iteration"]
+        rng_states = checkpoint["rng"]
+        if len(rng_states) != world:
+            raise CheckpointMismatch(f"{last_path} was written by {len(rng_states)} "
+                                     f"process(es); resume it with as many, not {world}")
+        if lead:
+            print(f"resuming {out_dir} from iteration {start}")
+    if start >= config.iterations:
+        if lead:
+            print(f"{out_dir} has already reached {start} iterations")
+        return TrainResult(model, start, best_val, best_it, last_path, best_path)
+
+    if lead:
+        (out_dir / "config.yaml").write_text(dump_yaml(config))
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    sampler = IterationBatches(len(train_set), config.batch_size, config.seed, start,
+                               config.iterations, rank, world)
+    loader = DataLoader(train_set, batch_sampler=sampler, num_workers=config.num_workers,
+                        pin_memory=device.type == "cuda",
+                        generator=torch.Generator().manual_seed(config.seed))
+    n_val = len(val_set)
+    val_indices = np.unique(np.linspace(0, n_val - 1, min(n_val, config.val_batches
+                                                          * config.batch_size)).astype(int))
+    val_loader = DataLoader(torch.utils.data.Subset(val_set, val_indices.tolist()),
+                            batch_size=config.batch_size, num_workers=config.num_workers)
+    batches = iter(loader)
+    if rng_states is not None:  # after the loader has started, so nothing disturbs them
+        _set_rng_state(rng_states[rank])
+
+    train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "lr", "seconds"]
+    val_fields = (["iteration", "loss", "loss_3d", "loss_pose", "flow_error",
+                   "zero_flow_error", "pose_var_min", "masks_used"]
+                  + [f"pose_var_{k}" for k in range(config.model.num_parts)])
+    keep = start if start > 0 else None
+    train_log = CsvLog(out_dir / "train_log.csv", train_fields, keep) if lead else None
+    val_log = CsvLog(out_dir / "val_log.csv", val_fields, keep) if lead else None
+    board = _tensorboard(out_dir) if lead else None
+    bar = tqdm(total=config.iterations, initial=start, disable=not (progress and lead),
+               dynamic_ncols=True)
+    last_saved = start if start > 0 else None
+    t0 = time.perf_counter()
+
+    def checkpoint(iteration, metrics=None, rng=None) -> dict:
+        return {**description, "iteration": iteration, "best_val_loss": best_val,
+                "best_iteration": best_it, "val_metrics": metrics,
+                "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(), "rng": rng}
+
+    net.train()
+    for it in range(start, config.iterations):
+        batch = _to_device(next(batches), device, config.channels_last)
+        set_iteration(model, it)
+        with _autocast(config, device):
+            out = net(batch)
+        terms = compute_losses(out, batch, config)
+        loss = terms["loss"]
+        finite = torch.tensor([float(torch.isfinite(loss))])
+        if world > 1:
+            dist.all_reduce(finite, op=dist.ReduceOp.MIN)
+        if finite.item() < 1:
+            kept = (f"the last good checkpoint, {last_path} (iteration {last_saved}), is kept"
+                    if last_saved is not None else "no checkpoint had been written yet")
+            bar.close()
+            raise TrainingDiverged(
+                f"the training loss is {loss.item()} at iteration {it} (loss_3d "
+                f"{terms['loss_3d'].item()}); stopping: {kept}. Check the data for NaN/inf "
+                "points or flow, or lower the learning rate.")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        scheduler.step()
+        done = it + 1
+        bar.update(1)
+
+        if lead and (done % config.log_every == 0 or done == config.iterations):
+            row = {"iteration": done, "lr": optimizer.param_groups[0]["lr"],
+                   "seconds": round(time.perf_counter() - t0, 3),
+                   **{k: v.item() for k, v in terms.items()}}
+            train_log.write(row)
+            bar.set_postfix(loss=f"{row['loss']:.4g}")
+            if board:
+                for k, v in terms.items():
+                    board.add_scalar(f"train/{k}", v.item(), done)
+
+        if done % config.val_every == 0 or done == config.iterations:
+            metrics = None
+            if lead:
+                metrics = validate(model, val_loader, config, device)
+                val_log.write({"iteration": done, **metrics})
+                if board:
+                    for k, v in metrics.items():
+                        board.add_scalar(f"val/{k}", v, done)
+                if metrics["loss"] < best_val:
+                    best_val, best_it = metrics["loss"], done
+                    _save(best_path, checkpoint(done, metrics))
+            if world > 1:  # every rank learns the best loss, for its next checkpoint
+                shared = [best_val, best_it]
+                dist.broadcast_object_list(shared, src=0)
+                best_val, best_it = shared
+        if done % config.checkpoint_every == 0 or done == config.iterations:
+            rng = [None] * world
+            if world > 1:  # a collective: every rank takes part
+                dist.all_gather_object(rng, _rng_state())
+            else:
+                rng = [_rng_state()]
+            if lead:
+                _save(last_path, checkpoint(done, rng=rng))
+            last_saved = done
+    bar.close()
+    if board:
+        board.close()
+    if world > 1:  # each rank's last step updated its own BN statistics: keep rank 0's
+        for buffer in model.buffers():
+            dist.broadcast(buffer, src=0)
+    return TrainResult(model, config.iterations, best_val, best_it, last_path, best_path)
+
+
+def _check_resumable(checkpoint: dict, config: TrainConfig, train_set, path: Path) -> None:
+    check_checkpoint(checkpoint, train_set.resolution, train_set.intrinsics, where=str(path))
+    old, new = checkpoint["train_config"], dataclasses.asdict(config)
+    changed = sorted(k for k in new if k not in RESUMABLE_CHANGES and old.get(k) != new[k])
+    if changed:
+        raise CheckpointMismatch(
+            f"{path} belongs to a run with other settings ({', '.join(changed)}: "
+            + "; ".join(f"{k} {old.get(k)!r} there vs {new[k]!r} here" for k in changed)
+            + "); resume with its config.yaml or train into a new --out directory")

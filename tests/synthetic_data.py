@@ -1,0 +1,77 @@
+"""A tiny in-memory stand-in for ``FramePairDataset``: rigid blocks moving in front of a wall.
+
+Same keys, shapes and attributes as the real dataset, so the trainer's tests need no
+collected data. Part k (1..3) is a block at depth ~1.5 m; the control drives its motion: a
+rotation of 0.1 u_k rad about the camera's z axis through the block's centre plus a
+translation 0.01 u_{k+3} m along x. Background (a wall at 2 m) is static; a corner has no
+depth.
+"""
+
+import torch
+
+from sepn_drake.camera import Intrinsics
+from sepn_drake.se3_torch import pose_to_matrix, to_homogeneous
+
+BLOCKS = ((slice(3, 13), slice(3, 13)), (slice(15, 28), slice(5, 18)),
+          (slice(6, 24), slice(20, 29)))
+
+
+class SyntheticPairs(torch.utils.data.Dataset):
+    def __init__(self, n: int = 64, height: int = 32, width: int = 32, seed: int = 0,
+                 crash_after: int | None = None, nan_after: int | None = None):
+        self.intrinsics = Intrinsics(width=width, height=height, fx=30.0, fy=30.0,
+                                     cx=width / 2 - 0.5, cy=height / 2 - 0.5)
+        self.resolution = (height, width)
+        self.metadata = {"version": "synthetic-1", "seed": seed, "pairs": n}
+        self.crash_after, self.nan_after, self.calls = crash_after, nan_after, 0
+        g = torch.Generator().manual_seed(seed)
+        self.items = [self._make(g) for _ in range(n)]
+
+    def _make(self, g) -> dict:
+        H, W = self.resolution
+        K = self.intrinsics
+        depth = torch.full((H, W), 2.0)
+        parts = torch.zeros(H, W, dtype=torch.int64)
+        for k, (rows, cols) in enumerate(BLOCKS, start=1):
+            depth[rows, cols] = 1.5 + 0.05 * k
+            parts[rows, cols] = k
+        depth[:3, -3:] = 0.0  # no depth here
+        rows, cols = torch.meshgrid(torch.arange(H, dtype=torch.float32),
+                                    torch.arange(W, dtype=torch.float32), indexing="ij")
+        points = torch.stack([(cols - K.cx) / K.fx * depth, (rows - K.cy) / K.fy * depth, depth])
+        control = torch.rand(7, generator=g) * 2 - 1
+        joint_angles = torch.rand(7, generator=g) * 2 - 1
+        poses = torch.eye(4).repeat(7, 1, 1)
+        next_poses = poses.clone()
+        flow = torch.zeros(3, H, W)
+        for k in range(1, len(BLOCKS) + 1):
+            sel = parts == k
+            centre = points[:, sel].mean(1)
+            delta = torch.zeros(6)
+            delta[5] = 0.1 * control[k - 1]
+            delta[0] = 0.01 * control[k + 2]
+            D = to_homogeneous(pose_to_matrix(delta))
+            # Rotation about the block's centre: D' = T(c) D T(-c).
+            C = torch.eye(4)
+            C[:3, 3] = centre
+            D = C @ D @ torch.linalg.inv(C)
+            p = points[:, sel]
+            flow[:, sel] = D[:3, :3] @ p + D[:3, 3:] - p
+            poses[k - 1, :3, 3] = centre
+            next_poses[k - 1] = D @ poses[k - 1]
+        return {"points": points, "next_points": points + flow, "control": control,
+                "joint_angles": joint_angles, "next_joint_angles": joint_angles + 0.01 * control,
+                "flow": flow, "visible": depth > 0, "parts": parts, "poses": poses,
+                "next_poses": next_poses}
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> dict:
+        self.calls += 1
+        if self.crash_after is not None and self.calls > self.crash_after:
+            raise RuntimeError("simulated crash")
+        item = self.items[index]
+        if self.nan_after is not None and self.calls > self.nan_after:
+            item = {**item, "points": torch.full_like(item["points"], float("nan"))}
+        return item

@@ -1,0 +1,196 @@
+import csv
+import dataclasses
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from synthetic_data import SyntheticPairs
+
+from sepn_drake.models import ModelConfig, build_model
+from sepn_drake.training import (
+    CheckpointMismatch,
+    IterationBatches,
+    TrainConfig,
+    TrainingDiverged,
+    compute_losses,
+    load_checkpoint,
+    load_model,
+    load_train_config,
+    train,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def tiny_config(kind="sepn", **kw) -> TrainConfig:
+    # 1 thread: on a shared 2-core machine, 2 OpenMP threads under contention run ~10x slower.
+    base = dict(model=ModelConfig(kind=kind, height=32, width=32), iterations=6, batch_size=4,
+                learning_rate=1e-3, val_every=3, val_batches=2, checkpoint_every=2,
+                log_every=1, min_moving=10, threads=1)
+    return TrainConfig(**{**base, **kw})
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_iteration_batches_depend_on_iteration_only():
+    full = list(IterationBatches(10, 3, seed=1, start=0, stop=8))
+    assert full[5:] == list(IterationBatches(10, 3, seed=1, start=5, stop=8))
+    assert sorted(sum(full[:3], [])) == sorted(set(sum(full[:3], [])))  # an epoch: no repeats
+    assert full[:3] != full[3:6]  # a fresh permutation each epoch
+    ranks = [list(IterationBatches(12, 3, seed=1, start=0, stop=2, rank=r, world=2))
+             for r in (0, 1)]
+    assert not set(ranks[0][0]) & set(ranks[1][0])
+    with pytest.raises(ValueError, match="fewer than one batch"):
+        IterationBatches(5, 3, seed=0, start=0, stop=1, world=2)
+
+
+def test_train_writes_self_describing_checkpoints(tmp_path):
+    config = tiny_config("sepn_ja")
+    result = train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path,
+                   progress=False)
+    assert result.iteration == 6
+    for name in ("last.pt", "best.pt", "config.yaml", "train_log.csv", "val_log.csv"):
+        assert (tmp_path / name).exists(), name
+    assert load_train_config(tmp_path / "config.yaml") == config
+    # Loading needs no flags: the checkpoint says what model it holds.
+    model, ckpt = load_model(tmp_path / "last.pt")
+    assert type(model).__name__ == "SE3PoseNet" and model.config.joint_angles
+    assert ckpt["resolution"] == [32, 32] and ckpt["train_config"]["batch_size"] == 4
+    assert ckpt["data"]["version"] == "synthetic-1"
+    for a, b in zip(model.state_dict().values(), result.model.state_dict().values()):
+        torch.testing.assert_close(a, b)
+    # Another resolution or camera is refused, naming what differs.
+    with pytest.raises(CheckpointMismatch, match="32x32, but this setting is 60x80"):
+        load_model(tmp_path / "best.pt", resolution=(60, 80))
+    other = dataclasses.replace(SyntheticPairs(1).intrinsics, fx=31.0)
+    with pytest.raises(CheckpointMismatch, match="another camera: fx 30.0"):
+        load_model(tmp_path / "best.pt", intrinsics=other)
+    load_model(tmp_path / "best.pt", resolution=(32, 32), intrinsics=SyntheticPairs(1).intrinsics)
+    # Validation logs the pose-space diagnostics.
+    val = read_csv(tmp_path / "val_log.csv")
+    assert [r["iteration"] for r in val] == ["3", "6"]
+    assert float(val[-1]["zero_flow_error"]) > 0 and val[-1]["pose_var_7"] != ""
+    assert int(val[-1]["masks_used"]) >= 1
+
+
+def test_interrupted_run_resumes_on_the_same_loss_curve(tmp_path):
+    config = tiny_config("sepn")
+    a = train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path / "a",
+              progress=False)
+    # Crash while fetching the data of iteration 6, after the checkpoint at iteration 4.
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train(config, SyntheticPairs(16, crash_after=5 * 4), SyntheticPairs(8, seed=1),
+              tmp_path / "b", progress=False)
+    assert load_checkpoint(tmp_path / "b" / "last.pt")["iteration"] == 4
+    assert len(read_csv(tmp_path / "b" / "train_log.csv")) == 5
+    b = train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path / "b",
+              progress=False)
+    curve = [[r["iteration"], r["loss"], r["loss_pose"]]
+             for r in read_csv(tmp_path / "a" / "train_log.csv")]
+    resumed = [[r["iteration"], r["loss"], r["loss_pose"]]
+               for r in read_csv(tmp_path / "b" / "train_log.csv")]
+    assert resumed == curve and len(curve) == 6
+    assert read_csv(tmp_path / "a" / "val_log.csv") == read_csv(tmp_path / "b" / "val_log.csv")
+    for x, y in zip(a.model.state_dict().values(), b.model.state_dict().values()):
+        assert torch.equal(x, y)
+    # Resuming with other settings is refused; with more iterations it continues.
+    with pytest.raises(CheckpointMismatch, match="learning_rate"):
+        train(tiny_config(learning_rate=1e-4), SyntheticPairs(16), SyntheticPairs(8, seed=1),
+              tmp_path / "b", progress=False)
+    more = train(tiny_config(iterations=7), SyntheticPairs(16), SyntheticPairs(8, seed=1),
+                 tmp_path / "b", progress=False)
+    assert more.iteration == 7 and len(read_csv(tmp_path / "b" / "train_log.csv")) == 7
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
+    data = SyntheticPairs(16, nan_after=3 * 4)  # iteration 4 (index 3) sees NaN points
+    with pytest.raises(TrainingDiverged, match=r"iteration 3 .*last.pt \(iteration 2\)"):
+        train(tiny_config("flow"), data, SyntheticPairs(8, seed=1), tmp_path, progress=False)
+    ckpt = load_checkpoint(tmp_path / "last.pt")
+    assert ckpt["iteration"] == 2
+    assert all(torch.isfinite(v).all() for v in ckpt["model"].values() if v.is_floating_point())
+
+
+def test_bad_data_is_refused_before_training(tmp_path):
+    with pytest.raises(ValueError, match="training split is empty"):
+        train(tiny_config(), SyntheticPairs(0), SyntheticPairs(8), tmp_path, progress=False)
+    with pytest.raises(ValueError, match="data is 32x40 but the model config expects 32x32"):
+        train(tiny_config(), SyntheticPairs(8, width=40), SyntheticPairs(8), tmp_path,
+              progress=False)
+    assert not (tmp_path / "config.yaml").exists()
+
+
+def test_bf16_step_matches_fp32():
+    # The convolutions in bf16 (+ channels-last), heads in fp32: same losses and gradients.
+    data = SyntheticPairs(8)
+    batch = {k: torch.stack([data[i][k] for i in range(8)]) for k in data[0]}
+    results = []
+    for precision, channels_last in (("fp32", False), ("bf16", True)):
+        config = tiny_config("sepn", precision=precision, channels_last=channels_last)
+        torch.manual_seed(0)
+        model = build_model(config.model)
+        model = model.to(memory_format=torch.channels_last) if channels_last else model
+        model.eval()  # no mask noise: identical inputs
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            out = model(batch)
+        terms = compute_losses(out, batch, config)
+        terms["loss"].backward()
+        grad = torch.cat([p.grad.flatten() for p in model.parameters()])
+        results.append((terms, grad, out["poses"].detach()))
+    (t32, g32, p32), (t16, g16, p16) = results
+    assert t16["loss_3d"].item() == pytest.approx(t32["loss_3d"].item(), rel=1e-3)
+    assert torch.nn.functional.cosine_similarity(g32, g16, dim=0) > 0.99
+    torch.testing.assert_close(p16, p32, atol=1e-3, rtol=0)
+
+
+def test_shipped_configs_load():
+    cpu = load_train_config(REPO / "configs" / "train_cpu.yaml")
+    paper = load_train_config(REPO / "configs" / "train_paper.yaml")
+    assert (cpu.model.height, cpu.model.width, cpu.model.channels) == (60, 80, "narrow")
+    assert (paper.model.height, paper.model.width, paper.model.channels) == (240, 320, "wide")
+    assert paper.iterations == 100000 and paper.learning_rate == 1e-4
+    assert paper.batch_size == 16 and paper.consistency_weight == 10.0
+
+
+def test_train_script_refuses_missing_data(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "train.py"), "--model", "sepn",
+         "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "run")],
+        capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert "train.py: error:" in proc.stderr and "collect_data.py" in proc.stderr
+
+
+def test_ddp_two_processes_end_with_identical_weights(tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+         __file__, str(tmp_path)], capture_output=True, text=True, timeout=240, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    w0 = torch.load(tmp_path / "rank0.pt")
+    w1 = torch.load(tmp_path / "rank1.pt")
+    assert w0.keys() == w1.keys()
+    for k in w0:
+        assert torch.equal(w0[k], w1[k]), k
+    initial = build_model(tiny_config().model).state_dict()
+    assert any(not torch.equal(w0[k], initial[k]) for k in w0 if "weight" in k)  # it trained
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["iteration"] == 4
+    assert len(load_checkpoint(tmp_path / "run" / "last.pt")["rng"]) == 2
+
+
+def _ddp_worker(out_dir: str) -> None:
+    """Run by the DDP test under torchrun: trains 4 iterations and saves this rank's weights."""
+    config = tiny_config("sepn", iterations=4)
+    result = train(config, SyntheticPairs(32), SyntheticPairs(8, seed=1),
+                   Path(out_dir) / "run", progress=False)
+    torch.save(result.model.state_dict(), Path(out_dir) / f"rank{os.environ['RANK']}.pt")
+
+
+if __name__ == "__main__":
+    _ddp_worker(sys.argv[1])
