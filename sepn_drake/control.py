@@ -178,10 +178,6 @@ class BadObservation(ValueError):
     """The observation cannot be used (NaNs, no depth, no arm pixels)."""
 
 
-# ----------------------------------------------------------------------------------------
-# Servo models: observation -> residual function
-
-
 def check_point_cloud(points: np.ndarray) -> None:
     if not np.all(np.isfinite(points)):
         raise BadObservation("the point cloud holds NaN or infinite values")
@@ -189,58 +185,15 @@ def check_point_cloud(points: np.ndarray) -> None:
         raise BadObservation("the point cloud has no depth anywhere")
 
 
-class OraclePoseModel:
-    """True link poses instead of an encoder; the transition is the arm's kinematics.
-
-    The reference every learned model is measured against: its pose space is the seven
-    links' true poses in the camera frame, and the prediction for control u is the
-    forward kinematics at q + u dt (a finite-difference kinematic Jacobian).
-    """
-
-    inputs = ("joint_angles", "camera_pose")
-
-    def __init__(self, plant, dt: float):
-        from .station import arm_instance, arm_link_bodies
-
-        self._plant = plant
-        self._context = plant.CreateDefaultContext()
-        self._instance = arm_instance(plant)
-        self._bodies = arm_link_bodies(plant, self._instance)
-        self._dt = dt
-
-    def link_poses(self, q, X_CW) -> np.ndarray:
-        self._plant.SetPositions(self._context, self._instance, q)
-        return np.stack([X_CW @ self._plant.EvalBodyPoseInWorld(self._context, b)
-                         .GetAsMatrix4() for b in self._bodies])
-
-    def target_from(self, q_goal, X_CW):
-        return self.link_poses(q_goal, X_CW)[:, :3, :]
-
-    def residuals(self, observation: dict, target, joints):
-        q = np.asarray(observation["joint_angles"], float)
-        X_CW = observation["X_CW"]
-        lower = self._plant.GetPositionLowerLimits()
-        upper = self._plant.GetPositionUpperLimits()
-
-        def r(U):
-            out = []
-            for u in U:
-                q_next = q.copy()
-                q_next[joints] += np.asarray(u) * self._dt
-                q_next = np.clip(q_next, lower, upper)
-                out.append((self.link_poses(q_next, X_CW)[:, :3, :] - target).ravel())
-            return np.array(out)
-
-        return r
-
-
 class PoseSpaceServo(LeafSystem):
     """Pose-space servo: one Gauss-Newton or backprop step per period, state in the Context.
 
-    Input ports: ``point_cloud`` ((3, H, W) array), ``joint_angles`` (7), ``camera_pose``
-    (RigidTransform X_WC; used by the oracle). Output ports: ``joint_velocities`` (7,
-    rad/s), ``pose_error`` (1), ``done`` (1), ``failed`` (1). Set the target with
-    ``set_target`` before simulating.
+    The servo model (``sepn_drake.servo_models``) turns observations into residuals; it
+    names the inputs it reads in ``model.inputs``. Input ports: ``point_cloud`` ((3, H, W)
+    array), ``joint_angles`` (7), ``camera_pose`` (RigidTransform X_WC; the oracle),
+    ``part_image`` and ``link_poses`` (ground-truth data association for the point-space
+    baselines). Output ports: ``joint_velocities`` (7, rad/s), ``pose_error`` (1), ``done``
+    (1), ``failed`` (1). Set the target with ``set_target`` before simulating.
     """
 
     def __init__(self, model, config: ServoConfig, image_shape=(60, 80)):
@@ -256,6 +209,10 @@ class PoseSpaceServo(LeafSystem):
         self._q = self.DeclareVectorInputPort("joint_angles", NUM_JOINTS)
         self._camera = self.DeclareAbstractInputPort("camera_pose",
                                                      AbstractValue.Make(RigidTransform()))
+        self._parts = self.DeclareAbstractInputPort(
+            "part_image", AbstractValue.Make(np.zeros((h, w), np.uint8)))
+        self._link_poses = self.DeclareAbstractInputPort(
+            "link_poses", AbstractValue.Make(np.zeros((NUM_JOINTS, 4, 4))))
         self._state = self.DeclareAbstractState(AbstractValue.Make(ServoState()))
         period = 1.0 / config.rate_hz
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
@@ -278,12 +235,16 @@ class PoseSpaceServo(LeafSystem):
 
     # -- the step
     def _observation(self, context) -> dict:
-        obs = {}
+        """Only what the model reads: rendering is lazy, the oracle never renders."""
+        obs = {"joint_angles": self._q.Eval(context)}
         if "point_cloud" in self._model.inputs:
             obs["point_cloud"] = self._cloud.Eval(context)
-        obs["joint_angles"] = self._q.Eval(context)
         if "camera_pose" in self._model.inputs:
             obs["X_CW"] = self._camera.Eval(context).inverse().GetAsMatrix4()
+        if "part_image" in self._model.inputs:
+            obs["part_image"] = self._parts.Eval(context)
+        if "link_poses" in self._model.inputs:
+            obs["link_poses"] = self._link_poses.Eval(context)
         return obs
 
     def _update(self, context, state):

@@ -7,7 +7,8 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from .control import OraclePoseModel, PoseSpaceServo, ServoConfig
+from .control import PoseSpaceServo, ServoConfig
+from .servo_models import OraclePoseModel
 from .station import make_station, set_arm_positions
 from .tasks import ServoTask, check_task
 
@@ -41,6 +42,9 @@ def build_servo_diagram(station_config, model_name: str, servo_config: ServoConf
     builder.Connect(station.GetOutputPort("baxter.position_measured"),
                     servo.GetInputPort("joint_angles"))
     builder.Connect(station.GetOutputPort("camera.pose"), servo.GetInputPort("camera_pose"))
+    builder.Connect(station.GetOutputPort("camera.part_image"), servo.GetInputPort("part_image"))
+    builder.Connect(station.GetOutputPort("baxter.link_poses_in_camera"),
+                    servo.GetInputPort("link_poses"))
     builder.Connect(servo.GetOutputPort("joint_velocities"),
                     station.GetInputPort("baxter.velocity_command"))
     for name in ("pose_error", "done", "failed"):
@@ -48,6 +52,21 @@ def build_servo_diagram(station_config, model_name: str, servo_config: ServoConf
     diagram = builder.Build()
     diagram.set_name("servo_loop")
     return diagram, station, servo, model
+
+
+def observe(station, station_context) -> dict:
+    """Everything a servo model may read, from the station as it is now (renders)."""
+    return {
+        "point_cloud": station.GetOutputPort("camera.point_cloud_image")
+        .Eval(station_context).copy(),
+        "part_image": station.GetOutputPort("camera.part_image").Eval(station_context).copy(),
+        "link_poses": station.GetOutputPort("baxter.link_poses_in_camera")
+        .Eval(station_context).copy(),
+        "joint_angles": station.GetOutputPort("baxter.position_measured")
+        .Eval(station_context).copy(),
+        "X_CW": station.GetOutputPort("camera.pose").Eval(station_context).inverse()
+        .GetAsMatrix4(),
+    }
 
 
 def run_task(station_config, model_name: str, method: str, task: ServoTask,
@@ -62,9 +81,9 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
     station_context = station.GetMyMutableContextFromRoot(context)
     servo_context = servo.GetMyMutableContextFromRoot(context)
 
-    # The target: what the servo's model makes of the goal configuration.
-    X_CW = station.GetOutputPort("camera.pose").Eval(station_context).inverse().GetAsMatrix4()
-    target = model.target_from(np.asarray(task.goal), X_CW)
+    # The target: what the servo's model makes of the station at the goal configuration.
+    set_arm_positions(station, station_context, task.goal)
+    target = model.target_from(observe(station, station_context))
     set_arm_positions(station, station_context, task.start)
     servo.set_target(servo_context, target)
 

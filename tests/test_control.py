@@ -166,3 +166,33 @@ def test_bad_depth_frame_holds_zero_velocity_and_raises_the_flag(bad):
     assert np.all(servo.GetOutputPort("joint_velocities").Eval(ctx) == 0.0)
     assert servo.GetOutputPort("failed").Eval(ctx)[0] == 1.0
     assert "bad observation" in servo.state(ctx).reason
+
+
+def test_learned_and_point_space_models_give_residuals_and_gradients(station, sim_config):
+    """Untrained nets through the servo-model adapters: shapes, and autograd = FD."""
+    from sepn_drake.models import ModelConfig, build_model
+    from sepn_drake.servo_models import LearnedPoseModel, PointSpaceModel
+    from sepn_drake.servoing import observe
+    from sepn_drake.station import set_arm_positions
+
+    torch.manual_seed(0)
+    context = station.CreateDefaultContext()
+    set_arm_positions(station, context, sim_config.arm.initial_positions)
+    start = observe(station, context)
+    set_arm_positions(station, context, np.add(sim_config.arm.initial_positions, 0.2))
+    goal = observe(station, context)
+    joints = np.arange(6)
+    for kind, adapter in (("sepn", LearnedPoseModel), ("sepn_ja", LearnedPoseModel),
+                          ("se3net", PointSpaceModel), ("flow_ja", PointSpaceModel)):
+        net = build_model(ModelConfig(kind=kind, height=60, width=80))
+        for p in net.parameters():  # make the control matter in an untrained net
+            p.data.add_(0.05 * torch.randn_like(p))
+        model = adapter(net)
+        r = model.residuals(start, model.target_from(goal), joints)
+        r0, J = finite_difference_jacobian(r, 6, 1e-2)
+        assert np.all(np.isfinite(J)) and np.abs(J).max() > 0, kind
+        r0_autograd, grad = r.gradient(1000.0)
+        np.testing.assert_allclose(r0_autograd, r0, rtol=1e-4, atol=1e-6)
+        fd_grad = -backprop_step(r0, J, 1000.0)
+        cosine = grad @ fd_grad / (np.linalg.norm(grad) * np.linalg.norm(fd_grad))
+        assert cosine > 0.9, (kind, cosine)
