@@ -34,3 +34,15 @@ def test_benchmark_quick_writes_json(tmp_path):
     assert results["results"]["render_fps_60x80"] > 0
     assert "station_overhead_60x80" in results["results"]
     assert results["machine"]["cores"] >= 1
+
+
+def test_servo_sweep_smoke(tmp_path):
+    _run("scripts/servo_sweep.py", "--models", "oracle", "--methods", "gn,backprop",
+         "--task-names", "task0", "--out", str(tmp_path), "--workers", "2")
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
+    assert {(r["model"], r["method"]) for r in rows} == {("oracle", "gn"), ("oracle", "backprop")}
+    assert all(r["success"] == "True" for r in rows)
+    assert (tmp_path / "convergence.png").stat().st_size > 0
+    assert len(list((tmp_path / "runs").glob("*.csv"))) == 2
