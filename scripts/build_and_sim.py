@@ -1,7 +1,9 @@
 #!/usr/bin/env python
-"""Builds the Baxter station, runs a short scripted arm motion, writes pictures and a replay.
+"""The main job: the Baxter station and a pose-space servo closing the loop on task 0.
 
-    python scripts/build_and_sim.py [--config diagrams/sim.yaml] [--out outputs]
+    python scripts/build_and_sim.py [--model M] [--method gn|backprop] [--task 0]
+                                    [--config diagrams/sim.yaml] [--out outputs]
+    python scripts/build_and_sim.py --station-only   # scripted motion, frames and flow
 """
 
 from sepn_drake.demo import main

@@ -104,16 +104,72 @@ def run_station_demo(config_path, out_dir, duration: float = 2.0, meshcat_replay
     return summary
 
 
+def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: int,
+                   tasks_path, meshcat_replay=True) -> dict:
+    """Servos one task in the station and writes result.json, a convergence plot, the
+    diagram drawing and a Meshcat replay."""
+    from .servoing import build_servo_diagram, run_task, servo_config_for
+    from .sweep import plot_convergence
+    from .tasks import load_tasks
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config = load_station_config(config_path)
+    (out_dir / "config.yaml").write_text(dump_yaml(config))
+    tasks = load_tasks(tasks_path)
+    if not 0 <= task_index < len(tasks):
+        raise ValueError(f"--task {task_index} is not in 0..{len(tasks) - 1} ({tasks_path}).")
+    task = tasks[task_index]
+    diagram, *_ = build_servo_diagram(config, model, servo_config_for(model, method))
+    save_diagram_drawing(diagram, out_dir)
+    meshcat = None
+    if meshcat_replay:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+
+    def progress(state):
+        if state.errors and (len(state.errors) % 10 == 1 or state.done):
+            q = state.joint_history[-1] if state.joint_history else np.full(7, np.nan)
+            err = np.degrees(np.abs(q - np.asarray(task.goal))).mean()
+            print(f"  iteration {len(state.errors):3d}  pose error {state.errors[-1]:.4g}  "
+                  f"mean joint error {err:5.2f} deg", flush=True)
+
+    print(f"servoing {task.name} with {model} ({method})")
+    result = run_task(config, model, method, task, meshcat=meshcat, progress=progress)
+    if meshcat is not None:
+        (out_dir / "replay.html").write_text(meshcat.StaticHtml())
+    plot_convergence([result], out_dir / "convergence.png")
+    record = {k: result[k] for k in ("task", "model", "method", "success", "iterations",
+                                     "final_joint_error_deg", "control_hz", "stop_reason",
+                                     "initial_mean_error_deg", "final_mean_error_deg")}
+    (out_dir / "result.json").write_text(json.dumps(record, indent=1))
+    return record
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"),
                         help="station config (YAML of sepn_drake.config.StationConfig)")
     parser.add_argument("--out", default="outputs", help="output directory")
-    parser.add_argument("--duration", type=float, default=2.0, help="simulated seconds")
+    parser.add_argument("--station-only", action="store_true",
+                        help="no servo: a scripted motion, with frames, flow and a replay")
+    parser.add_argument("--duration", type=float, default=2.0,
+                        help="simulated seconds of the scripted motion (--station-only)")
+    parser.add_argument("--model", default="oracle", help="'oracle' or a checkpoint (.pt)")
+    parser.add_argument("--method", default="gn", choices=["gn", "backprop"])
+    parser.add_argument("--task", type=int, default=0, help="index into the tasks file")
+    parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks.yaml"))
     parser.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
     args = parser.parse_args(argv)
-    summary = run_station_demo(args.config, args.out, args.duration,
-                               meshcat_replay=not args.no_replay)
-    for key, value in summary.items():
-        print(f"{key}: {value}")
-    print(f"wrote {args.out}/frames.png, diagram.*, replay.html, summary.json")
+    if args.station_only:
+        summary = run_station_demo(args.config, args.out, args.duration,
+                                   meshcat_replay=not args.no_replay)
+        for key, value in summary.items():
+            print(f"{key}: {value}")
+        print(f"wrote {args.out}/frames.png, diagram.*, replay.html, summary.json")
+        return
+    record = run_servo_demo(args.config, args.out, args.model, args.method, args.task,
+                            args.tasks, meshcat_replay=not args.no_replay)
+    print(json.dumps(record, indent=1))
+    print(f"wrote {args.out}/result.json, convergence.png, diagram.*, replay.html")

@@ -16,7 +16,8 @@ def _run(*args, timeout=300):
 
 
 def test_build_and_sim_writes_its_outputs(tmp_path):
-    _run("scripts/build_and_sim.py", "--out", str(tmp_path), "--duration", "0.5")
+    _run("scripts/build_and_sim.py", "--station-only", "--out", str(tmp_path),
+         "--duration", "0.5")
     for name in ("frames.png", "diagram.dot", "replay.html", "summary.json", "config.yaml"):
         assert (tmp_path / name).stat().st_size > 0, name
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -24,6 +25,17 @@ def test_build_and_sim_writes_its_outputs(tmp_path):
     assert summary["mean_arm_flow_cm"] > 0.0  # the scripted motion moves the arm
     assert summary["visible_arm_fraction"] > 0.8
     assert "<html" in (tmp_path / "replay.html").read_text()[:2000].lower()
+
+
+def test_main_job_servos_task0(tmp_path):
+    _run("scripts/build_and_sim.py", "--out", str(tmp_path))
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert set(result) >= {"task", "model", "method", "success", "iterations",
+                           "final_joint_error_deg", "control_hz"}
+    assert len(result["final_joint_error_deg"]) == 7
+    assert result["task"] == "task0" and result["method"] == "gn"
+    for name in ("convergence.png", "replay.html", "diagram.dot"):
+        assert (tmp_path / name).stat().st_size > 0
 
 
 def test_benchmark_quick_writes_json(tmp_path):

@@ -37,15 +37,28 @@ def machine_info() -> dict:
 
 def benchmarks(quick: bool) -> dict:
     """name -> zero-argument function returning the measured number."""
-    from . import station
+    from . import control, station
 
     n = 20 if quick else 200
+    k = 5 if quick else 50
     table = {
         "render_fps_60x80": lambda: station.render_fps(SIM, 60, 80, n),
         "render_fps_240x320": lambda: station.render_fps(SIM, 240, 320, n),
         "station_fps_60x80": lambda: station.station_fps(SIM, 60, 80, n),
         "station_fps_240x320": lambda: station.station_fps(SIM, 240, 320, n),
     }
+    for precision in ("fp32", "bf16"):
+        p = "" if precision == "fp32" else "_bf16"
+        table.update({
+            f"control_hz_sepn_60x80{p}":
+                lambda pr=precision: control.control_hz(SIM, "sepn", "narrow", 60, 80, pr, k),
+            f"control_hz_sepn_wide_240x320{p}":
+                lambda pr=precision: control.control_hz(SIM, "sepn", "wide", 240, 320, pr, k),
+            f"control_hz_pointspace_flow_60x80{p}":
+                lambda pr=precision: control.control_hz(SIM, "flow", "narrow", 60, 80, pr, k),
+            f"control_hz_pointspace_se3net_60x80{p}":
+                lambda pr=precision: control.control_hz(SIM, "se3net", "narrow", 60, 80, pr, k),
+        })
     return table
 
 
