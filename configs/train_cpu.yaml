@@ -27,5 +27,7 @@ seed: 0
 # (set fp32 / false elsewhere). Heads, SE(3) maths and losses stay in fp32.
 precision: bf16
 channels_last: true
-threads: 0
+# One torch thread: on this shared 2-core machine two OpenMP threads competing with other
+# processes ran a step ~9x slower (2.7 s vs 0.3 s at load 5); raise it on a quiet machine.
+threads: 1
 device: auto

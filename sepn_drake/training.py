@@ -464,7 +464,8 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
     if rng_states is not None:  # after the loader has started, so nothing disturbs them
         _set_rng_state(rng_states[rank])
 
-    train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "lr", "seconds"]
+    train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "lr", "seconds",
+                    "data_wait_fraction"]
     val_fields = (["iteration", "loss", "loss_3d", "loss_pose", "flow_error",
                    "zero_flow_error", "pose_var_min", "masks_used"]
                   + [f"pose_var_{k}" for k in range(config.model.num_parts)])
@@ -475,7 +476,8 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
     bar = tqdm(total=config.iterations, initial=start, disable=not (progress and lead),
                dynamic_ncols=True)
     last_saved = start if start > 0 else None
-    t0 = time.perf_counter()
+    t0 = t_log = time.perf_counter()
+    waited = 0.0  # seconds spent waiting for data since the last log row
 
     def checkpoint(iteration, metrics=None, rng=None) -> dict:
         return {**description, "iteration": iteration, "best_val_loss": best_val,
@@ -485,7 +487,9 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
 
     net.train()
     for it in range(start, config.iterations):
+        t_wait = time.perf_counter()
         batch = _to_device(next(batches), device, config.channels_last)
+        waited += time.perf_counter() - t_wait
         set_iteration(model, it)
         with _autocast(config, device):
             out = net(batch)
@@ -510,9 +514,12 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
         bar.update(1)
 
         if lead and (done % config.log_every == 0 or done == config.iterations):
+            now = time.perf_counter()
             row = {"iteration": done, "lr": optimizer.param_groups[0]["lr"],
-                   "seconds": round(time.perf_counter() - t0, 3),
+                   "seconds": round(now - t0, 3),
+                   "data_wait_fraction": round(waited / max(now - t_log, 1e-9), 4),
                    **{k: v.item() for k, v in terms.items()}}
+            t_log, waited = now, 0.0
             train_log.write(row)
             bar.set_postfix(loss=f"{row['loss']:.4g}")
             if board:

@@ -1,0 +1,115 @@
+"""Model benchmarks: a training step, the pose path (encoder + pose head), and how much of
+a training step waits for data. Each returns one number.
+
+Timings are medians after a warm-up, on synthetic inputs of the given size (except
+``data_wait_fraction``, which trains on recorded data). On a shared CPU, pass
+``threads=1``: two OpenMP threads competing with other processes for two cores ran ~10x
+slower here.
+"""
+
+import csv
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from ..models import ModelConfig, build_model
+from ..training import TrainConfig, compute_losses, load_train_config, train
+
+
+def _batch(batch_size: int, height: int, width: int, channels_last: bool) -> dict:
+    g = torch.Generator().manual_seed(0)
+    points = torch.randn(batch_size, 3, height, width, generator=g) * 0.3
+    points[:, 2] += 1.5
+    flow = 0.01 * torch.randn(batch_size, 3, height, width, generator=g)
+    batch = {"points": points, "next_points": points + flow, "flow": flow,
+             "visible": torch.ones(batch_size, height, width, dtype=torch.bool),
+             "control": torch.randn(batch_size, 7, generator=g),
+             "joint_angles": torch.randn(batch_size, 7, generator=g),
+             "next_joint_angles": torch.randn(batch_size, 7, generator=g)}
+    if channels_last:
+        for k in ("points", "next_points"):
+            batch[k] = batch[k].contiguous(memory_format=torch.channels_last)
+    return batch
+
+
+def _model(kind, channels, height, width, channels_last):
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(kind=kind, channels=channels, height=height, width=width))
+    return model.to(memory_format=torch.channels_last) if channels_last else model
+
+
+def _median_ms(fn, steps: int, warmup: int) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(steps):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1000 * statistics.median(times)
+
+
+def train_step_ms(kind: str = "sepn", channels: str = "narrow", height: int = 60,
+                  width: int = 80, batch_size: int = 16, precision: str = "fp32",
+                  channels_last: bool = False, steps: int = 10, warmup: int = 3,
+                  threads: int = 0) -> float:
+    """Median ms of one training step (forward, losses, backward, Adam) on batch_size pairs."""
+    if threads:
+        torch.set_num_threads(threads)
+    torch.set_flush_denormal(True)
+    config = TrainConfig(model=ModelConfig(kind=kind, channels=channels, height=height,
+                                           width=width), precision=precision)
+    model = _model(kind, channels, height, width, channels_last).train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
+    batch = _batch(batch_size, height, width, channels_last)
+
+    def step():
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            out = model(batch)
+        loss = compute_losses(out, batch, config)["loss"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    return _median_ms(step, steps, warmup)
+
+
+def encode_ms(channels: str = "narrow", height: int = 60, width: int = 80,
+              precision: str = "fp32", channels_last: bool = False, steps: int = 30,
+              warmup: int = 5, threads: int = 0) -> float:
+    """Median ms of the SE3-Pose-Net pose path (encoder + pose head) on one frame."""
+    if threads:
+        torch.set_num_threads(threads)
+    model = _model("sepn", channels, height, width, channels_last).eval()
+    points = _batch(1, height, width, channels_last)["points"]
+
+    @torch.no_grad()
+    def encode():
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            model.poses(points)
+
+    return _median_ms(encode, steps, warmup)
+
+
+def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: int = 60) -> float:
+    """Share of training-step time spent waiting for the next batch, training ``kind`` on
+    the recorded data in ``data_dir`` with the config at ``config_path`` (first log row,
+    the warm-up, left out)."""
+    from ..dataset import FramePairDataset
+
+    config = load_train_config(config_path)
+    config.model.kind = kind
+    config.iterations = iterations
+    config.log_every = max(1, iterations // 6)
+    config.val_every = config.checkpoint_every = iterations
+    config.val_batches = 1
+    train_set = FramePairDataset(data_dir, split="train", step=config.frame_step)
+    val_set = FramePairDataset(data_dir, split="val", step=config.frame_step)
+    with tempfile.TemporaryDirectory() as out:
+        train(config, train_set, val_set, out, progress=False)
+        with open(Path(out) / "train_log.csv", newline="") as f:
+            rows = list(csv.DictReader(f))[1:]
+    return statistics.mean(float(r["data_wait_fraction"]) for r in rows)
