@@ -1,0 +1,189 @@
+"""``FramePairDataset``: pairs of frames (t, t+s) from recorded shards, with ground truth.
+
+Each item is a dict of torch tensors:
+
+=====================  ===============  ==================================================
+key                    shape, dtype     value
+=====================  ===============  ==================================================
+``points``             (3,H,W) float32  XYZ of frame t in the camera frame (0 = no depth)
+``next_points``        (3,H,W) float32  XYZ of frame t+s
+``control``            (7,) float32     u = (q_{t+s} - q_t) / (s / fps), rad/s
+``joint_angles``       (7,) float32     q_t (measured)
+``next_joint_angles``  (7,) float32     q_{t+s}
+``flow``               (3,H,W) float32  ground-truth 3D flow t -> t+s (m), 0 on background
+``visible``            (H,W) bool       pixels of t seen again at t+s
+``parts``              (H,W) int64      part ids at t (0 background, 1..7 links s0..w2)
+``poses``              (7,4,4) float32  link poses in the camera frame at t
+``next_poses``         (7,4,4) float32  link poses at t+s
+=====================  ===============  ==================================================
+
+Flow and visibility are computed at load time from the stored link poses with
+``sepn_drake.ground_truth`` (the station's own implementation). Splits are by
+trajectory: a trajectory's hash decides its split, so no trajectory is in two splits and
+adding shards never moves a trajectory to another split.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Intrinsics, depth_to_xyz
+from .ground_truth import flow_from_link_poses, visibility_mask
+from .recording import ShardError, check_consistent, list_shards, read_metadata
+
+SPLITS = ("train", "val", "test")
+DEFAULT_FRACTIONS = (0.7, 0.15, 0.15)
+
+
+def trajectory_split(key: str, fractions=DEFAULT_FRACTIONS, seed: int = 0) -> str:
+    """The split of the trajectory named ``key`` (e.g. "shard-00003/trajectory_0001")."""
+    digest = hashlib.sha256(f"{seed}:{key}".encode()).digest()
+    u = int.from_bytes(digest[:8], "big") / 2**64
+    edges = np.cumsum(fractions) / np.sum(fractions)
+    return SPLITS[int(np.searchsorted(edges, u, side="right"))]
+
+
+try:
+    from torch.utils.data import Dataset as _TorchDataset
+except ImportError:  # pragma: no cover - torch is a dependency
+    _TorchDataset = object
+
+
+class FramePairDataset(_TorchDataset):
+    """Frame pairs (t, t+step) of the shards in ``root`` (a directory or one shard file).
+
+    ``split`` is "train", "val", "test" or None (all). A shard that cannot be read is an
+    error naming it, unless ``skip_bad`` (then it is left out with a warning). Shards of
+    different resolution or camera are an error.
+    """
+
+    def __init__(self, root: str | Path, split: str | None = "train", step: int = 2,
+                 fractions=DEFAULT_FRACTIONS, split_seed: int = 0, skip_bad: bool = False):
+        if split is not None and split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS} or None, got {split!r}.")
+        if step < 1:
+            raise ValueError(f"step must be >= 1 frame, got {step}.")
+        self.root = Path(root)
+        self.split = split
+        self.step = step
+        paths = list_shards(self.root)
+        if not paths:
+            raise ShardError(f"No shards (shard-*.h5) in {self.root}; collect data with "
+                             f"scripts/collect_data.py --out {self.root}.")
+        metas = {}
+        for path in paths:
+            try:
+                metas[path] = read_metadata(path)
+            except ShardError as e:
+                if not skip_bad:
+                    raise
+                warnings.warn(f"Skipping bad shard: {e}", stacklevel=2)
+        if not metas:
+            raise ShardError(f"Every shard in {self.root} is bad; recollect the data.")
+        check_consistent(metas)
+        first = next(iter(metas.values()))
+        self.intrinsics = Intrinsics(**json.loads(first["intrinsics"]))
+        self.resolution = (self.intrinsics.height, self.intrinsics.width)
+        self._fps = float(first["fps"])
+        self._depth_scale = float(first["depth_scale"])
+        self.dt = step / self._fps
+        self.metadata = {
+            "shards": [str(p) for p in metas],
+            "fps": self._fps,
+            "step": step,
+            "dt": self.dt,
+            "depth_scale": self._depth_scale,
+            "camera_pose": np.asarray(first["camera_pose"], float),
+            "part_names": json.loads(first["part_names"]),
+            "joint_names": json.loads(first["joint_names"]),
+            "noise_enabled": bool(first["noise_enabled"]),
+            "config_yaml": first["config_yaml"],
+            "package_version": first["package_version"],
+            "seeds": sorted({int(m["seed"]) for m in metas.values()}),
+            "split": split,
+            "fractions": tuple(fractions),
+        }
+        self._paths = list(metas)
+        self._trajectories = []  # (shard number, group name, frames)
+        for s, (path, meta) in enumerate(metas.items()):
+            for name, frames in meta["trajectories"].items():
+                key = f"{path.stem}/{name}"
+                if split is None or trajectory_split(key, fractions, split_seed) == split:
+                    self._trajectories.append((s, name, frames))
+        self.trajectory_keys = [f"{self._paths[s].stem}/{n}" for s, n, _ in self._trajectories]
+        counts = np.array([max(0, f - step) for _, _, f in self._trajectories], np.int64)
+        self._offsets = np.concatenate([[0], np.cumsum(counts)])
+        self.metadata["trajectories"] = len(self._trajectories)
+        self.metadata["pairs"] = int(self._offsets[-1])
+        self._files = {}
+
+    def __len__(self) -> int:
+        return int(self._offsets[-1])
+
+    def __getstate__(self):  # open HDF5 handles stay in their process (DataLoader workers)
+        state = dict(self.__dict__)
+        state["_files"] = {}
+        return state
+
+    def _file(self, s: int):
+        f = self._files.get(s)
+        if f is None:
+            import h5py
+
+            try:
+                f = h5py.File(self._paths[s], "r")
+            except OSError as e:
+                raise ShardError(f"Shard {self._paths[s]} cannot be opened ({e}); run "
+                                 "scripts/collect_data.py --verify on its directory.") from e
+            self._files[s] = f
+        return f
+
+    def locate(self, index: int) -> tuple[str, int]:
+        """(trajectory key, frame t) of item ``index``."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} pairs.")
+        j = int(np.searchsorted(self._offsets, index, side="right")) - 1
+        return self.trajectory_keys[j], int(index - self._offsets[j])
+
+    def __getitem__(self, index: int) -> dict:
+        import torch
+
+        if index < 0:
+            index += len(self)
+        if not 0 <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} pairs.")
+        j = int(np.searchsorted(self._offsets, index, side="right")) - 1
+        s, name, _ = self._trajectories[j]
+        t = int(index - self._offsets[j])
+        u = t + self.step
+        try:
+            group = self._file(s)[name]
+            depth = group["depth"][[t, u]]
+            parts = group["parts"][[t, u]]
+            q = group["position"][[t, u]]
+            poses = group["link_poses"][[t, u]]
+        except OSError as e:
+            raise ShardError(f"Reading {self._paths[s]} {name} frames {t},{u} failed ({e}): "
+                             "the shard is corrupt. Run scripts/collect_data.py --verify, "
+                             "delete the bad shard and rerun the collection.") from e
+        K = self.intrinsics
+        points = [depth_to_xyz(d.astype(np.float32) * self._depth_scale, K) for d in depth]
+        flow = flow_from_link_poses(points[0], parts[0], poses[0], poses[1])
+        visible = visibility_mask(points[0], parts[0], flow, points[1], parts[1], K)
+        return {
+            "points": torch.from_numpy(points[0]),
+            "next_points": torch.from_numpy(points[1]),
+            "control": torch.from_numpy(((q[1] - q[0]) / self.dt).astype(np.float32)),
+            "joint_angles": torch.from_numpy(q[0].astype(np.float32)),
+            "next_joint_angles": torch.from_numpy(q[1].astype(np.float32)),
+            "flow": torch.from_numpy(np.ascontiguousarray(flow, np.float32)),
+            "visible": torch.from_numpy(visible),
+            "parts": torch.from_numpy(parts[0].astype(np.int64)),
+            "poses": torch.from_numpy(poses[0].astype(np.float32)),
+            "next_poses": torch.from_numpy(poses[1].astype(np.float32)),
+        }

@@ -1,0 +1,111 @@
+"""FramePairDataset: item keys, ground truth equal to the station's, splits, DataLoader."""
+
+import copy
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from sepn_drake.dataset import SPLITS, FramePairDataset, trajectory_split
+from sepn_drake.ground_truth import flow_from_link_poses, visibility_mask
+from sepn_drake.recording import collect
+from sepn_drake.station import set_arm_positions
+
+KEYS = {"points": ((3, 60, 80), torch.float32), "next_points": ((3, 60, 80), torch.float32),
+        "control": ((7,), torch.float32), "joint_angles": ((7,), torch.float32),
+        "next_joint_angles": ((7,), torch.float32), "flow": ((3, 60, 80), torch.float32),
+        "visible": ((60, 80), torch.bool), "parts": ((60, 80), torch.int64),
+        "poses": ((7, 4, 4), torch.float32), "next_poses": ((7, 4, 4), torch.float32)}
+
+
+@pytest.fixture(scope="module")
+def data_dir(sim_config, tmp_path_factory):
+    config = copy.deepcopy(sim_config)
+    config.recording.trajectory_frames = 10
+    config.recording.trajectories_per_shard = 4
+    config.recording.seed = 11
+    out = tmp_path_factory.mktemp("pairs")
+    collect(config, out, 80, show_progress=False)  # 2 shards, 8 trajectories
+    return out
+
+
+def test_items_have_the_trainers_keys_shapes_and_types(data_dir):
+    ds = FramePairDataset(data_dir, split=None)
+    assert len(ds) == 8 * (10 - 2)
+    item = ds[len(ds) - 1]
+    assert set(item) == set(KEYS)
+    for key, (shape, dtype) in KEYS.items():
+        assert tuple(item[key].shape) == shape and item[key].dtype == dtype, key
+    assert ds.resolution == (60, 80) and ds.intrinsics.width == 80
+    assert ds.metadata["step"] == 2 and ds.metadata["dt"] == pytest.approx(2 / 30)
+    assert ds.metadata["part_names"] == ["s0", "s1", "e0", "e1", "w0", "w1", "w2"]
+    with pytest.raises(IndexError):
+        ds[len(ds)]
+
+
+def test_control_and_joint_angles_come_from_the_stored_positions(data_dir):
+    ds = FramePairDataset(data_dir, split=None, step=3)
+    index = 13
+    key, t = ds.locate(index)
+    shard, group = key.split("/")
+    with h5py.File(data_dir / f"{shard}.h5", "r") as f:
+        q = f[group]["position"][()]
+    item = ds[index]
+    np.testing.assert_allclose(item["joint_angles"], q[t], atol=1e-6)
+    np.testing.assert_allclose(item["next_joint_angles"], q[t + 3], atol=1e-6)
+    np.testing.assert_allclose(item["control"], (q[t + 3] - q[t]) / 0.1, rtol=1e-5, atol=1e-5)
+
+
+def test_loader_ground_truth_equals_the_stations(data_dir, station):
+    """Re-pose the station at the stored joint angles: its own point cloud, parts and link
+    poses give the same flow and visibility as the loader's."""
+    ds = FramePairDataset(data_dir, split=None)
+    context = station.CreateDefaultContext()
+    port = station.GetOutputPort
+    checked_moving = 0
+    for index in (3, 20, 45, 60):
+        item = ds[index]
+        key, t = ds.locate(index)
+        shard, group = key.split("/")
+        with h5py.File(data_dir / f"{shard}.h5", "r") as f:
+            q = f[group]["position"][[t, t + ds.step]]  # float64 as stored
+        frame = {}
+        for name, q_k in zip(("t", "ts"), q):
+            set_arm_positions(station, context, q_k)
+            frame[name] = (port("camera.point_cloud_image").Eval(context).copy(),
+                           port("camera.part_image").Eval(context).copy(),
+                           port("baxter.link_poses_in_camera").Eval(context).copy())
+        (p_t, ids_t, X_t), (p_ts, ids_ts, X_ts) = frame["t"], frame["ts"]
+        flow = flow_from_link_poses(p_t, ids_t, X_t, X_ts)
+        visible = visibility_mask(p_t, ids_t, flow, p_ts, ids_ts, ds.intrinsics)
+        np.testing.assert_allclose(item["poses"], X_t, atol=1e-6)
+        np.testing.assert_allclose(item["next_poses"], X_ts, atol=1e-6)
+        np.testing.assert_array_equal(item["parts"], ids_t)
+        np.testing.assert_allclose(item["points"], p_t, atol=1e-4)  # 0.1 mm depth steps
+        np.testing.assert_allclose(item["flow"], flow, atol=1e-5)
+        assert (item["visible"].numpy() != visible).mean() < 0.002
+        checked_moving += int(np.abs(flow).max() > 1e-3)
+    assert checked_moving >= 2  # the check saw real motion, not only rest
+
+
+def test_splits_are_disjoint_and_cover_every_trajectory(data_dir):
+    everything = FramePairDataset(data_dir, split=None)
+    keys = [set(FramePairDataset(data_dir, split=s).trajectory_keys) for s in SPLITS]
+    assert keys[0].isdisjoint(keys[1]) and keys[0].isdisjoint(keys[2])
+    assert keys[1].isdisjoint(keys[2])
+    assert set.union(*keys) == set(everything.trajectory_keys)
+    # The split of a trajectory depends on its name only, with the configured fractions.
+    names = [f"shard-{i:05d}/trajectory_{j:04d}" for i in range(200) for j in range(4)]
+    counts = [sum(trajectory_split(n) == s for n in names) / len(names) for s in SPLITS]
+    np.testing.assert_allclose(counts, [0.7, 0.15, 0.15], atol=0.04)
+    with pytest.raises(ValueError, match="split"):
+        FramePairDataset(data_dir, split="validation")
+
+
+def test_works_with_dataloader_workers(data_dir):
+    ds = FramePairDataset(data_dir, split=None)
+    loader = torch.utils.data.DataLoader(ds, batch_size=4, num_workers=2, shuffle=True)
+    batches = [b for _, b in zip(range(3), loader)]
+    assert batches[0]["points"].shape == (4, 3, 60, 80)
+    assert batches[0]["visible"].dtype == torch.bool

@@ -1,0 +1,250 @@
+"""Recording and shards: determinism, atomic writes, resume, kill -9, --verify, bad input."""
+
+import copy
+import errno
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from sepn_drake.config import REPO_ROOT, dump_yaml
+from sepn_drake.dataset import FramePairDataset
+from sepn_drake.recording import (
+    FRAME_DATASETS,
+    Recorder,
+    ShardError,
+    ShardWriter,
+    collect,
+    num_shards,
+    parse_shard_spec,
+    read_metadata,
+    shard_name,
+    verify,
+    verify_shard,
+)
+
+SCRIPT = REPO_ROOT / "scripts" / "collect_data.py"
+
+
+def tiny_config(base, frames=12, trajectories=2, seed=5):
+    config = copy.deepcopy(base)
+    config.recording.trajectory_frames = frames
+    config.recording.trajectories_per_shard = trajectories
+    config.recording.seed = seed
+    return config
+
+
+@pytest.fixture(scope="module")
+def recorder(sim_config):
+    return Recorder(tiny_config(sim_config))
+
+
+def _contents(path):
+    out = {}
+    with h5py.File(path, "r") as f:
+        out["attrs"] = {k: np.asarray(v).tolist() for k, v in f.attrs.items()}
+        for name in f:
+            out[name + "/attrs"] = {k: np.asarray(v).tolist() for k, v in f[name].attrs.items()}
+            for d in f[name]:
+                out[f"{name}/{d}"] = f[name][d][()]
+    return out
+
+
+def _assert_same(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        if isinstance(a[key], np.ndarray):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+        else:
+            assert a[key] == b[key], key
+
+
+def test_same_seed_gives_identical_shard(recorder, tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    recorder.record_shard(1, tmp_path / "a")
+    recorder.record_shard(0, tmp_path / "b")  # another shard between: no state carries over
+    recorder.record_shard(1, tmp_path / "b")
+    a = _contents(tmp_path / "a" / shard_name(1))
+    _assert_same(a, _contents(tmp_path / "b" / shard_name(1)))
+    other = _contents(tmp_path / "b" / shard_name(0))
+    assert not np.array_equal(a["trajectory_0000/position"], other["trajectory_0000/position"])
+    assert sorted(os.listdir(tmp_path / "a")) == [shard_name(1)]  # no temp file left
+
+
+def test_shard_contents_and_tracking(recorder, tmp_path):
+    recorder.record_shard(0, tmp_path)
+    path = tmp_path / shard_name(0)
+    meta = read_metadata(path)
+    assert meta["complete"] and meta["resolution"].tolist() == [60, 80]
+    assert meta["trajectories"] == {"trajectory_0000": 12, "trajectory_0001": 12}
+    assert "recording:" in meta["config_yaml"] and meta["package_version"]
+    with h5py.File(path, "r") as f:
+        g = f["trajectory_0000"]
+        assert set(g) == set(FRAME_DATASETS)
+        assert g["depth"].dtype == np.uint16 and g["depth"].compression == "gzip"
+        assert g["depth"].chunks == (1, 60, 80) and g["depth"].fletcher32
+        np.testing.assert_allclose(np.diff(g["time"][()]), 1 / 30, atol=1e-9)
+        qc, u = g["position_commanded"][()], g["command"][()]
+        # The integrator turns each frame's command into the next commanded position
+        # (to within two 2 ms integrator steps: frames fall between the integrator's ticks).
+        np.testing.assert_allclose(np.diff(qc, axis=0), u[:-1] / 30,
+                                   atol=np.abs(u).max() * 2 * 0.002 + 1e-9)
+        assert np.abs(u).max() > 0.01  # it moves
+        parts = g["parts"][()]
+        assert set(np.unique(parts)) >= {0, 1, 7}
+
+
+def test_shard_spec_and_torchrun_env():
+    assert parse_shard_spec("2/4") == (2, 4)
+    assert parse_shard_spec(None, env={}) == (0, 1)
+    assert parse_shard_spec(None, env={"RANK": "3", "WORLD_SIZE": "8"}) == (3, 8)
+    with pytest.raises(ValueError, match="i/n"):
+        parse_shard_spec("2-4")
+    with pytest.raises(ValueError, match="0 <= i < n"):
+        parse_shard_spec("4/4")
+
+
+def test_collect_resumes_and_splits_across_processes(sim_config, tmp_path):
+    config = tiny_config(sim_config, frames=6)
+    assert num_shards(config, 30) == 3
+    first = collect(config, tmp_path, 30, shard=(1, 2), show_progress=False)
+    assert first.shards == [1] and first.recorded == [1]
+    mtime = (tmp_path / shard_name(1)).stat().st_mtime_ns
+    rest = collect(config, tmp_path, 30, shard=(0, 1), show_progress=False)
+    assert rest.recorded == [0, 2] and rest.frames_recorded == 24
+    again = collect(config, tmp_path, 30, show_progress=False)
+    assert again.recorded == [] and (tmp_path / shard_name(1)).stat().st_mtime_ns == mtime
+    assert verify(tmp_path) == {}
+    other = tiny_config(sim_config, frames=6, seed=99)
+    with pytest.raises(ShardError, match="different config"):
+        collect(other, tmp_path, 30, show_progress=False)
+
+
+def test_full_disk_loses_only_the_shard_in_progress(sim_config, tmp_path, monkeypatch):
+    config = tiny_config(sim_config, frames=4)
+    collect(config, tmp_path, 8, show_progress=False)  # shard 0 finished
+    calls = []
+    real_add = ShardWriter.add_trajectory
+
+    def full_disk(self, j, trajectory):
+        calls.append(j)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_add(self, j, trajectory)
+
+    monkeypatch.setattr(ShardWriter, "add_trajectory", full_disk)
+    with pytest.raises(ShardError, match="disk is full"):
+        collect(config, tmp_path, 16, show_progress=False)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["collection.yaml", shard_name(0)]
+    assert verify(tmp_path) == {}
+
+
+def _truncate(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def _flip_depth_chunk(path):
+    with h5py.File(path, "r") as f:
+        offset = f["trajectory_0001/depth"].id.get_chunk_info(3).byte_offset
+    with open(path, "r+b") as fh:
+        fh.seek(offset + 10)
+        byte = fh.read(1)
+        fh.seek(offset + 10)
+        fh.write(bytes([byte[0] ^ 0xFF]))
+
+
+def test_verify_and_loader_name_bad_shards(sim_config, tmp_path):
+    config = tiny_config(sim_config, frames=6)
+    collect(config, tmp_path, 36, show_progress=False)
+    truncated, flipped = tmp_path / shard_name(1), tmp_path / shard_name(2)
+    _truncate(truncated)
+    _flip_depth_chunk(flipped)
+    assert verify_shard(tmp_path / shard_name(0)) is None
+    bad = verify(tmp_path)
+    assert set(bad) == {truncated, flipped}
+    assert "truncated or corrupt" in bad[truncated]
+
+    with pytest.raises(ShardError, match=str(truncated)):
+        FramePairDataset(tmp_path, split=None)
+    with pytest.warns(UserWarning, match="Skipping bad shard"):
+        ds = FramePairDataset(tmp_path, split=None, skip_bad=True)
+    assert str(truncated) not in ds.metadata["shards"]
+    # The flipped chunk passes the metadata check but fails its checksum on reading.
+    with pytest.raises(ShardError, match="corrupt"):
+        for i in range(len(ds)):
+            ds[i]
+
+    result = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path), "--verify"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1
+    assert f"BAD {truncated}" in result.stdout and f"BAD {flipped}" in result.stdout
+    assert "1 of 3 shards good" in result.stdout
+
+
+def test_mixed_resolutions_are_refused(sim_config, tmp_path):
+    config = tiny_config(sim_config, frames=4, trajectories=1)
+    Recorder(config).record_shard(0, tmp_path)
+    small = copy.deepcopy(config)
+    small.camera.width, small.camera.height = 40, 30
+    Recorder(small).record_shard(1, tmp_path)
+    with pytest.raises(ShardError, match="resolution"):
+        FramePairDataset(tmp_path, split=None)
+    assert tmp_path in verify(tmp_path)
+
+
+def _write_config(config, path):
+    path.write_text(dump_yaml(config))
+    return path
+
+
+def test_collect_script_smoke(sim_config, tmp_path):
+    cfg = _write_config(tiny_config(sim_config, frames=5), tmp_path / "tiny.yaml")
+    out = tmp_path / "data"
+    run = [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out)]
+    result = subprocess.run(run + ["--frames", "20", "--workers", "2"], capture_output=True,
+                            text=True, timeout=180)
+    assert result.returncode == 0, result.stderr
+    assert "frame/s" in result.stderr  # the progress bar shows the rate
+    assert sorted(p.name for p in out.glob("shard-*")) == [shard_name(0), shard_name(1)]
+    verified = subprocess.run(run[:2] + ["--out", str(out), "--verify"], capture_output=True,
+                              text=True, timeout=120)
+    assert verified.returncode == 0 and "2 of 2 shards good" in verified.stdout
+    bad = subprocess.run(run + ["--frames", "0"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--frames must be positive" in bad.stderr
+
+
+def test_killed_collection_resumes_without_corruption(sim_config, tmp_path):
+    """kill -9 in the middle of a shard, then the same command completes the collection."""
+    cfg = _write_config(tiny_config(sim_config, frames=30, trajectories=2), tmp_path / "c.yaml")
+    out = tmp_path / "data"
+    command = [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out),
+               "--frames", "180", "--no-progress"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline:
+            if (out / shard_name(0)).exists() and list(out.glob(f"{shard_name(1)}.partial-*")):
+                break
+            assert process.poll() is None, "collection ended before it could be killed"
+            time.sleep(0.05)
+        else:
+            pytest.fail("the collection never started its second shard")
+        os.kill(process.pid, signal.SIGKILL)
+    finally:
+        process.wait()
+    assert not (out / shard_name(1)).exists()  # the shard in progress never got its name
+    assert verify(out) == {}
+    resumed = subprocess.run(command, capture_output=True, text=True, timeout=180)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "2 recorded now" in resumed.stdout
+    assert verify(out) == {}
+    assert sorted(p.name for p in out.iterdir()) == ["collection.yaml"] + [
+        shard_name(i) for i in range(3)]
