@@ -121,6 +121,7 @@ class FramePairDataset(_TorchDataset):
         self.metadata["trajectories"] = len(self._trajectories)
         self.metadata["pairs"] = int(self._offsets[-1])
         self._files = {}
+        self._groups = {}  # trajectory number -> its open datasets
 
     def __len__(self) -> int:
         return int(self._offsets[-1])
@@ -128,6 +129,7 @@ class FramePairDataset(_TorchDataset):
     def __getstate__(self):  # open HDF5 handles stay in their process (DataLoader workers)
         state = dict(self.__dict__)
         state["_files"] = {}
+        state["_groups"] = {}
         return state
 
     def _file(self, s: int):
@@ -162,11 +164,16 @@ class FramePairDataset(_TorchDataset):
         t = int(index - self._offsets[j])
         u = t + self.step
         try:
-            group = self._file(s)[name]
-            depth = group["depth"][[t, u]]
-            parts = group["parts"][[t, u]]
-            q = group["position"][[t, u]]
-            poses = group["link_poses"][[t, u]]
+            group = self._groups.get(j)
+            if group is None:
+                g = self._file(s)[name]
+                group = self._groups[j] = {k: g[k] for k in ("depth", "parts", "position",
+                                                             "link_poses")}
+            frames = slice(t, u + 1, self.step)  # frames t and t+s: a fast hyperslab read
+            depth = group["depth"][frames]
+            parts = group["parts"][frames]
+            q = group["position"][frames]
+            poses = group["link_poses"][frames]
         except OSError as e:
             raise ShardError(f"Reading {self._paths[s]} {name} frames {t},{u} failed ({e}): "
                              "the shard is corrupt. Run scripts/collect_data.py --verify, "

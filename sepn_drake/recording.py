@@ -572,8 +572,15 @@ def cli_main(argv=None, doc: str | None = None) -> int:
     args = parser.parse_args(argv)
 
     if args.verify:
-        shards = list_shards(args.out)
-        bad = verify(args.out)
+        try:
+            shards = list_shards(args.out)
+            bad = verify(args.out)
+        except ShardError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if not shards:
+            print(f"error: no shards (shard-*.h5) in {args.out}.", file=sys.stderr)
+            return 1
         partial = sorted(Path(args.out).glob("*.partial-*"))
         for path, problem in bad.items():
             print(f"BAD {path}: {problem}")

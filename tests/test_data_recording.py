@@ -248,3 +248,23 @@ def test_killed_collection_resumes_without_corruption(sim_config, tmp_path):
     assert verify(out) == {}
     assert sorted(p.name for p in out.iterdir()) == ["collection.yaml"] + [
         shard_name(i) for i in range(3)]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ctrl_c_leaves_no_partial_shard(sim_config, tmp_path, workers):
+    cfg = _write_config(tiny_config(sim_config, frames=40, trajectories=2), tmp_path / "c.yaml")
+    out = tmp_path / "data"
+    process = subprocess.Popen(
+        [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out), "--frames",
+         "400", "--workers", str(workers), "--no-progress"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(out.glob("*.partial-*")):
+        assert process.poll() is None, process.communicate()
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr
+    assert "rerun the same command to resume" in stderr
+    assert not list(out.glob("*.partial-*"))
+    assert verify(out) == {}  # whatever finished is whole
