@@ -113,6 +113,7 @@ class Recorder:
     def record_trajectory(self, seed: np.random.SeedSequence, frames: int,
                           progress: Callable[[int], None] | None = None) -> dict:
         """Records ``frames`` frames from a random reset pose; returns arrays and attrs."""
+        from .motions import frame_commands
         from .noise import CommandChannel, jittered_camera_pose, noisy_depth
         from .station import set_arm_positions
 
@@ -164,8 +165,6 @@ class Recorder:
 
             if len(commands) == 0:
                 motion = self.motions.next_motion(q_cmd, rng)
-                from .motions import frame_commands
-
                 commands = frame_commands(motion, self.dt)
                 motions.append({"kind": motion.kind, "start_frame": k,
                                 "frames": len(commands),
