@@ -22,7 +22,8 @@ def normalized_3d_loss(pred_flow: torch.Tensor, true_flow: torch.Tensor, visible
     Per point and per dimension (x_hat - x~ = predicted - true flow), summed over the points
     visible at t+1, divided by N, the number of visible points that move (|f~|_1 above
     ``motion_threshold``), at least ``min_moving`` so that pairs where little moves do not
-    blow up.
+    blow up. (The original code used max(alpha |f~|, 2 beta) as the denominator; this is
+    the paper's alpha |f~| + beta.)
     """
     pred_flow, true_flow = pred_flow.float(), true_flow.float()
     err = (pred_flow - true_flow).square() / (alpha * true_flow.abs() + beta)

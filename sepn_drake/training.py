@@ -172,7 +172,7 @@ def describe_data(dataset) -> dict:
 def _intrinsics_dict(intrinsics) -> dict:
     if dataclasses.is_dataclass(intrinsics):
         intrinsics = dataclasses.asdict(intrinsics)
-    return {k: float(v) for k, v in dict(intrinsics).items()}
+    return {k: v if isinstance(v, int) else float(v) for k, v in dict(intrinsics).items()}
 
 
 def _to_device(batch: dict, device, channels_last: bool) -> dict:

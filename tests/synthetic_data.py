@@ -3,8 +3,8 @@
 Same keys, shapes and attributes as the real dataset, so the trainer's tests need no
 collected data. Part k (1..3) is a block at depth ~1.5 m; the control drives its motion: a
 rotation of 0.1 u_k rad about the camera's z axis through the block's centre plus a
-translation 0.01 u_{k+3} m along x. Background (a wall at 2 m) is static; a corner has no
-depth.
+translation 0.01 u_{k+3} m along x; its image position shifts with the joint angle q_k.
+Background (a wall at 2 m) is static; a corner has no depth.
 """
 
 import torch
@@ -30,17 +30,19 @@ class SyntheticPairs(torch.utils.data.Dataset):
     def _make(self, g) -> dict:
         H, W = self.resolution
         K = self.intrinsics
+        control = torch.rand(7, generator=g) * 2 - 1
+        joint_angles = torch.rand(7, generator=g) * 2 - 1
         depth = torch.full((H, W), 2.0)
         parts = torch.zeros(H, W, dtype=torch.int64)
         for k, (rows, cols) in enumerate(BLOCKS, start=1):
+            shift = int(round(2 * joint_angles[k - 1].item()))  # the scene varies with q
+            cols = slice(cols.start + shift, cols.stop + shift)
             depth[rows, cols] = 1.5 + 0.05 * k
             parts[rows, cols] = k
         depth[:3, -3:] = 0.0  # no depth here
         rows, cols = torch.meshgrid(torch.arange(H, dtype=torch.float32),
                                     torch.arange(W, dtype=torch.float32), indexing="ij")
         points = torch.stack([(cols - K.cx) / K.fx * depth, (rows - K.cy) / K.fy * depth, depth])
-        control = torch.rand(7, generator=g) * 2 - 1
-        joint_angles = torch.rand(7, generator=g) * 2 - 1
         poses = torch.eye(4).repeat(7, 1, 1)
         next_poses = poses.clone()
         flow = torch.zeros(3, H, W)

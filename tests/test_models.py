@@ -145,3 +145,32 @@ def test_bf16_autocast_keeps_heads_in_fp32():
         out = model(batch)
     assert out["poses"].dtype == out["deltas"].dtype == out["flow"].dtype == torch.float32
     torch.testing.assert_close(out["poses"], ref["poses"], atol=2e-3, rtol=0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["sepn", "se3net", "flow"])
+def test_each_family_can_fit_rigid_motion(kind):
+    # Overfitting one batch of synthetic rigid motions: the wiring of masks, deltas,
+    # transform layer and losses lets the flow error fall well below zero flow's.
+    from synthetic_data import SyntheticPairs
+
+    from sepn_drake.losses import flow_error, has_depth
+    from sepn_drake.training import TrainConfig, compute_losses
+
+    torch.set_num_threads(1)  # two threads on the shared two cores are far slower
+    data = SyntheticPairs(8)
+    batch = {k: torch.stack([data[i][k] for i in range(8)]) for k in data[0]}
+    config = TrainConfig(model=ModelConfig(kind=kind, height=32, width=32), min_moving=10)
+    torch.manual_seed(0)
+    model = build_model(config.model)
+    optimizer = torch.optim.Adam(model.parameters(), 1e-3)
+    for _ in range(400):
+        out = model(batch)
+        loss = compute_losses(out, batch, config)["loss"]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    valid = has_depth(batch["points"])
+    err = flow_error(out["flow"], batch["flow"], valid)  # train mode: BN statistics lag
+    zero = flow_error(torch.zeros_like(batch["flow"]), batch["flow"], valid)
+    assert err < 0.3 * zero

@@ -75,7 +75,9 @@ def test_train_writes_self_describing_checkpoints(tmp_path):
     # Validation logs the pose-space diagnostics.
     val = read_csv(tmp_path / "val_log.csv")
     assert [r["iteration"] for r in val] == ["3", "6"]
-    assert float(val[-1]["zero_flow_error"]) > 0 and val[-1]["pose_var_7"] != ""
+    assert float(val[-1]["zero_flow_error"]) > 0
+    assert float(val[-1]["pose_var_min"]) > 0  # scenes vary, so do the (untrained) poses
+    assert float(val[-1]["pose_var_min"]) == min(float(val[-1][f"pose_var_{k}"]) for k in range(8))
     assert int(val[-1]["masks_used"]) >= 1
 
 
