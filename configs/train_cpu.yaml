@@ -1,8 +1,8 @@
 # CPU default: 60x80, narrow, meant for ~2 hours of background training on 2 cores.
 # Loaded into sepn_drake.training.TrainConfig; scripts/train.py --model sets model.kind.
 # Departures from the paper's recipe follow ../shared/notes/cpu-probe.md: the paper's
-# gamma = 10 with a short run collapsed the pose space to constants; gamma = 1000 and a
-# larger learning rate with step decay did not.
+# gamma = 10 with a short run collapsed the pose space to constants; gamma = 1000, a
+# larger learning rate with step decay and a centroid grounding loss did not.
 model:
   channels: narrow
   num_parts: 8
@@ -16,6 +16,9 @@ weight_decay: 0.0001
 lr_milestones: [40000, 65000]
 lr_decay: 0.3
 consistency_weight: 1000.0
+# Ties each pose's translation to its mask's centroid (beyond the paper; the probe's
+# variant with it kept the pose space from collapsing and segmented slightly better).
+grounding_weight: 10.0
 frame_step: 2
 num_workers: 1
 val_every: 2000

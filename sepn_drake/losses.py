@@ -68,3 +68,22 @@ def flow_error(pred_flow: torch.Tensor, true_flow: torch.Tensor, valid: torch.Te
     err, n = flow_error_terms(pred_flow, true_flow, valid, threshold)
     keep = n > 0
     return (err[keep] / n[keep]).mean()
+
+
+def centroid_grounding_loss(poses: torch.Tensor, masks: torch.Tensor,
+                            points: torch.Tensor) -> torch.Tensor:
+    """Beyond the paper: ties each part's pose translation t_k to the (detached)
+    mask-weighted centroid c_k of its points, mean over parts and pairs of |t_k - c_k|^2.
+
+    The paper's Discussion suggests grounding the pose space; a probe here found this
+    avoided the pose collapse of the paper's recipe (``../shared/notes/cpu-probe.md``).
+    Pixels without depth are ignored; parts covering less than one pixel of mask are left
+    out (their centroid is undefined).
+    """
+    weights = masks.float() * has_depth(points)[:, None]  # (B, K, H, W)
+    mass = weights.flatten(2).sum(-1)  # (B, K)
+    centroid = torch.einsum("bkn,bin->bki", weights.flatten(2), points.float().flatten(2))
+    centroid = (centroid / mass.clamp_min(1)[..., None]).detach()
+    sq = (poses[..., :3, 3] - centroid).square().sum(-1)  # (B, K)
+    keep = (mass >= 1).float()
+    return (sq * keep).sum() / keep.sum().clamp_min(1)

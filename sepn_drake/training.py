@@ -54,6 +54,9 @@ class TrainConfig:
     lr_decay: float = 0.1
     # L = L_x + consistency_weight * L_p (gamma; the paper's 10).
     consistency_weight: float = 10.0
+    # Beyond the paper: weight of the loss tying each pose's translation to its mask's
+    # centroid (losses.centroid_grounding_loss; 0 = off, the paper's recipe).
+    grounding_weight: float = 0.0
     # Normalised 3D loss: alpha |f| + beta per dimension; N counts points moving more than
     # motion_threshold (m), at least min_moving.
     loss_alpha: float = 0.5
@@ -199,6 +202,11 @@ def compute_losses(out: dict, batch: dict, config: TrainConfig) -> dict:
         loss_pose = losses.pose_consistency_loss(out["poses"], out["deltas"], out["next_poses"])
         result["loss_pose"] = loss_pose
         result["loss"] = loss_3d + config.consistency_weight * loss_pose
+        if config.grounding_weight:
+            loss_ground = losses.centroid_grounding_loss(out["poses"], out["masks"],
+                                                         batch["points"])
+            result["loss_ground"] = loss_ground
+            result["loss"] = result["loss"] + config.grounding_weight * loss_ground
     return result
 
 
@@ -464,9 +472,9 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
     if rng_states is not None:  # after the loader has started, so nothing disturbs them
         _set_rng_state(rng_states[rank])
 
-    train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "lr", "seconds",
-                    "data_wait_fraction"]
-    val_fields = (["iteration", "loss", "loss_3d", "loss_pose", "flow_error",
+    train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "lr",
+                    "seconds", "data_wait_fraction"]
+    val_fields = (["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "flow_error",
                    "zero_flow_error", "pose_var_min", "masks_used"]
                   + [f"pose_var_{k}" for k in range(config.model.num_parts)])
     keep = start if start > 0 else None

@@ -88,3 +88,26 @@ def test_flow_error_ignores_pixels_without_depth():
     assert flow_error(torch.zeros_like(true), true, valid).item() == pytest.approx(1.0)
     # Sub-millimetre motion does not count as moving.
     assert math.isnan(flow_error(pred, true * 0.05, valid).item())
+
+
+def test_centroid_grounding_loss():
+    from sepn_drake.losses import centroid_grounding_loss
+
+    points = torch.zeros(1, 3, 2, 2)
+    points[0, 2] = 1.0  # all at depth 1
+    points[0, 0] = torch.tensor([[0.0, 0.2], [0.4, 0.6]])
+    masks = torch.zeros(1, 3, 2, 2)
+    masks[0, 0, 0, :] = 1  # part 0: x 0, 0.2 -> centroid x 0.1
+    masks[0, 1, 1, :] = 1  # part 1: x 0.4, 0.6 -> centroid x 0.5; part 2 empty
+    masks.requires_grad_(True)
+    poses = torch.eye(3, 4).repeat(1, 3, 1, 1)
+    poses[0, 0, :, 3] = torch.tensor([0.1, 0.0, 1.0])
+    poses[0, 1, :, 3] = torch.tensor([0.5, 0.0, 1.0])
+    poses[0, 2, :, 3] = torch.tensor([9.0, 9.0, 9.0])  # empty part: ignored
+    assert centroid_grounding_loss(poses, masks, points).item() == pytest.approx(0, abs=1e-12)
+    poses[0, 1, 0, 3] += 0.2
+    poses.requires_grad_(True)
+    loss = centroid_grounding_loss(poses, masks, points)
+    assert loss.item() == pytest.approx(0.04 / 2, rel=1e-5)
+    loss.backward()
+    assert poses.grad[0, 1, 0, 3] > 0 and masks.grad is None  # the centroid is detached

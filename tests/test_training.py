@@ -51,7 +51,7 @@ def test_iteration_batches_depend_on_iteration_only():
 
 
 def test_train_writes_self_describing_checkpoints(tmp_path):
-    config = tiny_config("sepn_ja")
+    config = tiny_config("sepn_ja", grounding_weight=10.0)
     result = train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path,
                    progress=False)
     assert result.iteration == 6
@@ -72,6 +72,7 @@ def test_train_writes_self_describing_checkpoints(tmp_path):
     with pytest.raises(CheckpointMismatch, match="another camera: fx 30.0"):
         load_model(tmp_path / "best.pt", intrinsics=other)
     load_model(tmp_path / "best.pt", resolution=(32, 32), intrinsics=SyntheticPairs(1).intrinsics)
+    assert float(read_csv(tmp_path / "train_log.csv")[-1]["loss_ground"]) > 0
     # Validation logs the pose-space diagnostics.
     val = read_csv(tmp_path / "val_log.csv")
     assert [r["iteration"] for r in val] == ["3", "6"]
