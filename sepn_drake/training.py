@@ -370,14 +370,16 @@ class TrainResult:
     best: Path
 
 
-def _distributed() -> tuple[int, int, bool]:
+def _distributed(device) -> tuple[int, int, bool]:
     """(rank, world size, whether this call started the process group)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world == 1:
         return 0, 1, False
     started = not dist.is_initialized()
     if started:
-        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        if device.type == "cuda":  # NCCL collectives use the current device
+            torch.cuda.set_device(device)
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
     return dist.get_rank(), world, started
 
 
@@ -394,7 +396,7 @@ def train(config: TrainConfig, train_set, val_set, out_dir, progress: bool = Tru
     if tuple(train_set.resolution) != tuple(val_set.resolution):
         raise ValueError("the training and validation data differ in resolution")
     out_dir = Path(out_dir)
-    rank, world, started_group = _distributed()
+    rank, world, started_group = _distributed(_device(config))
     try:
         return _train(config, train_set, val_set, out_dir, rank, world, progress)
     finally:
@@ -503,7 +505,7 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
             out = net(batch)
         terms = compute_losses(out, batch, config)
         loss = terms["loss"]
-        finite = torch.tensor([float(torch.isfinite(loss))])
+        finite = torch.isfinite(loss.detach()).float().reshape(1)  # on the device, for NCCL
         if world > 1:
             dist.all_reduce(finite, op=dist.ReduceOp.MIN)
         if finite.item() < 1:
