@@ -23,18 +23,42 @@ def servo_config_for(model_name: str, method: str, **overrides) -> ServoConfig:
                                **overrides)
 
 
-def make_servo_model(model_name: str, station, dt: float):
+def make_servo_model(model_name: str, station, station_config, dt: float):
+    """'oracle', or a checkpoint file: SE3-Pose-Nets servo in pose space, SE3-Nets and flow
+    nets in point space. A checkpoint trained for another resolution or camera is refused."""
     if model_name == "oracle":
         return OraclePoseModel(station.GetSubsystemByName("plant"), dt)
-    raise ValueError(f"unknown servo model {model_name!r}; known: 'oracle' (learned models "
-                     "load from a checkpoint)")
+    from pathlib import Path
+
+    from .servo_models import LearnedPoseModel, PointSpaceModel
+    from .station import camera_intrinsics
+    from .training import CheckpointMismatch, load_model
+
+    path = Path(model_name)
+    if not path.is_file():
+        raise FileNotFoundError(f"servo model {model_name!r} is neither 'oracle' nor an "
+                                "existing checkpoint file (.pt).")
+    c = station_config.camera
+    net, checkpoint = load_model(path, resolution=(c.height, c.width),
+                                 intrinsics=camera_intrinsics(station_config))
+    trained_pose = checkpoint.get("data", {}).get("camera_pose")
+    if trained_pose is not None:
+        here = station.GetSubsystemByName("camera").default_X_PB().GetAsMatrix4()
+        offset = np.linalg.norm(np.asarray(trained_pose)[:3, 3] - here[:3, 3])
+        if offset > 0.05:
+            raise CheckpointMismatch(
+                f"checkpoint {path} was trained with the camera {offset:.3f} m from where "
+                "this station's camera is; use the config it was trained with.")
+    if net.config.family == "sepn":
+        return LearnedPoseModel(net)
+    return PointSpaceModel(net)
 
 
 def build_servo_diagram(station_config, model_name: str, servo_config: ServoConfig,
                         meshcat=None):
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_station(station_config, meshcat=meshcat))
-    model = make_servo_model(model_name, station, 1.0 / servo_config.rate_hz)
+    model = make_servo_model(model_name, station, station_config, 1.0 / servo_config.rate_hz)
     servo = builder.AddNamedSystem("servo", PoseSpaceServo(
         model, servo_config, (station_config.camera.height, station_config.camera.width)))
     builder.Connect(station.GetOutputPort("camera.point_cloud_image"),

@@ -7,7 +7,7 @@ import platform
 import sys
 import time
 
-from ..config import DIAGRAMS_DIR
+from ..config import DIAGRAMS_DIR, REPO_ROOT
 
 SIM = str(DIAGRAMS_DIR / "sim.yaml")
 
@@ -35,9 +35,9 @@ def machine_info() -> dict:
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
 
 
-def benchmarks(quick: bool) -> dict:
+def benchmarks(quick: bool, data_dir: str | None = None) -> dict:
     """name -> zero-argument function returning the measured number."""
-    from . import control, station
+    from . import collect, control, models, station
 
     n = 20 if quick else 200
     k = 5 if quick else 50
@@ -47,6 +47,23 @@ def benchmarks(quick: bool) -> dict:
         "station_fps_60x80": lambda: station.station_fps(SIM, 60, 80, n),
         "station_fps_240x320": lambda: station.station_fps(SIM, 240, 320, n),
     }
+    frames = 300 if quick else 2400
+    table["collect_fps_1worker_60x80"] = lambda: collect.collect_fps(1, SIM, frames)
+    table["collect_fps_2workers_60x80"] = lambda: collect.collect_fps(2, SIM, frames)
+    steps = 3 if quick else 20
+    for precision, last, p in (("fp32", False, ""), ("bf16", True, "_bf16_channels_last")):
+        table[f"train_step_ms_sepn_60x80_b16{p}"] = lambda pr=precision, cl=last: \
+            models.train_step_ms("sepn", "narrow", 60, 80, 16, pr, cl, steps, 2, threads=1)
+        table[f"train_step_ms_sepn_wide_240x320_b16{p}"] = lambda pr=precision, cl=last: \
+            models.train_step_ms("sepn", "wide", 240, 320, 16, pr, cl, max(2, steps // 5),
+                                 1, threads=1)
+        table[f"encode_ms_sepn_60x80{p}"] = lambda pr=precision, cl=last: \
+            models.encode_ms("narrow", 60, 80, pr, cl, 10 * steps, 5, threads=1)
+        table[f"encode_ms_sepn_wide_240x320{p}"] = lambda pr=precision, cl=last: \
+            models.encode_ms("wide", 240, 320, pr, cl, 3 * steps, 3, threads=1)
+    if data_dir:
+        table["data_wait_fraction"] = lambda: models.data_wait_fraction(
+            data_dir, str(REPO_ROOT / "configs" / "train_cpu.yaml"), "sepn", 60)
     for precision in ("fp32", "bf16"):
         p = "" if precision == "fp32" else "_bf16"
         table.update({
@@ -67,8 +84,9 @@ def main(argv=None) -> None:
     parser.add_argument("--json", help="write the results to this file")
     parser.add_argument("--quick", action="store_true", help="few repetitions (smoke test)")
     parser.add_argument("--only", nargs="*", help="run only these benchmarks")
+    parser.add_argument("--data", help="recorded shards, for data_wait_fraction")
     args = parser.parse_args(argv)
-    table = benchmarks(args.quick)
+    table = benchmarks(args.quick, args.data)
     names = args.only or list(table)
     unknown = set(names) - set(table)
     if unknown:
@@ -85,6 +103,17 @@ def main(argv=None) -> None:
             overhead = r[f"render_fps_{res}"] / r[f"station_fps_{res}"] - 1.0
             r[f"station_overhead_{res}"] = round(overhead, 3)
             print(f"station_overhead_{res}: {overhead:.1%} (goal <= 25%)")
+    if "collect_fps_1worker_60x80" in r and "collect_fps_2workers_60x80" in r:
+        r["collect_speedup_2workers"] = round(
+            r["collect_fps_2workers_60x80"] / r["collect_fps_1worker_60x80"], 3)
+        print(f"collect_speedup_2workers: {r['collect_speedup_2workers']:.2f}x (goal >= 1.7x)")
+    for a, b in (("control_hz_sepn_60x80", "control_hz_pointspace_flow_60x80"),
+                 ("control_hz_sepn_60x80", "control_hz_pointspace_se3net_60x80")):
+        for p in ("", "_bf16"):
+            if a + p in r and b + p in r:
+                name = f"ratio_{a}{p}_over_{b.removeprefix('control_hz_')}"
+                r[name] = round(r[a + p] / r[b + p], 3)
+                print(f"{name}: {r[name]:.2f} (goal >= 5)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)
