@@ -1,0 +1,54 @@
+"""Servoing from trained checkpoints: loading, running in the loop, refusing a mismatch."""
+
+import copy
+
+import pytest
+from synthetic_data import SyntheticPairs
+
+from sepn_drake.models import ModelConfig
+from sepn_drake.servoing import run_task
+from sepn_drake.station import camera_intrinsics
+from sepn_drake.tasks import load_tasks
+from sepn_drake.training import CheckpointMismatch, TrainConfig, train
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory, sim_config):
+    out = {}
+    for kind in ("sepn", "flow"):
+        data = SyntheticPairs(8, height=60, width=80)
+        data.intrinsics = camera_intrinsics(sim_config)  # as if recorded by this station
+        config = TrainConfig(model=ModelConfig(kind=kind, height=60, width=80), iterations=2,
+                             batch_size=2, val_every=2, val_batches=1, checkpoint_every=2,
+                             log_every=1, min_moving=10, threads=1)
+        path = tmp_path_factory.mktemp(kind)
+        train(config, data, SyntheticPairs(4, height=60, width=80, seed=1), path,
+              progress=False)
+        out[kind] = path / "best.pt"
+    return out
+
+
+@pytest.mark.parametrize("kind", ["sepn", "flow"])
+def test_checkpoint_servos_in_the_loop(checkpoints, sim_config, kind):
+    task = load_tasks()[0]
+    result = run_task(sim_config, str(checkpoints[kind]), "gn", task,
+                      servo_overrides={"max_steps": 3})
+    assert result["iterations"] >= 1 and len(result["final_joint_error_deg"]) == 7
+    assert result["stop_reason"]  # an untrained model stops for a reason, it never hangs
+
+
+def test_checkpoint_for_another_resolution_is_refused(checkpoints, sim_config_240x320):
+    with pytest.raises(CheckpointMismatch, match="60x80, but this setting is 240x320"):
+        run_task(sim_config_240x320, str(checkpoints["sepn"]), "gn", load_tasks()[0])
+
+
+def test_checkpoint_for_another_camera_is_refused(checkpoints, sim_config):
+    other = copy.deepcopy(sim_config)
+    other.camera.reference_focal = 525.0  # the real Xtion's focal length
+    with pytest.raises(CheckpointMismatch, match="another camera"):
+        run_task(other, str(checkpoints["sepn"]), "gn", load_tasks()[0])
+
+
+def test_unknown_model_is_named(sim_config):
+    with pytest.raises(FileNotFoundError, match="neither 'oracle' nor"):
+        run_task(sim_config, "no_such_model.pt", "gn", load_tasks()[0])
