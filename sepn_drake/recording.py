@@ -212,7 +212,7 @@ class Recorder:
         tmp = out_dir / f"{final.name}.partial-{os.getpid()}"
         rec = self.config.recording
         seeds = shard_seed(self.config, index).spawn(rec.trajectories_per_shard)
-        t_start = time.time()
+        t_start, cpu_start = time.time(), time.process_time()
         try:
             with ShardWriter(tmp, self.metadata(index), rec.compression_level) as writer:
                 for j, seed in enumerate(seeds):
@@ -229,7 +229,7 @@ class Recorder:
                     "command to resume.") from e
             raise
         return {"index": index, "frames": frames_per_shard(self.config), "start": t_start,
-                "end": time.time()}
+                "end": time.time(), "cpu": time.process_time() - cpu_start}
 
 
 def _fsync_dir(path: Path) -> None:
@@ -420,6 +420,7 @@ class CollectResult:
     frames_recorded: int
     seconds: float               # wall time of the recording
     recording_fps: float         # frames / (last shard end - first shard start)
+    cpu_seconds: float = 0.0     # CPU time the recorders used for these frames
 
 
 def _check_manifest(out_dir: Path, config: StationConfig, frames: int) -> None:
@@ -446,10 +447,22 @@ def _remove_partials(out_dir: Path, indices) -> None:
 _WORKER: dict = {}
 
 
+def single_threaded_rendering() -> None:
+    """Asks Mesa's llvmpipe (the CPU renderer behind EGL) to rasterise in the calling thread.
+
+    Its default worker threads cost more than they give on these tiny images: measured
+    here, one recorder ran ~20% faster (about 110 vs 90 frames/s at 60x80), and parallel
+    recorders do not fight over the cores. Takes effect only before the first renderer
+    of the process is made; an ``LP_NUM_THREADS`` already in the environment wins.
+    """
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+
+
 def _worker_init(config, queue) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    single_threaded_rendering()
     _WORKER["recorder"] = Recorder(config)
     _WORKER["queue"] = queue
 
@@ -472,9 +485,13 @@ def _worker_record(args) -> dict:
 
 
 def collect(config: StationConfig, out_dir: str | Path, frames: int, workers: int = 1,
-            shard: tuple[int, int] = (0, 1), show_progress: bool = True) -> CollectResult:
+            shard: tuple[int, int] = (0, 1), show_progress: bool = True,
+            processes: bool = False) -> CollectResult:
     """Records the shards of a ``frames``-frame collection that belong to ``shard`` = (i, n)
-    (every n-th shard from i) into ``out_dir``; finished shards are kept (resume)."""
+    (every n-th shard from i) into ``out_dir``; finished shards are kept (resume).
+
+    With ``workers`` > 1 (or ``processes``) shards are recorded in spawned worker
+    processes, else in this process."""
     from tqdm import tqdm
 
     config.validate()
@@ -493,8 +510,10 @@ def collect(config: StationConfig, out_dir: str | Path, frames: int, workers: in
     stats = []
     t0 = time.time()
     try:
-        if workers == 1 or len(todo) <= 1:
-            recorder = Recorder(config) if todo else None
+        if not todo:
+            pass
+        elif not processes and (workers == 1 or len(todo) == 1):
+            recorder = Recorder(config)
             for k in todo:
                 stats.append(recorder.record_shard(k, out_dir, bar.update))
         else:
@@ -509,7 +528,8 @@ def collect(config: StationConfig, out_dir: str | Path, frames: int, workers: in
     span = (max(s["end"] for s in stats) - min(s["start"] for s in stats)) if stats else 0.0
     return CollectResult(shards=mine, recorded=recorded, frames_recorded=frames_done,
                          seconds=time.time() - t0,
-                         recording_fps=frames_done / span if span > 0 else 0.0)
+                         recording_fps=frames_done / span if span > 0 else 0.0,
+                         cpu_seconds=sum(s["cpu"] for s in stats))
 
 
 def _collect_parallel(config, out_dir: Path, todo: list[int], workers: int, bar) -> list[dict]:
@@ -591,6 +611,7 @@ def cli_main(argv=None, doc: str | None = None) -> int:
 
     if args.frames is None:
         parser.error("--frames is required unless --verify is given.")
+    single_threaded_rendering()
     try:
         config = load_station_config(args.config)
         shard = parse_shard_spec(args.shard)
