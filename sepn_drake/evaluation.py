@@ -1,0 +1,269 @@
+"""Evaluation of trained models: the prediction table and pose-space diagnostics.
+
+Behind ``scripts/evaluate.py``. For each checkpoint and each test set:
+
+- flow error (Table I): cm^2 per moving pixel (> 1 mm), pooled over the test pairs
+  (``losses.flow_error_terms``), beside the zero-flow predictor's;
+- segmentation: mean IoU of the predicted masks (argmax) against the true parts after
+  Hungarian matching of predicted channels to true parts;
+- for SE3-Pose-Nets, whether the pose space can steer:
+  - drift: ||P_{t+n} - D_{n-1} ... D_0 P_t|| between the encoder's poses n steps later and
+    the start poses composed with n predicted deltas (n up to 30 steps);
+  - rank correlation (Spearman) between pose-space distance and joint-space distance over
+    random pairs of test frames, beside the same measure on the true link poses;
+  - per-joint sensitivity: how much the learned poses move when one joint alone moves
+    +-3 degrees, over how much the true link poses move, each normalised by the spread of
+    its pose space over the test set (1 = the joint is as visible to the learned pose
+    space as to the true one).
+"""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import losses, se3_torch
+
+MAX_DRIFT_STEPS = 30
+
+
+def _batches(dataset, indices, batch_size=16):
+    for i in range(0, len(indices), batch_size):
+        items = [dataset[int(j)] for j in indices[i:i + batch_size]]
+        yield {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def _pose_vectors(poses: torch.Tensor) -> np.ndarray:
+    return poses.flatten(1).double().numpy()
+
+
+@torch.no_grad()
+def prediction_metrics(model, dataset, pairs: int = 800, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    indices = rng.choice(len(dataset), size=min(pairs, len(dataset)), replace=False)
+    err = zero = moving = 0.0
+    confusion = None
+    for batch in _batches(dataset, indices):
+        out = model(batch)
+        valid = losses.has_depth(batch["points"])
+        e, n = losses.flow_error_terms(out["flow"], batch["flow"], valid)
+        z, _ = losses.flow_error_terms(torch.zeros_like(batch["flow"]), batch["flow"], valid)
+        err, zero, moving = err + e.sum().item(), zero + z.sum().item(), moving + n.sum().item()
+        if "masks" in out:
+            K = out["masks"].shape[1]
+            pred = out["masks"].argmax(1)[valid].numpy()
+            true = batch["parts"][valid].numpy()
+            c = np.zeros((K, 8), np.int64)
+            np.add.at(c, (pred, true), 1)
+            confusion = c if confusion is None else confusion + c
+    result = {"flow_error": err / max(moving, 1), "zero_flow_error": zero / max(moving, 1)}
+    result["zero_flow_ratio"] = result["zero_flow_error"] / max(result["flow_error"], 1e-12)
+    if confusion is not None:
+        result.update(matched_iou(confusion))
+    return result
+
+
+def matched_iou(confusion: np.ndarray) -> dict:
+    """Mean IoU over the true parts (background and 7 links) after the Hungarian matching of
+    predicted channels (rows) to true parts (columns) that maximises the total IoU."""
+    from scipy.optimize import linear_sum_assignment
+
+    inter = confusion.astype(float)
+    union = confusion.sum(1, keepdims=True) + confusion.sum(0, keepdims=True) - inter
+    iou = np.where(union > 0, inter / np.maximum(union, 1), 0.0)
+    rows, cols = linear_sum_assignment(-iou)
+    per_part = np.zeros(confusion.shape[1])
+    per_part[cols] = iou[rows, cols]
+    return {"mean_iou": float(per_part.mean()), "arm_mean_iou": float(per_part[1:].mean()),
+            "part_iou": per_part.round(3).tolist()}
+
+
+@torch.no_grad()
+def drift(model, dataset, starts: int = 20, steps: int = MAX_DRIFT_STEPS, seed: int = 0) -> dict:
+    """Mean ||P_{t+ns} - (prod of n predicted deltas) P_t|| (3x4 entries, RMS) per n."""
+    rng = np.random.default_rng(seed)
+    s = dataset.step
+    curves = []
+    for index in rng.permutation(len(dataset)):
+        if len(curves) == starts:
+            break
+        key, t = dataset.locate(int(index))
+        chain = [int(index) + k * s for k in range(steps)]
+        if chain[-1] >= len(dataset) or dataset.locate(chain[-1])[0] != key:
+            continue
+        items = [dataset[i] for i in chain]
+        points = torch.stack([it["points"] for it in items] + [items[-1]["next_points"]])
+        q = torch.stack([it["joint_angles"] for it in items] + [items[-1]["next_joint_angles"]])
+        poses = model.poses(points, q if model.config.joint_angles else None)
+        composed = poses[:1]
+        errors = []
+        for k, it in enumerate(items):
+            composed = se3_torch.compose(model.transition(composed, it["control"][None]),
+                                         composed)
+            errors.append(float((composed - poses[k + 1:k + 2]).square().mean().sqrt()))
+        curves.append(errors)
+    if not curves:
+        return {}
+    mean = np.mean(curves, axis=0)
+    spread = float(_pose_vectors(poses).std(0).mean())
+    return {"drift_rms": mean.round(6).tolist(), "drift_rms_30": float(mean[-1]),
+            "drift_over_pose_spread_30": float(mean[-1] / max(spread, 1e-12)),
+            "drift_starts": len(curves)}
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    from scipy.stats import spearmanr
+
+    return float(spearmanr(a, b).statistic)
+
+
+@torch.no_grad()
+def pose_joint_correlation(model, dataset, frames: int = 300, pairs: int = 3000,
+                           seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    indices = rng.choice(len(dataset), size=min(frames, len(dataset)), replace=False)
+    learned, true, q = [], [], []
+    for batch in _batches(dataset, indices):
+        ja = batch["joint_angles"] if model.config.joint_angles else None
+        learned.append(_pose_vectors(model.poses(batch["points"], ja)))
+        true.append(batch["poses"][:, :, :3, :].flatten(1).double().numpy())
+        q.append(batch["joint_angles"].double().numpy())
+    learned, true, q = (np.concatenate(x) for x in (learned, true, q))
+    i, j = rng.integers(0, len(q), (2, pairs))
+    keep = i != j
+    i, j = i[keep], j[keep]
+    dq = np.linalg.norm(q[i] - q[j], axis=1)
+    rho_learned = spearman(np.linalg.norm(learned[i] - learned[j], axis=1), dq)
+    rho_true = spearman(np.linalg.norm(true[i] - true[j], axis=1), dq)
+    return {"spearman_pose_joint": rho_learned, "spearman_true_pose_joint": rho_true,
+            "spearman_ratio": rho_learned / rho_true if rho_true else float("nan"),
+            "pose_spread_learned": float(learned.std(0).mean()),
+            "pose_spread_true": float(true.std(0).mean()),
+            "pose_variance_min_channel": float(learned.reshape(len(learned), -1, 12)
+                                               .var(0).sum(-1).min())}
+
+
+@torch.no_grad()
+def joint_sensitivity(model, station_config, spreads: dict, configurations: int = 10,
+                      delta_deg: float = 3.0, seed: int = 0) -> dict:
+    """Median over configurations of (learned pose change / learned spread) over (true
+    pose change / true spread) for +-delta on one joint alone, rendered by the station."""
+    from .sampling import sample_configurations
+    from .station import joint_limits, make_station, set_arm_positions
+
+    station = make_station(station_config)
+    context = station.CreateDefaultContext()
+    lower, upper = joint_limits(station)
+    qs = sample_configurations(station_config.sampling, lower, upper, configurations,
+                               np.random.default_rng(seed))
+
+    def observe(q):
+        set_arm_positions(station, context, np.clip(q, lower, upper))
+        points = torch.from_numpy(station.GetOutputPort("camera.point_cloud_image")
+                                  .Eval(context).copy())[None]
+        qt = torch.as_tensor(q, dtype=torch.float32)[None]
+        learned = _pose_vectors(model.poses(points, qt if model.config.joint_angles else None))
+        true = station.GetOutputPort("baxter.link_poses_in_camera").Eval(context)[:, :3, :]
+        return learned[0], true.ravel()
+
+    d = np.radians(delta_deg)
+    ratios = np.zeros((configurations, 7))
+    for c, q in enumerate(qs):
+        for j in range(7):
+            plus, minus = q.copy(), q.copy()
+            plus[j] += d
+            minus[j] -= d
+            (lp, tp), (lm, tm) = observe(plus), observe(minus)
+            learned = np.linalg.norm(lp - lm) / spreads["pose_spread_learned"]
+            true = np.linalg.norm(tp - tm) / spreads["pose_spread_true"]
+            ratios[c, j] = learned / max(true, 1e-12)
+    return {"sensitivity": np.median(ratios, axis=0).round(3).tolist()}
+
+
+def mask_figure(models: dict, dataset, path: Path, index: int = 0) -> None:
+    """Paper Fig. 4: depth, true parts and each model's masks for one test frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .visualize import part_image_rgb
+
+    item = dataset[index]
+    batch = {k: v[None] for k, v in item.items()}
+    with_masks = {}
+    with torch.no_grad():
+        for name, model in models.items():
+            out = model(batch)
+            if "masks" in out:
+                with_masks[name] = out["masks"][0].argmax(0).numpy()
+    cols = 2 + len(with_masks)
+    fig, axes = plt.subplots(1, cols, figsize=(3 * cols, 2.8))
+    depth = item["points"][2].numpy()
+    axes[0].imshow(np.where(depth > 0, depth, np.nan), cmap="viridis")
+    axes[0].set_title("depth")
+    axes[1].imshow(part_image_rgb(item["parts"].numpy()))
+    axes[1].set_title("true parts")
+    for ax, (name, masks) in zip(axes[2:], with_masks.items()):
+        ax.imshow(part_image_rgb(masks))
+        ax.set_title(f"{name} masks")
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
+             pairs: int = 800) -> list[dict]:
+    """Runs every measure for every checkpoint on every test set; writes CSV, markdown,
+    JSON and the mask figure to ``out_dir``."""
+    from .dataset import FramePairDataset
+    from .training import load_model
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, loaded = [], {}
+    for name, root in test_sets.items():
+        dataset = FramePairDataset(root, split="test")
+        for path in checkpoints:
+            model, checkpoint = load_model(path, resolution=dataset.resolution,
+                                           intrinsics=dataset.intrinsics)
+            label = checkpoint["model_config"]["kind"]
+            loaded.setdefault(label, model)
+            row = {"model": label, "checkpoint": str(path), "test_set": name,
+                   "iteration": checkpoint.get("iteration")}
+            row.update(prediction_metrics(model, dataset, pairs))
+            if hasattr(model, "poses"):
+                row.update(pose_joint_correlation(model, dataset))
+                row.update(drift(model, dataset))
+                if name == "clean":
+                    row.update(joint_sensitivity(model, station_config, row))
+            rows.append(row)
+            print(json.dumps({k: v for k, v in row.items() if k != "drift_rms"}), flush=True)
+        if name == "clean" and loaded:
+            mask_figure(loaded, dataset, out / "masks.png")
+    (out / "evaluation.json").write_text(json.dumps(rows, indent=1))
+    fields = ["model", "test_set", "iteration", "flow_error", "zero_flow_error",
+              "zero_flow_ratio", "mean_iou", "spearman_pose_joint", "spearman_true_pose_joint",
+              "spearman_ratio", "drift_over_pose_spread_30", "sensitivity"]
+    with open(out / "prediction_table.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ["| model | test set | flow error (cm^2/moving px) | zero flow | ratio | mean IoU |"
+             " Spearman (learned / true) | sensitivity s0..w2 |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        sens = " ".join(f"{v:.2f}" for v in r.get("sensitivity", [])) or "-"
+        rho = (f"{r['spearman_pose_joint']:.2f} / {r['spearman_true_pose_joint']:.2f}"
+               if "spearman_pose_joint" in r else "-")
+        iou = f"{r['mean_iou']:.2f}" if "mean_iou" in r else "-"
+        lines.append(f"| {r['model']} | {r['test_set']} | {r['flow_error']:.3f} | "
+                     f"{r['zero_flow_error']:.3f} | {r['zero_flow_ratio']:.1f}x | {iou} | "
+                     f"{rho} | {sens} |")
+    (out / "prediction_table.md").write_text("\n".join(lines) + "\n")
+    return rows

@@ -1,0 +1,49 @@
+"""Evaluation: matched IoU, and the whole evaluate() on a tiny real collection."""
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from sepn_drake.evaluation import evaluate, matched_iou
+from sepn_drake.recording import collect
+
+
+def test_matched_iou_is_invariant_to_channel_order():
+    rng = np.random.default_rng(0)
+    confusion = np.diag(rng.integers(50, 100, 8)) + rng.integers(0, 5, (8, 8))
+    shuffled = confusion[rng.permutation(8)]
+    assert matched_iou(confusion)["mean_iou"] == pytest.approx(matched_iou(shuffled)["mean_iou"])
+    assert matched_iou(confusion)["mean_iou"] > 0.6
+    merged = np.zeros((8, 8), int)
+    merged[0, :] = 100  # one channel owns everything: only one part can match it
+    assert matched_iou(merged)["mean_iou"] < 0.2
+
+
+def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
+    from sepn_drake.dataset import FramePairDataset
+    from sepn_drake.models import ModelConfig
+    from sepn_drake.training import TrainConfig, train
+
+    config = copy.deepcopy(sim_config)
+    config.recording.trajectory_frames = 40
+    config.recording.trajectories_per_shard = 8
+    config.recording.seed = 3
+    data = tmp_path / "data"
+    collect(config, data, 320, show_progress=False)
+    train_config = TrainConfig(model=ModelConfig(kind="sepn", height=60, width=80),
+                               iterations=2, batch_size=2, val_every=2, val_batches=1,
+                               checkpoint_every=2, log_every=1, threads=1)
+    train(train_config, FramePairDataset(data, "train"), FramePairDataset(data, "val"),
+          tmp_path / "run", progress=False)
+    rows = evaluate([str(tmp_path / "run" / "best.pt")], {"clean": str(data)}, config,
+                    tmp_path / "eval", pairs=16)
+    (row,) = rows
+    for key in ("flow_error", "zero_flow_error", "mean_iou", "spearman_pose_joint",
+                "spearman_true_pose_joint", "sensitivity"):
+        assert key in row, key
+    assert len(row["sensitivity"]) == 7
+    assert (tmp_path / "eval" / "masks.png").stat().st_size > 0
+    assert "| sepn | clean |" in (tmp_path / "eval" / "prediction_table.md").read_text()
+    assert json.loads((tmp_path / "eval" / "evaluation.json").read_text())[0]["model"] == "sepn"
