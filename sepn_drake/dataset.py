@@ -118,6 +118,12 @@ class FramePairDataset(_TorchDataset):
         self.trajectory_keys = [f"{self._paths[s].stem}/{n}" for s, n, _ in self._trajectories]
         counts = np.array([max(0, f - step) for _, _, f in self._trajectories], np.int64)
         self._offsets = np.concatenate([[0], np.cumsum(counts)])
+        if len(self._offsets) == 1 or self._offsets[-1] == 0:
+            total = sum(len(m["trajectories"]) for m in metas.values())
+            raise ShardError(
+                f"Split {split!r} of {self.root} holds no frame pairs ({len(self._trajectories)} "
+                f"of its {total} trajectories fall in it, step {step}): collect more "
+                "trajectories (the split is by trajectory), or choose other fractions.")
         self.metadata["trajectories"] = len(self._trajectories)
         self.metadata["pairs"] = int(self._offsets[-1])
         self._files = {}

@@ -463,8 +463,13 @@ def _worker_init(config, queue) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     single_threaded_rendering()
+    _WORKER["parent"] = os.getppid()
     _WORKER["recorder"] = Recorder(config)
     _WORKER["queue"] = queue
+
+
+class ParentGone(SystemExit):
+    """The collecting process died (e.g. ``kill -9``): the worker stops and cleans up."""
 
 
 def _worker_record(args) -> dict:
@@ -475,6 +480,8 @@ def _worker_record(args) -> dict:
     def progress(n):
         pending[0] += n
         if pending[0] >= 30:
+            if os.getppid() != _WORKER["parent"]:
+                raise ParentGone(1)  # record_shard removes the partial file
             queue.put(pending[0])
             pending[0] = 0
 

@@ -9,7 +9,7 @@ import torch
 
 from sepn_drake.dataset import SPLITS, FramePairDataset, trajectory_split
 from sepn_drake.ground_truth import flow_from_link_poses, visibility_mask
-from sepn_drake.recording import collect
+from sepn_drake.recording import ShardError, collect
 from sepn_drake.station import set_arm_positions
 
 KEYS = {"points": ((3, 60, 80), torch.float32), "next_points": ((3, 60, 80), torch.float32),
@@ -101,6 +101,8 @@ def test_splits_are_disjoint_and_cover_every_trajectory(data_dir):
     np.testing.assert_allclose(counts, [0.7, 0.15, 0.15], atol=0.04)
     with pytest.raises(ValueError, match="split"):
         FramePairDataset(data_dir, split="validation")
+    with pytest.raises(ShardError, match="'test' of .* holds no frame pairs"):
+        FramePairDataset(data_dir, split="test", fractions=(0.5, 0.5, 0.0))
 
 
 def test_works_with_dataloader_workers(data_dir):

@@ -206,7 +206,8 @@ def _write_config(config, path):
 
 
 def test_collect_script_smoke(sim_config, tmp_path):
-    cfg = _write_config(tiny_config(sim_config, frames=5), tmp_path / "tiny.yaml")
+    config = tiny_config(sim_config, frames=5)
+    cfg = _write_config(config, tmp_path / "tiny.yaml")
     out = tmp_path / "data"
     run = [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out)]
     result = subprocess.run(run + ["--frames", "20", "--workers", "2"], capture_output=True,
@@ -214,6 +215,10 @@ def test_collect_script_smoke(sim_config, tmp_path):
     assert result.returncode == 0, result.stderr
     assert "frame/s" in result.stderr  # the progress bar shows the rate
     assert sorted(p.name for p in out.glob("shard-*")) == [shard_name(0), shard_name(1)]
+    # A worker process records the same data as this process does.
+    (tmp_path / "here").mkdir()
+    Recorder(config).record_shard(1, tmp_path / "here")
+    _assert_same(_contents(out / shard_name(1)), _contents(tmp_path / "here" / shard_name(1)))
     verified = subprocess.run(run[:2] + ["--out", str(out), "--verify"], capture_output=True,
                               text=True, timeout=120)
     assert verified.returncode == 0 and "2 of 2 shards good" in verified.stdout
@@ -221,18 +226,19 @@ def test_collect_script_smoke(sim_config, tmp_path):
     assert bad.returncode == 2 and "--frames must be positive" in bad.stderr
 
 
-def test_killed_collection_resumes_without_corruption(sim_config, tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_killed_collection_resumes_without_corruption(sim_config, tmp_path, workers):
     """kill -9 in the middle of a shard, then the same command completes the collection."""
     cfg = _write_config(tiny_config(sim_config, frames=30, trajectories=2), tmp_path / "c.yaml")
     out = tmp_path / "data"
     command = [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out),
-               "--frames", "180", "--no-progress"]
+               "--frames", str(180 * workers), "--workers", str(workers), "--no-progress"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     try:
         while time.time() < deadline:
-            if (out / shard_name(0)).exists() and list(out.glob(f"{shard_name(1)}.partial-*")):
-                break
+            if list(out.glob("shard-*.h5")) and list(out.glob("*.partial-*")):
+                break  # a shard is done and another in progress
             assert process.poll() is None, "collection ended before it could be killed"
             time.sleep(0.05)
         else:
@@ -240,14 +246,22 @@ def test_killed_collection_resumes_without_corruption(sim_config, tmp_path):
         os.kill(process.pid, signal.SIGKILL)
     finally:
         process.wait()
-    assert not (out / shard_name(1)).exists()  # the shard in progress never got its name
+    if workers == 1:
+        partial = list(out.glob("*.partial-*"))  # the shard in progress never got its name
+        assert len(partial) == 1 and not (out / partial[0].name.split(".partial")[0]).exists()
+    else:  # orphaned workers notice, stop and remove their partial files
+        deadline = time.time() + 30
+        while list(out.glob("*.partial-*")) and time.time() < deadline:
+            time.sleep(0.1)
+        assert not list(out.glob("*.partial-*"))
     assert verify(out) == {}
+    kept = sorted(p.name for p in out.glob("shard-*.h5"))
     resumed = subprocess.run(command, capture_output=True, text=True, timeout=180)
     assert resumed.returncode == 0, resumed.stderr
-    assert "2 recorded now" in resumed.stdout
+    assert f"{3 * workers - len(kept)} recorded now" in resumed.stdout
     assert verify(out) == {}
     assert sorted(p.name for p in out.iterdir()) == ["collection.yaml"] + [
-        shard_name(i) for i in range(3)]
+        shard_name(i) for i in range(3 * workers)]
 
 
 @pytest.mark.parametrize("workers", [1, 2])
