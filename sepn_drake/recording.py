@@ -6,10 +6,11 @@ A collection of N frames is cut into shards of ``trajectories_per_shard`` trajec
 number of workers, processes or machines that record it. The format is documented in
 ``docs/data-format.md``.
 
-Each shard is written to ``shard-XXXXX.h5.partial-<pid>`` in the output directory and
-renamed to ``shard-XXXXX.h5`` only once complete and flushed to disk: a shard under its
-final name is always whole. An interrupted run (Ctrl-C, ``kill -9``, a full disk) leaves at
-most a partial file, which the next run of the same command deletes and redoes.
+Each shard is assembled in memory, written to ``shard-XXXXX.h5.partial-<pid>`` in the
+output directory and renamed to ``shard-XXXXX.h5`` only once complete and flushed to disk:
+a shard under its final name is always whole. An interrupted run (Ctrl-C, ``kill -9``, a
+full disk) loses the shards in progress and leaves at most a partial file (a ``kill -9``
+during the final write), which the next run of the same command deletes and redoes.
 """
 
 from __future__ import annotations
@@ -244,14 +245,21 @@ def _fsync_dir(path: Path) -> None:
 
 
 class ShardWriter:
-    """Writes one shard file: root attributes, one group per trajectory, then ``complete``."""
+    """Builds one shard in memory (root attributes, one group per trajectory, then
+    ``complete``) and writes it to ``path`` in one go when the ``with`` block ends.
+
+    HDF5 does not recover from a failed write (a full disk can crash the library), so the
+    file is assembled with h5py's in-memory driver and written with plain file I/O, whose
+    errors are ordinary ``OSError`` s; the file is fsynced before the caller renames it.
+    """
 
     def __init__(self, path: Path, metadata: dict, compression_level: int = 4):
         import h5py
 
         self.path = Path(path)
         self._level = compression_level
-        self._file = h5py.File(self.path, "w", track_order=True)
+        self._file = h5py.File(self.path.name, "w", driver="core", backing_store=False,
+                               track_order=True)
         for key, value in metadata.items():
             self._file.attrs[key] = value
         self._file.attrs["complete"] = False
@@ -277,9 +285,14 @@ class ShardWriter:
             if exc_type is None:
                 self._file.attrs["complete"] = True
                 self._file.flush()
-                os.fsync(self._file.id.get_vfd_handle())
+                image = self._file.id.get_file_image()
         finally:
             self._file.close()
+        if exc_type is None:
+            with open(self.path, "wb") as fh:
+                fh.write(image)
+                fh.flush()
+                os.fsync(fh.fileno())
         return False
 
 

@@ -1,12 +1,13 @@
 """Recording and shards: determinism, atomic writes, resume, kill -9, --verify, bad input."""
 
 import copy
-import errno
 import os
+import resource
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -18,7 +19,6 @@ from sepn_drake.recording import (
     FRAME_DATASETS,
     Recorder,
     ShardError,
-    ShardWriter,
     collect,
     num_shards,
     parse_shard_spec,
@@ -126,24 +126,29 @@ def test_collect_resumes_and_splits_across_processes(sim_config, tmp_path):
         collect(other, tmp_path, 30, show_progress=False)
 
 
-def test_full_disk_loses_only_the_shard_in_progress(sim_config, tmp_path, monkeypatch):
-    config = tiny_config(sim_config, frames=4)
-    collect(config, tmp_path, 8, show_progress=False)  # shard 0 finished
-    calls = []
-    real_add = ShardWriter.add_trajectory
+def test_full_disk_loses_only_the_shard_in_progress(sim_config, tmp_path):
+    """A real write failure: the file-size limit (RLIMIT_FSIZE) makes the shard's write fail
+    with EFBIG as a full disk fails with ENOSPC."""
+    cfg = _write_config(tiny_config(sim_config, frames=40), tmp_path / "c.yaml")
+    out = tmp_path / "data"
+    command = [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out),
+               "--no-progress", "--frames"]
+    first = subprocess.run(command + ["80"], capture_output=True, text=True, timeout=120)
+    assert first.returncode == 0, first.stderr
+    size = (out / shard_name(0)).stat().st_size
 
-    def full_disk(self, j, trajectory):
-        calls.append(j)
-        if len(calls) == 2:
-            raise OSError(errno.ENOSPC, "No space left on device")
-        real_add(self, j, trajectory)
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (size // 2, size // 2))
 
-    monkeypatch.setattr(ShardWriter, "add_trajectory", full_disk)
-    with pytest.raises(ShardError, match="disk is full"):
-        collect(config, tmp_path, 16, show_progress=False)
-    names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["collection.yaml", shard_name(0)]
-    assert verify(tmp_path) == {}
+    full = subprocess.run(command + ["160"], capture_output=True, text=True, timeout=120,
+                          preexec_fn=small_files)
+    assert full.returncode == 2
+    assert f"Writing {out / shard_name(1)} failed" in full.stderr
+    assert "disk is full" in full.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["collection.yaml", shard_name(0)]
+    assert verify(out) == {}
+    again = subprocess.run(command + ["160"], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "1 recorded now" in again.stdout
 
 
 def _truncate(path):
@@ -226,59 +231,80 @@ def test_collect_script_smoke(sim_config, tmp_path):
     assert bad.returncode == 2 and "--frames must be positive" in bad.stderr
 
 
+def _children(pid):
+    children = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            children.append(int(stat.parent.name))
+    return children
+
+
+def _alive(pid):
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _wait_for_first_shard(process, out, timeout=120):
+    deadline = time.time() + timeout
+    while time.time() < deadline and not list(out.glob("shard-*.h5")):
+        assert process.poll() is None, "collection ended before it could be interrupted"
+        time.sleep(0.05)
+    time.sleep(0.3)  # into the next shards
+    assert process.poll() is None, "collection ended before it could be interrupted"
+
+
 @pytest.mark.parametrize("workers", [1, 2])
 def test_killed_collection_resumes_without_corruption(sim_config, tmp_path, workers):
     """kill -9 in the middle of a shard, then the same command completes the collection."""
     cfg = _write_config(tiny_config(sim_config, frames=30, trajectories=2), tmp_path / "c.yaml")
     out = tmp_path / "data"
+    shards = 3 * workers
     command = [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out),
-               "--frames", str(180 * workers), "--workers", str(workers), "--no-progress"]
+               "--frames", str(60 * shards), "--workers", str(workers), "--no-progress"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
     try:
-        while time.time() < deadline:
-            if list(out.glob("shard-*.h5")) and list(out.glob("*.partial-*")):
-                break  # a shard is done and another in progress
-            assert process.poll() is None, "collection ended before it could be killed"
-            time.sleep(0.05)
-        else:
-            pytest.fail("the collection never started its second shard")
+        _wait_for_first_shard(process, out)
+        workers_pids = _children(process.pid) if workers > 1 else []
+        assert len(workers_pids) >= (workers if workers > 1 else 0)
         os.kill(process.pid, signal.SIGKILL)
     finally:
         process.wait()
-    if workers == 1:
-        partial = list(out.glob("*.partial-*"))  # the shard in progress never got its name
-        assert len(partial) == 1 and not (out / partial[0].name.split(".partial")[0]).exists()
-    else:  # orphaned workers notice, stop and remove their partial files
-        deadline = time.time() + 30
-        while list(out.glob("*.partial-*")) and time.time() < deadline:
-            time.sleep(0.1)
-        assert not list(out.glob("*.partial-*"))
-    assert verify(out) == {}
+    # Orphaned workers notice that the collector is gone and stop.
+    deadline = time.time() + 30
+    while any(_alive(p) for p in workers_pids) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in workers_pids)
     kept = sorted(p.name for p in out.glob("shard-*.h5"))
+    assert 0 < len(kept) < shards
+    assert verify(out) == {}  # every shard under its final name is whole
+    (out / f"{shard_name(shards - 1)}.partial-99999").write_bytes(b"half a shard")
     resumed = subprocess.run(command, capture_output=True, text=True, timeout=180)
     assert resumed.returncode == 0, resumed.stderr
-    assert f"{3 * workers - len(kept)} recorded now" in resumed.stdout
+    assert f"{shards - len(kept)} recorded now" in resumed.stdout
     assert verify(out) == {}
     assert sorted(p.name for p in out.iterdir()) == ["collection.yaml"] + [
-        shard_name(i) for i in range(3 * workers)]
+        shard_name(i) for i in range(shards)]  # the stale partial file is gone
 
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_ctrl_c_leaves_no_partial_shard(sim_config, tmp_path, workers):
-    cfg = _write_config(tiny_config(sim_config, frames=40, trajectories=2), tmp_path / "c.yaml")
+    cfg = _write_config(tiny_config(sim_config, frames=30, trajectories=2), tmp_path / "c.yaml")
     out = tmp_path / "data"
     process = subprocess.Popen(
         [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out), "--frames",
-         "400", "--workers", str(workers), "--no-progress"],
+         "600", "--workers", str(workers), "--no-progress"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and not list(out.glob("*.partial-*")):
-        assert process.poll() is None, process.communicate()
-        time.sleep(0.05)
+    _wait_for_first_shard(process, out)
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 130, stderr
     assert "rerun the same command to resume" in stderr
     assert not list(out.glob("*.partial-*"))
+    assert 0 < len(list(out.glob("shard-*.h5"))) < 10
     assert verify(out) == {}  # whatever finished is whole
