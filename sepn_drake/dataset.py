@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import warnings
 from pathlib import Path
 
@@ -128,6 +129,7 @@ class FramePairDataset(_TorchDataset):
         self.metadata["pairs"] = int(self._offsets[-1])
         self._files = {}
         self._groups = {}  # trajectory number -> its open datasets
+        self._pid = os.getpid()
 
     def __len__(self) -> int:
         return int(self._offsets[-1])
@@ -139,6 +141,8 @@ class FramePairDataset(_TorchDataset):
         return state
 
     def _file(self, s: int):
+        if self._pid != os.getpid():  # forked (DataLoader worker): never share HDF5 handles
+            self._files, self._groups, self._pid = {}, {}, os.getpid()
         f = self._files.get(s)
         if f is None:
             import h5py
@@ -170,7 +174,7 @@ class FramePairDataset(_TorchDataset):
         t = int(index - self._offsets[j])
         u = t + self.step
         try:
-            group = self._groups.get(j)
+            group = self._groups.get(j) if self._pid == os.getpid() else None
             if group is None:
                 g = self._file(s)[name]
                 group = self._groups[j] = {k: g[k] for k in ("depth", "parts", "position",

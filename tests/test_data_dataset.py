@@ -107,7 +107,11 @@ def test_splits_are_disjoint_and_cover_every_trajectory(data_dir):
 
 def test_works_with_dataloader_workers(data_dir):
     ds = FramePairDataset(data_dir, split=None)
+    first = ds[0]  # files opened here must not be shared with the forked workers
     loader = torch.utils.data.DataLoader(ds, batch_size=4, num_workers=2, shuffle=True)
     batches = [b for _, b in zip(range(3), loader)]
     assert batches[0]["points"].shape == (4, 3, 60, 80)
     assert batches[0]["visible"].dtype == torch.bool
+    again = next(iter(torch.utils.data.DataLoader(ds, batch_size=1, num_workers=1)))
+    torch.testing.assert_close(again["flow"][0], first["flow"])
+    torch.testing.assert_close(ds[0]["points"], first["points"])
