@@ -2,6 +2,7 @@
 
 import dataclasses
 import time
+import zlib
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -9,7 +10,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from .control import PoseSpaceServo, ServoConfig
 from .servo_models import OraclePoseModel
-from .station import make_station, set_arm_positions
+from .station import jitter_camera, make_station, set_arm_positions
 from .tasks import ServoTask, check_task
 
 SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the original's rule)
@@ -55,9 +56,11 @@ def make_servo_model(model_name: str, station, station_config, dt: float):
 
 
 def build_servo_diagram(station_config, model_name: str, servo_config: ServoConfig,
-                        meshcat=None):
+                        meshcat=None, noise_seed: int = 0):
+    """Station (noisy when ``station_config.noise.enabled``) + servo, in one Diagram."""
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", make_station(station_config, meshcat=meshcat))
+    station = builder.AddNamedSystem("station", make_station(
+        station_config, meshcat=meshcat, apply_noise=True, noise_seed=noise_seed))
     model = make_servo_model(model_name, station, station_config, 1.0 / servo_config.rate_hz)
     servo = builder.AddNamedSystem("servo", PoseSpaceServo(
         model, servo_config, (station_config.camera.height, station_config.camera.width)))
@@ -97,13 +100,17 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
              servo_overrides: dict | None = None, meshcat=None, progress=None) -> dict:
     """Servos ``task`` to completion and returns its record (joint errors per iteration)."""
     config = servo_config_for(model_name, method, **(servo_overrides or {}))
+    seed = zlib.crc32(task.name.encode())  # each task its own, repeatable, sensor noise
     diagram, station, servo, model = build_servo_diagram(station_config, model_name, config,
-                                                         meshcat)
+                                                         meshcat, noise_seed=seed)
     check_task(station, task)
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     station_context = station.GetMyMutableContextFromRoot(context)
     servo_context = servo.GetMyMutableContextFromRoot(context)
+    if station_config.noise.enabled:
+        jitter_camera(station, station_context, station_config.noise,
+                      np.random.default_rng(seed))
 
     # The target: what the servo's model makes of the station at the goal configuration.
     set_arm_positions(station, station_context, task.goal)
@@ -143,6 +150,7 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
         "pose_errors": [float(e) for e in state.errors],
         "joint_errors_deg": joint_errors_deg.round(4).tolist(),
         "controlled_joints": list(joints),
+        "noisy": bool(station_config.noise.enabled),
         "control_hz": len(state.errors) / wall if wall > 0 else float("nan"),
         "wall_s": wall,
     }

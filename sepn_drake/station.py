@@ -144,6 +144,79 @@ class LabelToPartImage(LeafSystem):
                                               self._lookup))
 
 
+class NoisyDepthImage(LeafSystem):
+    """Depth -> depth as a structured-light sensor reads it (``sepn_drake.noise``).
+
+    The noise of a frame is drawn from a generator seeded by (seed, frame number at the
+    camera rate): a pure function of time, so a re-evaluation gives the same image and no
+    generator state needs to live outside the Context.
+    """
+
+    def __init__(self, intrinsics, noise_config, fps: float, seed: int):
+        super().__init__()
+        from pydrake.systems.sensors import ImageDepth32F
+
+        self._noise, self._fps, self._seed = noise_config, fps, seed
+        blank = ImageDepth32F(intrinsics.width, intrinsics.height)
+        self._depth = self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(blank))
+        self.DeclareAbstractOutputPort("depth_image", lambda: AbstractValue.Make(blank),
+                                       self._calc)
+
+    def _calc(self, context, output):
+        from .noise import noisy_depth
+
+        frame = int(round(context.get_time() * self._fps))
+        rng = np.random.default_rng([self._seed, frame])
+        image = output.get_mutable_value()
+        image.mutable_data[:, :, 0] = noisy_depth(self._depth.Eval(context).data[:, :, 0],
+                                                  self._noise, rng)
+
+
+class NoisyCommandChannel(LeafSystem):
+    """Velocity commands reach the arm ``command_latency_frames`` camera frames late, with
+    Gaussian noise: the queue of commands in flight is discrete state (in the Context)."""
+
+    def __init__(self, noise_config, fps: float, seed: int, n: int = NUM_JOINTS):
+        super().__init__()
+        self._n, self._sigma, self._seed, self._fps = n, noise_config.velocity_noise_sigma, \
+            seed, fps
+        self._latency = noise_config.command_latency_frames
+        self._command = self.DeclareVectorInputPort("velocity_command", n)
+        # After the update of frame k the queue holds u_{k-L} .. u_k; u_{k-L} reaches the arm.
+        self._queue = self.DeclareDiscreteState((self._latency + 1) * n)
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / fps, 0.0, self._shift)
+        self.DeclareVectorOutputPort("velocity_command", n, self._calc)
+
+    def _shift(self, context, discrete_state):
+        queue = context.get_discrete_state(self._queue).get_value().reshape(-1, self._n)
+        u = self._command.Eval(context)
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"baxter.velocity_command holds a non-finite value {u.tolist()}; "
+                             "send finite joint velocities (rad/s).")
+        queue = np.vstack([queue[1:], u[None]])
+        discrete_state.get_mutable_vector(self._queue).set_value(queue.ravel())
+
+    def _calc(self, context, output):
+        if self._latency:
+            u = context.get_discrete_state(self._queue).get_value()[:self._n]
+        else:
+            u = self._command.Eval(context)
+        if self._sigma > 0:
+            frame = int(np.floor(context.get_time() * self._fps + 1e-9))
+            u = u + np.random.default_rng([self._seed, frame]).normal(0, self._sigma, self._n)
+        output.SetFromVector(u)
+
+
+def jitter_camera(station, station_context, noise_config, rng) -> None:
+    """Moves the camera by the noise model's per-trajectory pose jitter (in the Context)."""
+    from .noise import jittered_camera_pose
+
+    camera = station.GetSubsystemByName("camera")
+    camera_context = station.GetMutableSubsystemContext(camera, station_context)
+    X = jittered_camera_pose(camera.default_X_PB().GetAsMatrix4(), noise_config, rng)
+    camera.SetX_PB(camera_context, RigidTransform(X))
+
+
 class LinkPosesInCamera(LeafSystem):
     """Poses (7, 4, 4) of the right-arm links s0..w2 in the camera frame."""
 
@@ -218,8 +291,15 @@ def _camera(config: StationConfig, scene_graph) -> tuple[RgbdSensor, RigidTransf
     return sensor, X_WC
 
 
-def make_station(config: StationConfig | None = None, meshcat=None):
-    """Builds the station Diagram (see the module docstring for its ports)."""
+def make_station(config: StationConfig | None = None, meshcat=None, apply_noise: bool = False,
+                 noise_seed: int = 0):
+    """Builds the station Diagram (see the module docstring for its ports).
+
+    With ``apply_noise`` and ``config.noise.enabled`` the diagram itself is the noisy
+    sensor (depth noise and dropout, command latency and noise; ground-truth ports stay
+    exact), as servoing in the noisy condition needs. The recorder leaves it off: it
+    applies the same noise model frame by frame to what it stores.
+    """
     config = config or StationConfig()
     config.validate()
     builder = DiagramBuilder()
@@ -248,7 +328,14 @@ def make_station(config: StationConfig | None = None, meshcat=None):
         VelocityCommandIntegrator(lower, upper, config.arm.command_period))
     builder.Connect(integrator.GetOutputPort("desired_state"),
                     plant.get_desired_state_input_port(instance))
-    builder.ExportInput(integrator.get_input_port(), "baxter.velocity_command")
+    noisy = apply_noise and config.noise.enabled
+    if noisy:
+        channel = builder.AddNamedSystem(
+            "command_channel", NoisyCommandChannel(config.noise, config.camera.fps, noise_seed))
+        builder.Connect(channel.get_output_port(), integrator.get_input_port())
+        builder.ExportInput(channel.get_input_port(), "baxter.velocity_command")
+    else:
+        builder.ExportInput(integrator.get_input_port(), "baxter.velocity_command")
     builder.ExportOutput(integrator.GetOutputPort("position_commanded"),
                          "baxter.position_commanded")
 
@@ -261,13 +348,19 @@ def make_station(config: StationConfig | None = None, meshcat=None):
     sensor, _ = _camera(config, scene_graph)
     builder.AddNamedSystem("camera", sensor)
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
-    builder.ExportOutput(sensor.depth_image_32F_output_port(), "camera.depth_image")
+    K = scaled_intrinsics(config.camera)
+    depth_port = sensor.depth_image_32F_output_port()
+    if noisy:
+        noisy_depth = builder.AddNamedSystem(
+            "depth_noise", NoisyDepthImage(K, config.noise, config.camera.fps, noise_seed))
+        builder.Connect(depth_port, noisy_depth.get_input_port())
+        depth_port = noisy_depth.get_output_port()
+    builder.ExportOutput(depth_port, "camera.depth_image")
     builder.ExportOutput(sensor.label_image_output_port(), "camera.label_image")
     builder.ExportOutput(sensor.body_pose_in_world_output_port(), "camera.pose")
 
-    K = scaled_intrinsics(config.camera)
     to_xyz = builder.AddNamedSystem("point_cloud_image", DepthToPointCloudImage(K))
-    builder.Connect(sensor.depth_image_32F_output_port(), to_xyz.get_input_port())
+    builder.Connect(depth_port, to_xyz.get_input_port())
     builder.ExportOutput(to_xyz.get_output_port(), "camera.point_cloud_image")
 
     to_parts = builder.AddNamedSystem("part_image",

@@ -108,3 +108,38 @@ def test_point_cloud_and_link_poses_agree_with_the_plant(station, sim_config):
     np.testing.assert_allclose(poses[6], (X_WC.inverse() @ X_WL).GetAsMatrix4(), atol=1e-12)
     # The camera sees the wrist in front of it.
     assert poses[6][2, 3] > 0.3
+
+
+def test_noisy_station_perturbs_depth_and_commands_not_ground_truth():
+    from sepn_drake.config import DIAGRAMS_DIR
+
+    config = load_station_config(DIAGRAMS_DIR / "noisy.yaml")
+    assert config.noise.enabled and config.noise.command_latency_frames >= 1
+    clean, noisy = make_station(config), make_station(config, apply_noise=True, noise_seed=1)
+    outputs = {}
+    for name, station in (("clean", clean), ("noisy", noisy)):
+        context = station.CreateDefaultContext()
+        set_arm_positions(station, context, config.arm.initial_positions)
+        outputs[name] = [station.GetOutputPort(p).Eval(context).copy() if p != "depth"
+                         else station.GetOutputPort("camera.depth_image").Eval(context)
+                         .data[:, :, 0].copy()
+                         for p in ("depth", "camera.part_image", "baxter.link_poses_in_camera")]
+    (d0, p0, T0), (d1, p1, T1) = outputs["clean"], outputs["noisy"]
+    ok = np.isfinite(d0) & (d0 > 0) & (d1 > 0)
+    assert 0.0005 < np.abs(d1 - d0)[ok].mean() < 0.02  # millimetres of axial noise
+    assert 0.005 < np.mean((d1 == 0) & (d0 > 0)) < 0.2  # dropped pixels
+    np.testing.assert_array_equal(p0, p1)  # ground truth exact
+    np.testing.assert_array_equal(T0, T1)
+    # One frame of latency: a step command reaches the integrator a frame later.
+    simulator = Simulator(noisy)
+    context = simulator.get_mutable_context()
+    set_arm_positions(noisy, context, config.arm.initial_positions)
+    noisy.GetInputPort("baxter.velocity_command").FixValue(context, np.full(7, 1.0))
+    simulator.AdvanceTo(0.5 / config.camera.fps)
+    moved = noisy.GetOutputPort("baxter.position_commanded").Eval(context) - \
+        config.arm.initial_positions
+    assert np.abs(moved).max() < 0.005  # still the zero command in flight
+    simulator.AdvanceTo(3.0 / config.camera.fps)
+    moved = noisy.GetOutputPort("baxter.position_commanded").Eval(context) - \
+        config.arm.initial_positions
+    assert moved.min() > 0.02
