@@ -58,3 +58,13 @@ def test_servo_sweep_smoke(tmp_path):
     assert all(r["success"] == "True" for r in rows)
     assert (tmp_path / "convergence.png").stat().st_size > 0
     assert len(list((tmp_path / "runs").glob("*.csv"))) == 2
+
+
+def test_gpu_benchmark_runs_on_the_cpu(tmp_path):
+    out = tmp_path / "gpu.json"
+    _run("scripts/gpu_benchmark.py", "--device", "cpu", "--steps", "1", "--height", "60",
+         "--width", "80", "--channels", "narrow", "--json", str(out))
+    result = json.loads(out.read_text())
+    assert result["device"] == "cpu"
+    assert result["train_step_ms_sepn_narrow_60x80_b16_fp32"] > 0
+    assert result["control_hz_sepn_narrow_60x80_bf16"] > 0
