@@ -66,3 +66,50 @@ def save_diagram_drawing(diagram, out_dir: Path, name: str = "diagram") -> list[
         subprocess.run([dot, f"-T{fmt}", str(dot_path), "-o", str(target)], check=True)
         written.append(target)
     return written
+
+
+def plot_training(run_dir, path) -> None:
+    """Training curves of a run directory (train_log.csv, val_log.csv): losses, flow error
+    against the zero-flow predictor's, and the smallest per-channel pose variance (a
+    collapsing pose space shows as that curve falling to zero)."""
+    import csv
+
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+
+    def read(name):
+        with open(run_dir / name, newline="") as f:
+            rows = list(csv.DictReader(f))
+        return {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
+                for k in rows[0]} if rows else {}
+
+    train, val = read("train_log.csv"), read("val_log.csv")
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    ax = axes[0]
+    for key in ("loss", "loss_3d"):
+        if key in train:
+            ax.plot(train["iteration"], train[key], label=f"train {key}", alpha=0.6)
+    if "loss" in val:
+        ax.plot(val["iteration"], val["loss"], "k.-", label="validation loss")
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.legend(fontsize=8)
+    ax = axes[1]
+    if "flow_error" in val:
+        ax.plot(val["iteration"], val["flow_error"], ".-", label="model")
+        ax.plot(val["iteration"], val["zero_flow_error"], "--", label="zero flow")
+    ax.set_ylabel("flow error (cm^2 per moving pixel)")
+    ax.set_xlabel("iteration")
+    ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    ax = axes[2]
+    for key in sorted(k for k in val if k.startswith("pose_var_") and k[9:].isdigit()):
+        ax.plot(val["iteration"], val[key], label=f"channel {key[9:]}", lw=1)
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("pose variance over validation frames")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
