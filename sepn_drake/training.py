@@ -294,6 +294,20 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     return checkpoint
 
 
+def export_checkpoint(src, dst) -> Path:
+    """Writes an inference-only copy of a checkpoint (no optimizer, scheduler or random
+    states: a third of the size), as shipped in the repository; it still describes itself
+    and loads with ``load_model``, but cannot resume training."""
+    checkpoint = load_checkpoint(src)
+    for key in ("optimizer", "scheduler", "rng"):
+        checkpoint.pop(key, None)
+    checkpoint["exported_from"] = {"path": str(src), "iteration": checkpoint.get("iteration")}
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    _save(dst, checkpoint)
+    return dst
+
+
 def check_checkpoint(checkpoint: dict, resolution=None, intrinsics=None, where="") -> None:
     """Raises ``CheckpointMismatch`` if the checkpoint's resolution or camera differs."""
     if resolution is not None and tuple(resolution) != tuple(checkpoint["resolution"]):

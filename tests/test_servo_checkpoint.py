@@ -52,3 +52,14 @@ def test_checkpoint_for_another_camera_is_refused(checkpoints, sim_config):
 def test_unknown_model_is_named(sim_config):
     with pytest.raises(FileNotFoundError, match="neither 'oracle' nor"):
         run_task(sim_config, "no_such_model.pt", "gn", load_tasks()[0])
+
+
+def test_exported_checkpoint_is_smaller_and_servos(checkpoints, sim_config, tmp_path):
+    from sepn_drake.training import export_checkpoint, load_checkpoint
+
+    exported = export_checkpoint(checkpoints["sepn"], tmp_path / "shipped.pt")
+    assert exported.stat().st_size < checkpoints["sepn"].stat().st_size
+    assert "optimizer" not in load_checkpoint(exported)
+    result = run_task(sim_config, str(exported), "gn", load_tasks()[0],
+                      servo_overrides={"max_steps": 2})
+    assert result["iterations"] >= 1
