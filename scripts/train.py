@@ -35,6 +35,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", required=True, type=Path, help="run directory")
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     parser.add_argument("--iterations", type=int, help="overrides the config's iterations")
+    parser.add_argument("--skip-bad", action="store_true",
+                        help="leave out unreadable shards with a warning instead of stopping")
     args = parser.parse_args(argv)
 
     from sepn_drake.dataset import FramePairDataset, ShardError
@@ -45,8 +47,10 @@ def main(argv=None) -> int:
         if args.iterations is not None:
             config.iterations = args.iterations
         config.validate()
-        train_set = FramePairDataset(args.data, split="train", step=config.frame_step)
-        val_set = FramePairDataset(args.data, split="val", step=config.frame_step)
+        train_set = FramePairDataset(args.data, split="train", step=config.frame_step,
+                                     skip_bad=args.skip_bad)
+        val_set = FramePairDataset(args.data, split="val", step=config.frame_step,
+                                   skip_bad=args.skip_bad)
         result = train(config, train_set, val_set, args.out)
     except (ConfigError, ShardError, ValueError, CheckpointMismatch, TrainingDiverged) as e:
         print(f"train.py: error: {e}", file=sys.stderr)
