@@ -63,20 +63,28 @@ class BaxterModelConfig:
 
 
 def example_robot_data_baxter() -> Path:
-    """The baxter_description directory installed by the example-robot-data package."""
+    """The baxter_description directory installed by the example-robot-data package.
+
+    The package installs under ``<site-packages>/cmeel.prefix/share``; every entry of
+    ``sys.path`` is searched, so a virtual environment that sees the system's packages
+    finds it too.
+    """
+    import site
+    import sys
     import sysconfig
 
-    candidates = []
-    for key in ("purelib", "platlib"):
-        candidates.append(Path(sysconfig.get_paths()[key]) / "cmeel.prefix" / "share"
-                          / "example-robot-data" / "robots" / "baxter_description")
+    roots = [Path(p) for p in sys.path if p]
+    roots += [Path(sysconfig.get_paths()[k]) for k in ("purelib", "platlib")]
+    roots += [Path(p) for p in site.getsitepackages()]
+    candidates = list(dict.fromkeys(
+        r / "cmeel.prefix" / "share" / "example-robot-data" / "robots" / "baxter_description"
+        for r in roots))
     for path in candidates:
         if (path / "urdf" / "baxter.urdf").is_file():
             return path
     raise ModelBuildError(
-        "Baxter's URDF was not found (looked in: "
-        + ", ".join(str(c) for c in candidates)
-        + "). Install it with `pip install example-robot-data`.")
+        "Baxter's URDF was not found (searched cmeel.prefix/share/example-robot-data under "
+        "every sys.path entry). Install it with `pip install example-robot-data`.")
 
 
 def cache_root(config: BaxterModelConfig) -> Path:
