@@ -9,10 +9,14 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from .config import DIAGRAMS_DIR, dump_yaml, load_station_config
+from .config import DIAGRAMS_DIR, MODELS_DIR, dump_yaml, load_station_config
 from .ground_truth import flow_from_link_poses, visibility_mask
 from .station import camera_intrinsics, make_station, set_arm_positions
 from .visualize import save_diagram_drawing, save_frame_figure
+
+
+# Trained by this project's pipeline at the CPU default (see models/checkpoints/README.md).
+SHIPPED_MODEL = MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"
 
 
 class ScriptedJointVelocities(LeafSystem):
@@ -156,7 +160,9 @@ def main(argv=None) -> None:
                         help="no servo: a scripted motion, with frames, flow and a replay")
     parser.add_argument("--duration", type=float, default=2.0,
                         help="simulated seconds of the scripted motion (--station-only)")
-    parser.add_argument("--model", default="oracle", help="'oracle' or a checkpoint (.pt)")
+    parser.add_argument("--model", default=str(SHIPPED_MODEL),
+                        help="a checkpoint (.pt; default: the SE3-Pose-Net shipped in "
+                        "models/checkpoints) or 'oracle' (true link poses)")
     parser.add_argument("--method", default="gn", choices=["gn", "backprop"])
     parser.add_argument("--task", type=int, default=0, help="index into the tasks file")
     parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks.yaml"))

@@ -1,0 +1,35 @@
+model:
+  kind: sepn
+  channels: narrow
+  num_parts: 8
+  height: 60
+  width: 80
+  num_joints: 7
+  masks: power
+  noise_rate: 8.0e-06
+  noise_max: 0.1
+  power_rate: 0.002
+  power_max: 100.0
+iterations: 40000
+batch_size: 16
+learning_rate: 0.001
+weight_decay: 0.0001
+lr_milestones: [28000, 36000]
+lr_decay: 0.3
+consistency_weight: 1000.0
+grounding_weight: 10.0
+loss_alpha: 0.5
+loss_beta: 0.001
+motion_threshold: 0.0025
+min_moving: 100
+frame_step: 2
+num_workers: 1
+val_every: 2000
+val_batches: 20
+checkpoint_every: 1000
+log_every: 50
+seed: 0
+precision: bf16
+channels_last: true
+threads: 1
+device: auto
