@@ -1,4 +1,4 @@
-"""The station demo behind ``scripts/build_and_sim.py``: a scripted arm motion, recorded."""
+"""The main job behind ``scripts/build_and_sim.py``: servoing a task, or a scripted motion."""
 
 import argparse
 import json
@@ -13,7 +13,6 @@ from .config import DIAGRAMS_DIR, MODELS_DIR, dump_yaml, load_station_config
 from .ground_truth import flow_from_link_poses, visibility_mask
 from .station import camera_intrinsics, make_station, set_arm_positions
 from .visualize import save_diagram_drawing, save_frame_figure
-
 
 # Trained by this project's pipeline at the CPU default (see models/checkpoints/README.md).
 SHIPPED_MODEL = MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"
