@@ -77,24 +77,33 @@ def visibility_mask(points_t: np.ndarray, part_ids_t: np.ndarray, flow: np.ndarr
     visible[background] = (same & (part_ids_ts == 0) & (points_ts[2] > 0))[background]
 
     rows, cols = np.nonzero(has_point & (part_ids_t > 0))
-    moved = points_t[:, rows, cols] + flow[:, rows, cols]
-    col, row = project(moved, K)
+    moved = (points_t[:, rows, cols] + flow[:, rows, cols]).T  # (N, 3)
+    col, row = project(moved.T, K)
     ok = np.isfinite(col) & np.isfinite(row)
     col = np.where(ok, np.rint(col), -10**6).astype(np.int64)
     row = np.where(ok, np.rint(row), -10**6).astype(np.int64)
     ids = part_ids_t[rows, cols]
     tol2 = tol[rows, cols] ** 2
+    target_points = points_ts.reshape(3, -1).T  # (H W, 3): one gather per offset
+    target_ids = part_ids_ts.ravel()
     seen = np.zeros(len(rows), dtype=bool)
     half = window // 2
-    for dr in range(-half, half + 1):
-        for dc in range(-half, half + 1):
-            r = row + dr
-            c = col + dc
-            inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
-            rr = np.where(inside, r, 0)
-            cc = np.where(inside, c, 0)
-            target = points_ts[:, rr, cc]
-            close = ((target - moved) ** 2).sum(axis=0) < tol2
-            seen |= inside & (part_ids_ts[rr, cc] == ids) & close & (target[2] > 0)
+    # Nearest offsets first; a pixel found is not searched again, so most of the work is
+    # the first offset (the point lands where it projects).
+    offsets = sorted(((dr, dc) for dr in range(-half, half + 1) for dc in range(-half, half + 1)),
+                     key=lambda o: o[0] ** 2 + o[1] ** 2)
+    todo = np.flatnonzero(ok)
+    for dr, dc in offsets:
+        if not len(todo):
+            break
+        r = row[todo] + dr
+        c = col[todo] + dc
+        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+        idx = np.where(inside, r * W + c, 0)
+        target = target_points[idx]
+        close = ((target - moved[todo]) ** 2).sum(axis=1) < tol2[todo]
+        found = inside & (target_ids[idx] == ids[todo]) & close & (target[:, 2] > 0)
+        seen[todo[found]] = True
+        todo = todo[~found]
     visible[rows, cols] = seen
     return visible
