@@ -19,10 +19,10 @@ model:
     left_w2: 0.0
   cache_dir: ''               # '' = $SEPN_DRAKE_CACHE or ~/.cache/sepn_drake
 arm:
-  time_step: 0.002            # MultibodyPlant discrete step
+  time_step: 0.004            # MultibodyPlant discrete step
   kp: [800.0, 800.0, 500.0, 500.0, 200.0, 200.0, 100.0]  # PD gains s0..w2
   kd: [60.0, 60.0, 30.0, 30.0, 10.0, 10.0, 5.0]
-  command_period: 0.002       # velocity-command integrator period
+  command_period: 0.004       # velocity-command integrator period
   initial_positions: [0.75, -0.3, 0.0, 1.3, 0.0, 0.5, 0.0]
 camera:
   width: 80                   # the paper used 320x240; see sim_240x320.yaml
