@@ -112,7 +112,7 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
     """Servos one task in the station and writes result.json, a convergence plot, the
     diagram drawing and a Meshcat replay."""
     from .servoing import build_servo_diagram, run_task, servo_config_for
-    from .sweep import plot_convergence
+    from .sweep import model_label, plot_convergence
     from .tasks import load_tasks
 
     out_dir = Path(out_dir)
@@ -146,6 +146,8 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
     record = {k: result[k] for k in ("task", "model", "method", "success", "iterations",
                                      "final_joint_error_deg", "control_hz", "stop_reason",
                                      "initial_mean_error_deg", "final_mean_error_deg")}
+    record["model"] = model_label(model)
+    record["checkpoint"] = None if model == "oracle" else str(model)
     (out_dir / "result.json").write_text(json.dumps(record, indent=1))
     return record
 
