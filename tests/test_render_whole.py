@@ -2,9 +2,9 @@
 
 The decimated model and Rethink's full-detail meshes are rendered from two overview
 cameras at 240x320; each body's silhouette in the label image must match the full-detail
-one (IoU >= 0.7 and pixel count within 15% for bodies of at least 30 pixels),
-and the large and the small parts that a
-careless decimation loses (torso, pedestal, gripper fingers) must be there.
+one (IoU >= 0.7 and pixel count within 15% for bodies of at least 30 pixels), and the
+large and the small parts that a careless decimation loses (torso, pedestal, gripper base)
+must be there.
 """
 
 import copy
