@@ -102,18 +102,8 @@ def _sha256(path: Path) -> str:
 
 
 def _visual_mesh_uris(urdf: ET.Element) -> list[str]:
-    uris = []
-    for mesh in urdf.iter("mesh"):
-        if _is_in_visual(urdf, mesh):
-            uris.append(mesh.attrib["filename"])
-    return uris
-
-
-def _is_in_visual(root: ET.Element, node: ET.Element) -> bool:
-    for visual in root.iter("visual"):
-        if any(n is node for n in visual.iter()):
-            return True
-    return False
+    """Mesh URIs of the visual geometry (one entry per instance)."""
+    return [m.attrib["filename"] for v in urdf.iter("visual") for m in v.iter("mesh")]
 
 
 def _resolve(uri: str, description_dir: Path) -> Path:

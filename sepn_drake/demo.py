@@ -111,7 +111,7 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
                    tasks_path, meshcat_replay=True) -> dict:
     """Servos one task in the station and writes result.json, a convergence plot, the
     diagram drawing and a Meshcat replay."""
-    from .servoing import build_servo_diagram, run_task, servo_config_for
+    from .servoing import run_task
     from .sweep import model_label, plot_convergence
     from .tasks import load_tasks
 
@@ -123,8 +123,6 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
     if not 0 <= task_index < len(tasks):
         raise ValueError(f"--task {task_index} is not in 0..{len(tasks) - 1} ({tasks_path}).")
     task = tasks[task_index]
-    diagram, *_ = build_servo_diagram(config, model, servo_config_for(model, method))
-    save_diagram_drawing(diagram, out_dir)
     meshcat = None
     if meshcat_replay:
         from pydrake.geometry import StartMeshcat
@@ -139,7 +137,8 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
                   f"mean joint error {err:5.2f} deg", flush=True)
 
     print(f"servoing {task.name} with {model} ({method})")
-    result = run_task(config, model, method, task, meshcat=meshcat, progress=progress)
+    result = run_task(config, model, method, task, meshcat=meshcat, progress=progress,
+                      on_built=lambda diagram: save_diagram_drawing(diagram, out_dir))
     if meshcat is not None:
         (out_dir / "replay.html").write_text(meshcat.StaticHtml())
     plot_convergence([result], out_dir / "convergence.png")

@@ -97,13 +97,19 @@ def observe(station, station_context) -> dict:
 
 
 def run_task(station_config, model_name: str, method: str, task: ServoTask,
-             servo_overrides: dict | None = None, meshcat=None, progress=None) -> dict:
-    """Servos ``task`` to completion and returns its record (joint errors per iteration)."""
+             servo_overrides: dict | None = None, meshcat=None, progress=None,
+             on_built=None) -> dict:
+    """Servos ``task`` to completion and returns its record (joint errors per iteration).
+
+    ``on_built(diagram)``, if given, is called with the loop's Diagram before it runs (to
+    draw it, say)."""
     config = servo_config_for(model_name, method, **(servo_overrides or {}))
     seed = zlib.crc32(task.name.encode())  # each task its own, repeatable, sensor noise
     diagram, station, servo, model = build_servo_diagram(station_config, model_name, config,
                                                          meshcat, noise_seed=seed)
     check_task(station, task)
+    if on_built is not None:
+        on_built(diagram)
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     station_context = station.GetMyMutableContextFromRoot(context)

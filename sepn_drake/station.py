@@ -279,7 +279,7 @@ def _add_room(plant, config: StationConfig) -> None:
                                  Box(12.0, 0.1, 8.0), "back_wall", np.array([0.7, 0.7, 0.65, 1.0]))
 
 
-def _camera(config: StationConfig, scene_graph) -> tuple[RgbdSensor, RigidTransform]:
+def _camera(config: StationConfig, scene_graph) -> RgbdSensor:
     c = config.camera
     K = scaled_intrinsics(c)
     core = RenderCameraCore(RENDERER, CameraInfo(K.width, K.height, K.fx, K.fy, K.cx, K.cy),
@@ -288,7 +288,7 @@ def _camera(config: StationConfig, scene_graph) -> tuple[RgbdSensor, RigidTransf
     X_WC = RigidTransform(look_at(c.position, c.target, c.up))
     sensor = RgbdSensor(parent_id=scene_graph.world_frame_id(), X_PB=X_WC,
                         depth_camera=depth_camera, show_window=False)
-    return sensor, X_WC
+    return sensor
 
 
 def make_station(config: StationConfig | None = None, meshcat=None, apply_noise: bool = False,
@@ -345,7 +345,7 @@ def make_station(config: StationConfig | None = None, meshcat=None, apply_noise:
     builder.ExportOutput(demux.get_output_port(1), "baxter.velocity_measured")
 
     scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL")))
-    sensor, _ = _camera(config, scene_graph)
+    sensor = _camera(config, scene_graph)
     builder.AddNamedSystem("camera", sensor)
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
     K = scaled_intrinsics(config.camera)
