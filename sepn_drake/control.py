@@ -52,8 +52,14 @@ class ServoConfig:
     controlled_joints: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2, 3, 4, 5])
     # Error = error_scale x 0.5 x mean squared residual (the original's x1000).
     error_scale: float = 1000.0
+    # Learned models' convolutions: "auto" (bf16 + channels-last where the CPU has bf16
+    # matrix units, else fp32), "fp32" or "bf16".
+    precision: str = "auto"
 
     def validate(self) -> None:
+        if self.precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"servo precision {self.precision!r} is not 'auto', 'fp32' or "
+                             "'bf16'.")
         if self.method not in ("gn", "backprop"):
             raise ValueError(f"servo method {self.method!r} is not 'gn' or 'backprop'.")
         bad = [j for j in self.controlled_joints if not 0 <= j < NUM_JOINTS]

@@ -87,3 +87,36 @@ def centroid_grounding_loss(poses: torch.Tensor, masks: torch.Tensor,
     sq = (poses[..., :3, 3] - centroid).square().sum(-1)  # (B, K)
     keep = (mass >= 1).float()
     return (sq * keep).sum() / keep.sum().clamp_min(1)
+
+
+def link_pose_errors(poses: torch.Tensor, link_poses: torch.Tensor, length_scale: float):
+    """Per-link squared errors between pose channels 1..L and the L true link poses.
+
+    ``poses`` (B, K, 3, 4) from the encoder, ``link_poses`` (B, L, 4, 4) in the camera
+    frame, K - 1 >= L (channel 0 is the background's). Returns (B, L) squared rotation
+    (chordal: |R - R*|_F^2) plus squared translation in units of ``length_scale`` metres.
+    """
+    L = link_poses.shape[1]
+    if poses.shape[1] - 1 < L:
+        raise ValueError(f"link-pose grounding needs at least {L + 1} pose channels "
+                         f"(background + {L} links), the model has {poses.shape[1]}")
+    P, T = poses[:, 1:L + 1].float(), link_poses[:, :, :3, :].float()
+    rot = (P[..., :3] - T[..., :3]).square().sum((-1, -2))
+    trans = (P[..., 3] - T[..., 3]).square().sum(-1) / length_scale ** 2
+    return rot + trans
+
+
+def link_pose_loss(poses: torch.Tensor, link_poses: torch.Tensor,
+                   length_scale: float = 0.1) -> torch.Tensor:
+    """Beyond the paper: grounds the pose space in the links' true poses (privileged
+    simulator state, used only in training; the encoder still sees only the point cloud).
+
+    The two probes here and this project's first model learned pose spaces that could not
+    see the wrist (sensitivity 0.07-0.16 for w0/w2): rolls about the forearm axis barely
+    change the 3D loss at 60x80, so nothing in the paper's losses asks the poses to
+    represent them. True link poses are an exact solution of the SE3-Pose-Net equations
+    (their deltas move each link's points), so grounding channel k in link k's pose
+    constrains the solution without conflicting with the 3D and consistency losses.
+    Mean over links and pairs of ``link_pose_errors``.
+    """
+    return link_pose_errors(poses, link_poses, length_scale).mean()

@@ -80,6 +80,17 @@ def bottleneck_size(height: int, width: int) -> tuple[int, int]:
     return height, width
 
 
+def bf16_is_fast() -> bool:
+    """Whether this CPU has bf16 matrix units (AMX or AVX512-BF16), where bf16 autocast +
+    channels-last runs the convolutions several times faster; elsewhere it is slower."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith("flags")), "")
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
 def full_precision(x: torch.Tensor):
     """A context that switches autocast off, for the vector heads and the SE(3) maths."""
     return torch.autocast(x.device.type, enabled=False)

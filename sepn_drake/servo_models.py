@@ -27,6 +27,30 @@ def _full_controls(U, joints, dtype=torch.float32) -> torch.Tensor:
     return full
 
 
+class _Precision:
+    """The precision a learned servo model runs its convolutions in: "fp32", "bf16"
+    (autocast + channels-last; the vector heads and SE(3) stay fp32, as in training), or
+    "auto" (bf16 where this CPU has bf16 matrix units)."""
+
+    def __init__(self, net, precision: str):
+        from .models import bf16_is_fast
+
+        if precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"precision {precision!r} is not 'auto', 'fp32' or 'bf16'")
+        if precision == "auto":
+            precision = "bf16" if bf16_is_fast() else "fp32"
+        self.name = precision
+        self.bf16 = precision == "bf16"
+        if self.bf16:
+            net.to(memory_format=torch.channels_last)
+
+    def __call__(self):
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16)
+
+    def layout(self, points: torch.Tensor) -> torch.Tensor:
+        return points.contiguous(memory_format=torch.channels_last) if self.bf16 else points
+
+
 class _TorchResidual:
     """r(U) for numpy callers, plus the autograd gradient of the error at u = 0."""
 
@@ -99,11 +123,12 @@ class LearnedPoseModel:
     The residual is D(P_t, u) P_t - P_goal over the K poses' 3x4 matrices.
     """
 
-    def __init__(self, net):
+    def __init__(self, net, precision: str = "auto"):
         from . import se3_torch
 
         self._se3 = se3_torch
         self.net = net.eval()
+        self.precision = _Precision(self.net, precision)
         self.uses_joint_angles = net.config.joint_angles
         self.inputs = ("point_cloud", "joint_angles") if self.uses_joint_angles \
             else ("point_cloud",)
@@ -114,7 +139,8 @@ class LearnedPoseModel:
         q = None
         if self.uses_joint_angles:
             q = torch.as_tensor(np.asarray(observation["joint_angles"]))[None].float()
-        return self.net.poses(points, q)
+        with self.precision():  # only the encoder: the transition runs outside autocast
+            return self.net.poses(self.precision.layout(points), q).float()
 
     def target_from(self, goal: dict):
         return self.poses(goal)[0]
@@ -139,8 +165,14 @@ class PointSpaceModel:
     association); the residual is (x_t + predicted flow(u)) - target over those pixels.
     """
 
-    def __init__(self, net):
+    def __init__(self, net, precision: str = "auto"):
         self.net = net.eval()
+        if precision == "auto" and net.config.family == "flow":
+            # The flow net's control enters before its bf16 decoder, so the flow's change
+            # for a 1e-3 control step drowns in bf16 rounding: finite differences need fp32.
+            # (SE3-Nets' controls act through fp32 heads; their bf16 masks cancel out.)
+            precision = "fp32"
+        self.precision = _Precision(self.net, precision)
         self.uses_joint_angles = net.config.joint_angles
         self.inputs = ("point_cloud", "joint_angles", "part_image", "link_poses")
 
@@ -153,14 +185,17 @@ class PointSpaceModel:
         goal_points = x + flow_from_link_poses(x, parts, observation["link_poses"], target)
         mask = torch.as_tensor((parts > 0) & (x[2] > 0))
         points = torch.as_tensor(x)[None]
+        net_points = self.precision.layout(points)
         goal = torch.as_tensor(goal_points)[:, mask]
         q = torch.as_tensor(np.asarray(observation["joint_angles"], np.float32))[None]
 
         def fn(controls):
-            batch = {"points": points.expand(len(controls), -1, -1, -1), "control": controls}
+            batch = {"points": net_points.expand(len(controls), -1, -1, -1),
+                     "control": controls}
             if self.uses_joint_angles:
                 batch["joint_angles"] = q.expand(len(controls), -1)
-            flow = self.net(batch)["flow"]
+            with self.precision():
+                flow = self.net(batch)["flow"].float()
             predicted = (points + flow)[:, :, mask]
             return (predicted - goal).flatten(1)
 

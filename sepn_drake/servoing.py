@@ -24,9 +24,11 @@ def servo_config_for(model_name: str, method: str, **overrides) -> ServoConfig:
                                **overrides)
 
 
-def make_servo_model(model_name: str, station, station_config, dt: float):
+def make_servo_model(model_name: str, station, station_config, dt: float,
+                     precision: str = "auto"):
     """'oracle', or a checkpoint file: SE3-Pose-Nets servo in pose space, SE3-Nets and flow
-    nets in point space. A checkpoint trained for another resolution or camera is refused."""
+    nets in point space. A checkpoint trained for another resolution or camera is refused.
+    ``precision``: the learned model's convolutions ("auto", "fp32" or "bf16")."""
     if model_name == "oracle":
         return OraclePoseModel(station.GetSubsystemByName("plant"), dt)
     from pathlib import Path
@@ -51,8 +53,8 @@ def make_servo_model(model_name: str, station, station_config, dt: float):
                 f"checkpoint {path} was trained with the camera {offset:.3f} m from where "
                 "this station's camera is; use the config it was trained with.")
     if net.config.family == "sepn":
-        return LearnedPoseModel(net)
-    return PointSpaceModel(net)
+        return LearnedPoseModel(net, precision)
+    return PointSpaceModel(net, precision)
 
 
 def build_servo_diagram(station_config, model_name: str, servo_config: ServoConfig,
@@ -61,7 +63,8 @@ def build_servo_diagram(station_config, model_name: str, servo_config: ServoConf
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_station(
         station_config, meshcat=meshcat, apply_noise=True, noise_seed=noise_seed))
-    model = make_servo_model(model_name, station, station_config, 1.0 / servo_config.rate_hz)
+    model = make_servo_model(model_name, station, station_config, 1.0 / servo_config.rate_hz,
+                             servo_config.precision)
     servo = builder.AddNamedSystem("servo", PoseSpaceServo(
         model, servo_config, (station_config.camera.height, station_config.camera.width)))
     builder.Connect(station.GetOutputPort("camera.point_cloud_image"),

@@ -57,6 +57,11 @@ class TrainConfig:
     # Beyond the paper: weight of the loss tying each pose's translation to its mask's
     # centroid (losses.centroid_grounding_loss; 0 = off, the paper's recipe).
     grounding_weight: float = 0.0
+    # Beyond the paper: weight of the loss tying pose channels 1..7 to the links' true
+    # poses at t and t+s (losses.link_pose_loss; 0 = off, the paper's recipe), with
+    # translations measured in units of link_pose_length metres.
+    link_pose_weight: float = 0.0
+    link_pose_length: float = 0.1
     # Normalised 3D loss: alpha |f| + beta per dimension; N counts points moving more than
     # motion_threshold (m), at least min_moving.
     loss_alpha: float = 0.5
@@ -207,6 +212,13 @@ def compute_losses(out: dict, batch: dict, config: TrainConfig) -> dict:
                                                          batch["points"])
             result["loss_ground"] = loss_ground
             result["loss"] = result["loss"] + config.grounding_weight * loss_ground
+        if config.link_pose_weight:
+            loss_link = 0.5 * (
+                losses.link_pose_loss(out["poses"], batch["poses"], config.link_pose_length)
+                + losses.link_pose_loss(out["next_poses"], batch["next_poses"],
+                                        config.link_pose_length))
+            result["loss_link"] = loss_link
+            result["loss"] = result["loss"] + config.link_pose_weight * loss_link
     return result
 
 
@@ -223,7 +235,7 @@ def validate(model, loader, config: TrainConfig, device) -> dict:
     was_training = model.training
     model.eval()
     sums, count, err, zero_err, moving_px = {}, 0, 0.0, 0.0, 0
-    poses, usage = [], None
+    poses, usage, rot_err, trans_err = [], None, [], []
     for batch in loader:
         batch = _to_device(batch, device, config.channels_last)
         with _autocast(config, device):
@@ -238,6 +250,12 @@ def validate(model, loader, config: TrainConfig, device) -> dict:
             moving_px + n.sum().item()
         if "poses" in out:
             poses.append(se3_torch.matrix_to_pose(out["poses"]).cpu())
+            if config.link_pose_weight:  # channel k is link k: how far from the truth
+                P, T = out["poses"][:, 1:8].float(), batch["poses"][:, :, :3].float()
+                cos = ((P[..., :3].transpose(-1, -2) @ T[..., :3]).diagonal(0, -2, -1)
+                       .sum(-1) - 1) / 2
+                rot_err.append(torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).cpu())
+                trans_err.append((P[..., 3] - T[..., 3]).norm(dim=-1).cpu() * 100)
         if "masks" in out:
             owner = out["masks"].argmax(1)[valid]
             u = torch.bincount(owner, minlength=out["masks"].shape[1]).cpu()
@@ -250,6 +268,10 @@ def validate(model, loader, config: TrainConfig, device) -> dict:
         var = torch.cat(poses).var(0).sum(-1)  # (K,)
         metrics.update({f"pose_var_{k}": v.item() for k, v in enumerate(var)})
         metrics["pose_var_min"] = var.min().item()
+    if rot_err:
+        metrics["link_trans_cm"] = torch.cat(trans_err).mean().item()
+        rot = torch.cat(rot_err).mean(0)
+        metrics.update({f"link_rot_deg_{j + 1}": v.item() for j, v in enumerate(rot)})
     if usage is not None:
         metrics["masks_used"] = int((usage >= 0.01 * usage.sum()).sum())
     return metrics
@@ -488,11 +510,12 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
     if rng_states is not None:  # after the loader has started, so nothing disturbs them
         _set_rng_state(rng_states[rank])
 
-    train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "lr",
-                    "seconds", "data_wait_fraction"]
-    val_fields = (["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "flow_error",
-                   "zero_flow_error", "pose_var_min", "masks_used"]
-                  + [f"pose_var_{k}" for k in range(config.model.num_parts)])
+    train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "loss_link",
+                    "lr", "seconds", "data_wait_fraction"]
+    val_fields = (["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "loss_link",
+                   "flow_error", "zero_flow_error", "pose_var_min", "masks_used"]
+                  + [f"pose_var_{k}" for k in range(config.model.num_parts)]
+                  + ["link_trans_cm"] + [f"link_rot_deg_{j}" for j in range(1, 8)])
     keep = start if start > 0 else None
     train_log = CsvLog(out_dir / "train_log.csv", train_fields, keep) if lead else None
     val_log = CsvLog(out_dir / "val_log.csv", val_fields, keep) if lead else None

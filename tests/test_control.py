@@ -196,3 +196,34 @@ def test_learned_and_point_space_models_give_residuals_and_gradients(station, si
         fd_grad = -backprop_step(r0, J, 1000.0)
         cosine = grad @ fd_grad / (np.linalg.norm(grad) * np.linalg.norm(fd_grad))
         assert cosine > 0.9, (kind, cosine)
+
+
+def test_bf16_servo_matches_fp32_on_the_shipped_model(station, sim_config):
+    """Control runs the encoder in bf16 where the CPU has bf16 units ("auto"): on the
+    shipped model its poses and Gauss-Newton steps must match fp32's."""
+    from sepn_drake.config import MODELS_DIR
+    from sepn_drake.servo_models import LearnedPoseModel
+    from sepn_drake.servoing import observe
+    from sepn_drake.station import set_arm_positions
+    from sepn_drake.training import load_model
+
+    context = station.CreateDefaultContext()
+    observations = []
+    for offset in (0.0, 0.15, -0.15):
+        set_arm_positions(station, context, np.add(sim_config.arm.initial_positions, offset))
+        observations.append(observe(station, context))
+    path = MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"
+    fp32 = LearnedPoseModel(load_model(path)[0], "fp32")
+    bf16 = LearnedPoseModel(load_model(path)[0], "bf16")
+    joints = np.arange(6)
+    for obs, goal in ((observations[0], observations[1]), (observations[2], observations[0])):
+        p32, p16 = fp32.poses(obs), bf16.poses(obs)
+        spread = (fp32.poses(goal) - p32).abs().max()
+        assert (p16 - p32).abs().max() < 0.1 * spread
+        target = fp32.target_from(goal)
+        steps = []
+        for model in (fp32, bf16):
+            r0, J = finite_difference_jacobian(model.residuals(obs, target, joints), 6, 1e-3)
+            steps.append(gauss_newton_step(r0, J, 1e-4))
+        cosine = steps[0] @ steps[1] / np.linalg.norm(steps[0]) / np.linalg.norm(steps[1])
+        assert cosine > 0.95, cosine

@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from sepn_drake import se3_torch
+from sepn_drake import losses, se3_torch
 from sepn_drake.losses import (
     flow_error,
     flow_error_terms,
@@ -111,3 +111,26 @@ def test_centroid_grounding_loss():
     assert loss.item() == pytest.approx(0.04 / 2, rel=1e-5)
     loss.backward()
     assert poses.grad[0, 1, 0, 3] > 0 and masks.grad is None  # the centroid is detached
+
+
+def test_link_pose_loss_is_zero_at_the_truth_and_grows_with_rotation_and_translation():
+    torch.manual_seed(0)
+    links = se3_torch.to_homogeneous(se3_torch.pose_to_matrix(torch.randn(2, 7, 6)))
+    background = se3_torch.pose_to_matrix(torch.randn(2, 1, 6))
+    poses = torch.cat([background, links[:, :, :3]], dim=1)  # (2, 8, 3, 4)
+    assert losses.link_pose_loss(poses, links).item() < 1e-10
+    moved = poses.clone()
+    moved[:, 3, :, 3] += 0.01  # 1 cm along x, y and z on one link, in units of 0.1 m
+    assert losses.link_pose_loss(moved, links).item() == pytest.approx(0.03 / 7, rel=1e-4)
+    turned = poses.clone()
+    turned[:, 5, :, :3] = se3_torch.axis_angle_to_rotation(
+        torch.tensor([0.0, 0.0, 0.1])) @ poses[:, 5, :, :3]
+    # chordal distance of a 0.1 rad turn: 4 (1 - cos 0.1)
+    expected = 4 * (1 - math.cos(0.1)) / 7
+    assert losses.link_pose_loss(turned, links).item() == pytest.approx(expected, rel=1e-3)
+    # the background channel is free
+    other = poses.clone()
+    other[:, 0] = se3_torch.pose_to_matrix(torch.randn(2, 6))
+    assert losses.link_pose_loss(other, links).item() < 1e-10
+    with pytest.raises(ValueError, match="pose channels"):
+        losses.link_pose_loss(poses[:, :5], links)

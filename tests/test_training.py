@@ -82,6 +82,16 @@ def test_train_writes_self_describing_checkpoints(tmp_path):
     assert int(val[-1]["masks_used"]) >= 1
 
 
+def test_link_pose_grounding_is_trained_and_reported(tmp_path):
+    config = tiny_config("sepn", link_pose_weight=1.0, iterations=4, val_every=2)
+    train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path, progress=False)
+    assert all(float(r["loss_link"]) > 0 for r in read_csv(tmp_path / "train_log.csv"))
+    val = read_csv(tmp_path / "val_log.csv")[-1]
+    # per-link rotation errors (degrees) and a mean translation error (cm) against the truth
+    rot = [float(val[f"link_rot_deg_{j}"]) for j in range(1, 8)]
+    assert all(0 <= r <= 180 for r in rot) and float(val["link_trans_cm"]) > 0
+
+
 def test_interrupted_run_resumes_on_the_same_loss_curve(tmp_path):
     config = tiny_config("sepn")
     a = train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path / "a",
@@ -155,6 +165,8 @@ def test_bf16_step_matches_fp32():
 def test_shipped_configs_load():
     cpu = load_train_config(REPO / "configs" / "train_cpu.yaml")
     paper = load_train_config(REPO / "configs" / "train_paper.yaml")
+    linkpose = load_train_config(REPO / "configs" / "train_cpu_linkpose.yaml")
+    assert linkpose.link_pose_weight > 0 and linkpose.grounding_weight == 0
     assert (cpu.model.height, cpu.model.width, cpu.model.channels) == (60, 80, "narrow")
     assert (paper.model.height, paper.model.width, paper.model.channels) == (240, 320, "wide")
     assert paper.iterations == 100000 and paper.learning_rate == 1e-4

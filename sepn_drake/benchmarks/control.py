@@ -1,6 +1,5 @@
 """Controller speed: one servo step (encode + finite-difference Jacobian + solve)."""
 
-import contextlib
 import time
 
 import numpy as np
@@ -31,14 +30,9 @@ def control_hz(config_path, kind: str, channels: str, height: int, width: int,
     model of ``kind``; ``precision`` "fp32" or "bf16" (autocast + channels-last)."""
     start, goal = _observations(config_path, height, width)
     net = build_model(ModelConfig(kind=kind, channels=channels, height=height, width=width))
-    net.eval()
-    autocast = contextlib.nullcontext()
-    if precision == "bf16":
-        net = net.to(memory_format=torch.channels_last)
-        autocast = torch.autocast("cpu", dtype=torch.bfloat16)
-    model = (LearnedPoseModel if kind.startswith("sepn") else PointSpaceModel)(net)
+    model = (LearnedPoseModel if kind.startswith("sepn") else PointSpaceModel)(net, precision)
     logic = ServoLogic(ServoConfig(method="gn"))
-    with torch.no_grad(), autocast:
+    with torch.no_grad():
         target = model.target_from(goal)
         state = ServoState(target=target)
         for i in range(steps + 3):

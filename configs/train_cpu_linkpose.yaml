@@ -1,0 +1,37 @@
+# The CPU default with link-pose grounding (beyond the paper): what the shipped models use.
+# Loaded into sepn_drake.training.TrainConfig; scripts/train.py --model sets model.kind.
+#
+# Why: with the paper's losses alone (configs/train_cpu_40k.yaml, gamma = 1000 and a
+# centroid grounding) the learned pose space could not see the wrist (sensitivity
+# 0.07-0.16 for w0 and w2) and servoed 0 of 11 tasks (docs/results.md). Here pose channels
+# 1..7 are also tied to the links' true camera-frame poses, which the recorder stores
+# (losses.link_pose_loss); the encoder still sees only the point cloud (and joint angles
+# for +JA). The centroid grounding is off: link origins are not mask centroids.
+model:
+  channels: narrow
+  num_parts: 8
+  height: 60
+  width: 80
+  masks: power
+iterations: 20000
+batch_size: 16
+learning_rate: 0.001
+weight_decay: 0.0001
+lr_milestones: [14000, 18000]
+lr_decay: 0.3
+consistency_weight: 1000.0
+grounding_weight: 0.0
+link_pose_weight: 1.0
+link_pose_length: 0.1
+frame_step: 2
+num_workers: 1
+val_every: 1000
+val_batches: 20
+checkpoint_every: 1000
+log_every: 50
+seed: 0
+# bf16 autocast for the convolutions + channels-last (AMX); heads and SE(3) stay fp32.
+precision: bf16
+channels_last: true
+threads: 1
+device: auto
