@@ -47,8 +47,11 @@ def main(argv=None) -> int:
         if args.iterations is not None:
             config.iterations = args.iterations
         config.validate()
+        noise = config.depth_noise if config.depth_noise_fraction > 0 else None
         train_set = FramePairDataset(args.data, split="train", step=config.frame_step,
-                                     skip_bad=args.skip_bad)
+                                     skip_bad=args.skip_bad, depth_noise=noise,
+                                     noise_fraction=config.depth_noise_fraction,
+                                     noise_seed=config.seed)
         val_set = FramePairDataset(args.data, split="val", step=config.frame_step,
                                    skip_bad=args.skip_bad)
         result = train(config, train_set, val_set, args.out)

@@ -21,6 +21,11 @@ Flow and visibility are computed at load time from the stored link poses with
 ``sepn_drake.ground_truth`` (the station's own implementation). Splits are by
 trajectory: a trajectory's hash decides its split, so no trajectory is in two splits and
 adding shards never moves a trajectory to another split.
+
+``depth_noise`` (a ``config.NoiseConfig``) adds the noisy sensor's depth model to a share
+``noise_fraction`` of the pairs on loading (a training-time data mix for the noisy
+condition): the same pairs get the same noise on every load, and the flow of a noisy point
+is still its link's exact motion, as in recorded noisy data.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ import numpy as np
 
 from .camera import Intrinsics, depth_to_xyz
 from .ground_truth import flow_from_link_poses, visibility_mask
+from .noise import noisy_depth
 from .recording import ShardError, check_consistent, list_shards, read_metadata
 
 SPLITS = ("train", "val", "test")
@@ -64,7 +70,8 @@ class FramePairDataset(_TorchDataset):
     """
 
     def __init__(self, root: str | Path, split: str | None = "train", step: int = 2,
-                 fractions=DEFAULT_FRACTIONS, split_seed: int = 0, skip_bad: bool = False):
+                 fractions=DEFAULT_FRACTIONS, split_seed: int = 0, skip_bad: bool = False,
+                 depth_noise=None, noise_fraction: float = 1.0, noise_seed: int = 0):
         if split is not None and split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS} or None, got {split!r}.")
         if step < 1:
@@ -72,6 +79,11 @@ class FramePairDataset(_TorchDataset):
         self.root = Path(root)
         self.split = split
         self.step = step
+        # Depth-noise augmentation (a NoiseConfig): pair i is noisy when a generator seeded
+        # with (noise_seed, i) says so, with the same noise every time it is loaded, so
+        # resumed runs see the same data.
+        self.depth_noise, self.noise_fraction, self.noise_seed = \
+            depth_noise, noise_fraction, noise_seed
         paths = list_shards(self.root)
         if not paths:
             raise ShardError(f"No shards (shard-*.h5) in {self.root}; collect data with "
@@ -189,7 +201,12 @@ class FramePairDataset(_TorchDataset):
                              "the shard is corrupt. Run scripts/collect_data.py --verify, "
                              "delete the bad shard and rerun the collection.") from e
         K = self.intrinsics
-        points = [depth_to_xyz(d.astype(np.float32) * self._depth_scale, K) for d in depth]
+        depth = [d.astype(np.float32) * self._depth_scale for d in depth]
+        if self.depth_noise is not None:
+            rng = np.random.default_rng([self.noise_seed, index])
+            if rng.random() < self.noise_fraction:
+                depth = [noisy_depth(d, self.depth_noise, rng) for d in depth]
+        points = [depth_to_xyz(d, K) for d in depth]
         flow = flow_from_link_poses(points[0], parts[0], poses[0], poses[1])
         visible = visibility_mask(points[0], parts[0], flow, points[1], parts[1], K)
         return {

@@ -36,7 +36,7 @@ from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
 from . import losses, se3_torch
-from .config import dump_yaml, load_yaml
+from .config import NoiseConfig, dump_yaml, load_yaml
 from .models import ModelConfig, build_model, set_iteration
 
 CHECKPOINT_FORMAT = "sepn_drake checkpoint 1"
@@ -62,6 +62,15 @@ class TrainConfig:
     # translations measured in units of link_pose_length metres.
     link_pose_weight: float = 0.0
     link_pose_length: float = 0.1
+    # Beyond the paper (a data mix for the noisy sensor): the share of training pairs whose
+    # depth images get ``depth_noise``'s structured-light depth model on loading (dataset
+    # .FramePairDataset); validation stays clean. 0 = off.
+    depth_noise_fraction: float = 0.0
+    depth_noise: NoiseConfig = dataclasses.field(
+        default_factory=lambda: NoiseConfig(enabled=True))
+    # A checkpoint whose weights start this run (fine-tuning); '' = random initialisation.
+    # Its model settings must equal this run's.
+    init_from: str = ""
     # Normalised 3D loss: alpha |f| + beta per dimension; N counts points moving more than
     # motion_threshold (m), at least min_moving.
     loss_alpha: float = 0.5
@@ -91,6 +100,9 @@ class TrainConfig:
             raise ValueError(f"precision {self.precision!r} is not 'fp32' or 'bf16'")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"device {self.device!r} is not 'auto', 'cpu' or 'cuda'")
+        if not 0.0 <= self.depth_noise_fraction <= 1.0:
+            raise ValueError(f"depth_noise_fraction must be in [0, 1], got "
+                             f"{self.depth_noise_fraction}")
         for name in ("iterations", "batch_size", "val_every", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -469,7 +481,8 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
         "torch_version": torch.__version__,
     }
 
-    start, best_val, best_it, rng_states = 0, math.inf, 0, None
+    # A fine-tuning run (init_from) continues its source's mask-sharpening schedule.
+    start, best_val, best_it, rng_states, schedule_offset = 0, math.inf, 0, None, 0
     if last_path.exists():
         checkpoint = load_checkpoint(last_path)  # on the CPU, where RNG states live
         _check_resumable(checkpoint, config, train_set, last_path)
@@ -479,11 +492,23 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
         start, best_val = checkpoint["iteration"], checkpoint["best_val_loss"]
         best_it = checkpoint["best_iteration"]
         rng_states = checkpoint["rng"]
+        schedule_offset = checkpoint.get("schedule_offset", 0)
         if len(rng_states) != world:
             raise CheckpointMismatch(f"{last_path} was written by {len(rng_states)} "
                                      f"process(es); resume it with as many, not {world}")
         if lead:
             print(f"resuming {out_dir} from iteration {start}")
+    elif config.init_from:
+        source = load_checkpoint(config.init_from)
+        if source["model_config"] != dataclasses.asdict(config.model):
+            raise CheckpointMismatch(
+                f"init_from {config.init_from} holds a {source['model_config']} model; this "
+                f"run trains {dataclasses.asdict(config.model)}: they must be equal")
+        model.load_state_dict(source["model"])
+        schedule_offset = int(source.get("iteration") or 0) + source.get("schedule_offset", 0)
+        if lead:
+            print(f"starting from the weights of {config.init_from} "
+                  f"(iteration {source.get('iteration')})")
     if start >= config.iterations:
         if lead:
             print(f"{out_dir} has already reached {start} iterations")
@@ -530,14 +555,15 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
         return {**description, "iteration": iteration, "best_val_loss": best_val,
                 "best_iteration": best_it, "val_metrics": metrics,
                 "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(), "rng": rng}
+                "scheduler": scheduler.state_dict(), "rng": rng,
+                "schedule_offset": schedule_offset}
 
     net.train()
     for it in range(start, config.iterations):
         t_wait = time.perf_counter()
         batch = _to_device(next(batches), device, config.channels_last)
         waited += time.perf_counter() - t_wait
-        set_iteration(model, it)
+        set_iteration(model, it + schedule_offset)
         with _autocast(config, device):
             out = net(batch)
         terms = compute_losses(out, batch, config)
@@ -609,7 +635,9 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
 def _check_resumable(checkpoint: dict, config: TrainConfig, train_set, path: Path) -> None:
     check_checkpoint(checkpoint, train_set.resolution, train_set.intrinsics, where=str(path))
     old, new = checkpoint["train_config"], dataclasses.asdict(config)
-    changed = sorted(k for k in new if k not in RESUMABLE_CHANGES and old.get(k) != new[k])
+    defaults = dataclasses.asdict(TrainConfig())  # settings added after the run began
+    changed = sorted(k for k in new if k not in RESUMABLE_CHANGES
+                     and old.get(k, defaults.get(k)) != new[k])
     if changed:
         raise CheckpointMismatch(
             f"{path} belongs to a run with other settings ({', '.join(changed)}: "

@@ -71,7 +71,8 @@ def save_diagram_drawing(diagram, out_dir: Path, name: str = "diagram") -> list[
 def plot_training(run_dir, path) -> None:
     """Training curves of a run directory (train_log.csv, val_log.csv): losses, flow error
     against the zero-flow predictor's, and the smallest per-channel pose variance (a
-    collapsing pose space shows as that curve falling to zero)."""
+    collapsing pose space shows as that curve falling to zero); for link-pose grounded runs,
+    each link's rotation error against its true pose and the mean translation error."""
     import csv
 
     import matplotlib.pyplot as plt
@@ -85,7 +86,8 @@ def plot_training(run_dir, path) -> None:
                 for k in rows[0]} if rows else {}
 
     train, val = read("train_log.csv"), read("val_log.csv")
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    grounded = "link_rot_deg_1" in val and np.isfinite(val["link_rot_deg_1"]).any()
+    fig, axes = plt.subplots(1, 4 if grounded else 3, figsize=(18.5 if grounded else 14, 3.8))
     ax = axes[0]
     for key in ("loss", "loss_3d"):
         if key in train:
@@ -110,6 +112,16 @@ def plot_training(run_dir, path) -> None:
     ax.set_xlabel("iteration")
     ax.set_ylabel("pose variance over validation frames")
     ax.legend(fontsize=7, ncol=2)
+    if grounded:
+        ax = axes[3]
+        names = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
+        for j, name in enumerate(names, start=1):
+            ax.plot(val["iteration"], val[f"link_rot_deg_{j}"], label=f"{name} (deg)", lw=1)
+        ax.plot(val["iteration"], val["link_trans_cm"], "k--", label="translation (cm)")
+        ax.set_yscale("log")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("error against the true link pose")
+        ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

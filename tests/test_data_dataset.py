@@ -115,3 +115,23 @@ def test_works_with_dataloader_workers(data_dir):
     again = next(iter(torch.utils.data.DataLoader(ds, batch_size=1, num_workers=1)))
     torch.testing.assert_close(again["flow"][0], first["flow"])
     torch.testing.assert_close(ds[0]["points"], first["points"])
+
+
+def test_depth_noise_augmentation_is_repeatable_and_keeps_ground_truth(data_dir, sim_config):
+    from sepn_drake.config import NoiseConfig
+
+    clean = FramePairDataset(data_dir, split=None)
+    noisy = FramePairDataset(data_dir, split=None, depth_noise=NoiseConfig(enabled=True),
+                             noise_fraction=1.0, noise_seed=3)
+    half = FramePairDataset(data_dir, split=None, depth_noise=NoiseConfig(enabled=True),
+                            noise_fraction=0.5, noise_seed=3)
+    a, b, c = clean[5], noisy[5], noisy[5]
+    torch.testing.assert_close(b["points"], c["points"])  # the same noise on every load
+    has = (a["points"][2] > 0) & (b["points"][2] > 0)
+    dz = (b["points"][2] - a["points"][2])[has]
+    assert 1e-4 < dz.abs().mean() < 1e-2  # millimetres of axial noise
+    assert (b["points"][2] == 0).sum() > (a["points"][2] == 0).sum()  # dropped pixels
+    torch.testing.assert_close(b["poses"], a["poses"])  # ground truth is never perturbed
+    torch.testing.assert_close(b["control"], a["control"])
+    n_noisy = sum(not torch.equal(half[i]["points"], clean[i]["points"]) for i in range(len(half)))
+    assert 0.25 * len(half) < n_noisy < 0.75 * len(half)

@@ -92,6 +92,25 @@ def test_link_pose_grounding_is_trained_and_reported(tmp_path):
     assert all(0 <= r <= 180 for r in rot) and float(val["link_trans_cm"]) > 0
 
 
+def test_init_from_starts_from_a_checkpoint_and_refuses_another_model(tmp_path):
+    first = tiny_config("sepn", iterations=2, val_every=2)
+    train(first, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path / "a", progress=False)
+    source = load_checkpoint(tmp_path / "a" / "last.pt")["model"]
+    tuned = tiny_config("sepn", iterations=1, val_every=1, learning_rate=0.0,
+                        weight_decay=0.0, init_from=str(tmp_path / "a" / "last.pt"))
+    result = train(tuned, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path / "b",
+                   progress=False)
+    for k, v in result.model.state_dict().items():  # lr 0: the weights stay the source's
+        if k.endswith("sharpen.iteration"):  # the sharpening schedule goes on from there
+            assert v.item() == source[k].item() + 1
+        elif "running" not in k and "num_batches" not in k:
+            torch.testing.assert_close(v, source[k])
+    other = tiny_config("flow", iterations=1, init_from=str(tmp_path / "a" / "last.pt"))
+    with pytest.raises(CheckpointMismatch, match="init_from"):
+        train(other, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path / "c",
+              progress=False)
+
+
 def test_interrupted_run_resumes_on_the_same_loss_curve(tmp_path):
     config = tiny_config("sepn")
     a = train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path / "a",
