@@ -186,6 +186,14 @@ def test_shipped_configs_load():
     paper = load_train_config(REPO / "configs" / "train_paper.yaml")
     linkpose = load_train_config(REPO / "configs" / "train_cpu_linkpose.yaml")
     assert linkpose.link_pose_weight > 0 and linkpose.grounding_weight == 0
+    tuned = load_train_config(REPO / "configs" / "train_cpu_linkpose_noisy.yaml")
+    from sepn_drake.config import load_station_config
+
+    noisy = load_station_config(REPO / "diagrams" / "noisy.yaml").noise
+    for name in ("depth_sigma_base", "depth_sigma_quadratic", "depth_sigma_offset",
+                 "edge_threshold", "edge_dropout", "random_dropout"):
+        assert getattr(tuned.depth_noise, name) == getattr(noisy, name), name
+    assert tuned.depth_noise_fraction > 0 and tuned.init_from
     assert (cpu.model.height, cpu.model.width, cpu.model.channels) == (60, 80, "narrow")
     assert (paper.model.height, paper.model.width, paper.model.channels) == (240, 320, "wide")
     assert paper.iterations == 100000 and paper.learning_rate == 1e-4
