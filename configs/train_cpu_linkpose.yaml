@@ -13,16 +13,17 @@ model:
   height: 60
   width: 80
   masks: power
-iterations: 20000
+iterations: 16000
 batch_size: 16
 learning_rate: 0.001
 weight_decay: 0.0001
-lr_milestones: [14000, 18000]
+lr_milestones: [11000, 14000]
 lr_decay: 0.3
 consistency_weight: 1000.0
 grounding_weight: 0.0
 link_pose_weight: 1.0
 link_pose_length: 0.1
+consistency_trains_transition: true
 frame_step: 2
 num_workers: 1
 val_every: 1000

@@ -19,6 +19,7 @@ consistency_weight: 1000.0
 grounding_weight: 0.0
 link_pose_weight: 1.0
 link_pose_length: 0.1
+consistency_trains_transition: true
 depth_noise_fraction: 0.5
 depth_noise:                 # as diagrams/noisy.yaml's noise section
   enabled: true

@@ -33,13 +33,16 @@ def normalized_3d_loss(pred_flow: torch.Tensor, true_flow: torch.Tensor, visible
 
 
 def pose_consistency_loss(poses: torch.Tensor, deltas: torch.Tensor,
-                          next_poses: torch.Tensor) -> torch.Tensor:
+                          next_poses: torch.Tensor, train_deltas: bool = False) -> torch.Tensor:
     """Eq. (9): 0.5 * mean squared difference of the 3x4 matrices of D_t P_t and P_{t+1}.
 
-    The deltas D_t are detached, as in the original: the consistency loss shapes both
-    encoder passes, and the transition net learns from the 3D loss alone.
+    By default the deltas D_t are detached, as in the original: the consistency loss shapes
+    both encoder passes, and the transition net learns from the 3D loss alone. That lets
+    mask channel k carry another part's motion than pose channel k; with grounded poses
+    (``link_pose_loss``) ``train_deltas`` also trains the transition on D_k P_k = P_{k+1},
+    which ties each channel's delta to its own pose.
     """
-    predicted = se3_torch.compose(deltas.detach(), poses)
+    predicted = se3_torch.compose(deltas if train_deltas else deltas.detach(), poses)
     return 0.5 * (predicted - next_poses).square().mean()
 
 

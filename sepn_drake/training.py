@@ -62,6 +62,9 @@ class TrainConfig:
     # translations measured in units of link_pose_length metres.
     link_pose_weight: float = 0.0
     link_pose_length: float = 0.1
+    # Beyond the paper: the consistency loss also trains the transition net (the original
+    # detaches the deltas there; see losses.pose_consistency_loss).
+    consistency_trains_transition: bool = False
     # Beyond the paper (a data mix for the noisy sensor): the share of training pairs whose
     # depth images get ``depth_noise``'s structured-light depth model on loading (dataset
     # .FramePairDataset); validation stays clean. 0 = off.
@@ -216,7 +219,8 @@ def compute_losses(out: dict, batch: dict, config: TrainConfig) -> dict:
         motion_threshold=config.motion_threshold, min_moving=config.min_moving)
     result = {"loss": loss_3d, "loss_3d": loss_3d}
     if "poses" in out:
-        loss_pose = losses.pose_consistency_loss(out["poses"], out["deltas"], out["next_poses"])
+        loss_pose = losses.pose_consistency_loss(out["poses"], out["deltas"], out["next_poses"],
+                                                 config.consistency_trains_transition)
         result["loss_pose"] = loss_pose
         result["loss"] = loss_3d + config.consistency_weight * loss_pose
         if config.grounding_weight:
@@ -248,6 +252,7 @@ def validate(model, loader, config: TrainConfig, device) -> dict:
     model.eval()
     sums, count, err, zero_err, moving_px = {}, 0, 0.0, 0.0, 0
     poses, usage, rot_err, trans_err = [], None, [], []
+    trans_sums = [0.0, 0.0]  # |D P_t - P_t+1| and |P_t - P_t+1| summed: the transition's skill
     for batch in loader:
         batch = _to_device(batch, device, config.channels_last)
         with _autocast(config, device):
@@ -262,6 +267,9 @@ def validate(model, loader, config: TrainConfig, device) -> dict:
             moving_px + n.sum().item()
         if "poses" in out:
             poses.append(se3_torch.matrix_to_pose(out["poses"]).cpu())
+            predicted = se3_torch.compose(out["deltas"].float(), out["poses"].float())
+            trans_sums[0] += (predicted - out["next_poses"]).flatten(2).norm(dim=-1).sum().item()
+            trans_sums[1] += (out["poses"] - out["next_poses"]).flatten(2).norm(dim=-1).sum().item()
             if config.link_pose_weight:  # channel k is link k: how far from the truth
                 P, T = out["poses"][:, 1:8].float(), batch["poses"][:, :, :3].float()
                 cos = ((P[..., :3].transpose(-1, -2) @ T[..., :3]).diagonal(0, -2, -1)
@@ -280,6 +288,8 @@ def validate(model, loader, config: TrainConfig, device) -> dict:
         var = torch.cat(poses).var(0).sum(-1)  # (K,)
         metrics.update({f"pose_var_{k}": v.item() for k, v in enumerate(var)})
         metrics["pose_var_min"] = var.min().item()
+        # 1: the transition predicts the encoder's next poses; 0: no better than no motion.
+        metrics["transition_skill"] = 1.0 - trans_sums[0] / max(trans_sums[1], 1e-12)
     if rot_err:
         metrics["link_trans_cm"] = torch.cat(trans_err).mean().item()
         rot = torch.cat(rot_err).mean(0)
@@ -538,7 +548,8 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
     train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "loss_link",
                     "lr", "seconds", "data_wait_fraction"]
     val_fields = (["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "loss_link",
-                   "flow_error", "zero_flow_error", "pose_var_min", "masks_used"]
+                   "flow_error", "zero_flow_error", "pose_var_min", "transition_skill",
+                   "masks_used"]
                   + [f"pose_var_{k}" for k in range(config.model.num_parts)]
                   + ["link_trans_cm"] + [f"link_rot_deg_{j}" for j in range(1, 8)])
     keep = start if start > 0 else None
