@@ -68,6 +68,8 @@ def test_pose_consistency_loss_and_its_gradients():
     loss.backward()
     assert deltas.grad is None  # D is detached
     assert poses.grad.abs().sum() > 0 and next_poses.grad.abs().sum() > 0
+    pose_consistency_loss(poses, deltas, next_poses, train_deltas=True).backward()
+    assert deltas.grad.abs().sum() > 0  # ... unless the transition is trained by it too
 
 
 def test_flow_error_ignores_pixels_without_depth():
