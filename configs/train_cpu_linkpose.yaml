@@ -7,6 +7,10 @@
 # 1..7 are also tied to the links' true camera-frame poses, which the recorder stores
 # (losses.link_pose_loss); the encoder still sees only the point cloud (and joint angles
 # for +JA). The centroid grounding is off: link origins are not mask centroids.
+# The consistency loss also trains the transition net: with the original's detached
+# deltas, a first run here left mask channel k carrying another link's motion than pose
+# channel k, and the transition predicted the next poses no better than "no motion"
+# (transition_skill ~0), so Gauss-Newton steered by a meaningless Jacobian.
 model:
   channels: narrow
   num_parts: 8
