@@ -16,10 +16,24 @@ from .tasks import ServoTask, check_task
 SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the original's rule)
 
 
+def uses_joint_angles(model_name: str) -> bool:
+    """Whether 'oracle' or the checkpoint file ``model_name`` sees the joint angles (what
+    the checkpoint says, not its file name)."""
+    if model_name == "oracle":
+        return True
+    from pathlib import Path
+
+    from .training import load_checkpoint
+
+    if not Path(model_name).is_file():
+        raise FileNotFoundError(f"servo model {model_name!r} is neither 'oracle' nor an "
+                                "existing checkpoint file (.pt).")
+    return load_checkpoint(model_name)["model_config"]["kind"].endswith("_ja")
+
+
 def servo_config_for(model_name: str, method: str, **overrides) -> ServoConfig:
     """Top six joints for models without joint angles, all seven with (and the oracle)."""
-    joints = list(range(7)) if model_name.endswith("_ja") or model_name == "oracle" \
-        else list(range(6))
+    joints = list(range(7)) if uses_joint_angles(model_name) else list(range(6))
     return dataclasses.replace(ServoConfig(method=method, controlled_joints=joints),
                                **overrides)
 

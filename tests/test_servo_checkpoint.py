@@ -15,7 +15,7 @@ from sepn_drake.training import CheckpointMismatch, TrainConfig, train
 @pytest.fixture(scope="module")
 def checkpoints(tmp_path_factory, sim_config):
     out = {}
-    for kind in ("sepn", "flow"):
+    for kind in ("sepn", "flow", "sepn_ja"):
         data = SyntheticPairs(8, height=60, width=80)
         data.intrinsics = camera_intrinsics(sim_config)  # as if recorded by this station
         config = TrainConfig(model=ModelConfig(kind=kind, height=60, width=80), iterations=2,
@@ -35,6 +35,18 @@ def test_checkpoint_servos_in_the_loop(checkpoints, sim_config, kind):
                       servo_overrides={"max_steps": 3})
     assert result["iterations"] >= 1 and len(result["final_joint_error_deg"]) == 7
     assert result["stop_reason"]  # an untrained model stops for a reason, it never hangs
+
+
+def test_controlled_joints_follow_what_the_checkpoint_holds(checkpoints, sim_config):
+    """All seven joints for a +JA model, top six without, whatever the file is called."""
+    from sepn_drake.servoing import servo_config_for
+
+    assert "_ja" not in checkpoints["sepn_ja"].name  # best.pt
+    assert servo_config_for(str(checkpoints["sepn_ja"]), "gn").controlled_joints == \
+        list(range(7))
+    assert servo_config_for(str(checkpoints["sepn"]), "gn").controlled_joints == \
+        list(range(6))
+    assert servo_config_for("oracle", "gn").controlled_joints == list(range(7))
 
 
 def test_checkpoint_for_another_resolution_is_refused(checkpoints, sim_config_240x320):
