@@ -1,36 +1,43 @@
-# CPU default: 60x80, narrow, meant for ~2 hours of background training on 2 cores.
+# The CPU default (60x80, narrow): the recipe of the shipped models, with link-pose
+# grounding beyond the paper. About 40 minutes here at ~7 iterations/s (1 thread, bf16).
 # Loaded into sepn_drake.training.TrainConfig; scripts/train.py --model sets model.kind.
-# Departures from the paper's recipe follow ../shared/notes/cpu-probe.md: the paper's
-# gamma = 10 with a short run collapsed the pose space to constants; gamma = 1000, a
-# larger learning rate with step decay and a centroid grounding loss did not.
+#
+# Why: with the paper's losses alone (configs/train_cpu_paper_losses.yaml, gamma = 1000 and a
+# centroid grounding) the learned pose space could not see the wrist (sensitivity
+# 0.07-0.16 for w0 and w2) and servoed 0 of 11 tasks (docs/results.md). Here pose channels
+# 1..7 are also tied to the links' true camera-frame poses, which the recorder stores
+# (losses.link_pose_loss); the encoder still sees only the point cloud (and joint angles
+# for +JA). The centroid grounding is off: link origins are not mask centroids.
+# The consistency loss also trains the transition net: with the original's detached
+# deltas, a first run here left mask channel k carrying another link's motion than pose
+# channel k, and the transition predicted the next poses no better than "no motion"
+# (transition_skill ~0), so Gauss-Newton steered by a meaningless Jacobian.
 model:
   channels: narrow
   num_parts: 8
   height: 60
   width: 80
   masks: power
-iterations: 80000
+iterations: 16000
 batch_size: 16
 learning_rate: 0.001
 weight_decay: 0.0001
-lr_milestones: [40000, 65000]
+lr_milestones: [11000, 14000]
 lr_decay: 0.3
 consistency_weight: 1000.0
-# Ties each pose's translation to its mask's centroid (beyond the paper; the probe's
-# variant with it kept the pose space from collapsing and segmented slightly better).
-grounding_weight: 10.0
+grounding_weight: 0.0
+link_pose_weight: 1.0
+link_pose_length: 0.1
+consistency_trains_transition: true
 frame_step: 2
 num_workers: 1
-val_every: 2000
+val_every: 1000
 val_batches: 20
 checkpoint_every: 1000
 log_every: 50
 seed: 0
-# bf16 autocast for the convolutions + channels-last: faster on CPUs with AMX/avx512_bf16
-# (set fp32 / false elsewhere). Heads, SE(3) maths and losses stay in fp32.
+# bf16 autocast for the convolutions + channels-last (AMX); heads and SE(3) stay fp32.
 precision: bf16
 channels_last: true
-# One torch thread: on this shared 2-core machine two OpenMP threads competing with other
-# processes ran a step ~9x slower (2.7 s vs 0.3 s at load 5); raise it on a quiet machine.
 threads: 1
 device: auto

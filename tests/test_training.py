@@ -184,9 +184,11 @@ def test_bf16_step_matches_fp32():
 def test_shipped_configs_load():
     cpu = load_train_config(REPO / "configs" / "train_cpu.yaml")
     paper = load_train_config(REPO / "configs" / "train_paper.yaml")
-    linkpose = load_train_config(REPO / "configs" / "train_cpu_linkpose.yaml")
-    assert linkpose.link_pose_weight > 0 and linkpose.grounding_weight == 0
-    tuned = load_train_config(REPO / "configs" / "train_cpu_linkpose_noisy.yaml")
+    assert cpu.link_pose_weight > 0 and cpu.grounding_weight == 0
+    assert cpu.consistency_trains_transition
+    ablation = load_train_config(REPO / "configs" / "train_cpu_paper_losses.yaml")
+    assert ablation.link_pose_weight == 0 and not ablation.consistency_trains_transition
+    tuned = load_train_config(REPO / "configs" / "train_cpu_noisy.yaml")
     from sepn_drake.config import load_station_config
 
     noisy = load_station_config(REPO / "diagrams" / "noisy.yaml").noise

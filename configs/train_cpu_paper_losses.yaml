@@ -1,5 +1,6 @@
-# The shipped model's recipe: configs/train_cpu.yaml cut to 40k iterations (about an hour
-# here), with the learning-rate steps moved to match.
+# The first CPU recipe (the paper's losses, a centroid grounding, gamma = 1000), kept as
+# the ablation beside configs/train_cpu.yaml: its model could not see the wrist and
+# servoed 0 of 11 tasks (docs/results.md). 40k iterations, about an hour here.
 # Loaded into sepn_drake.training.TrainConfig; scripts/train.py --model sets model.kind.
 # Departures from the paper's recipe follow ../shared/notes/cpu-probe.md: the paper's
 # gamma = 10 with a short run collapsed the pose space to constants; gamma = 1000, a

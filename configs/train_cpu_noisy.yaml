@@ -1,4 +1,4 @@
-# Fine-tunes a configs/train_cpu_linkpose.yaml model for the noisy sensor (beyond the
+# Fine-tunes a configs/train_cpu.yaml model for the noisy sensor (beyond the
 # paper, which trained a separate model on its real data): half the training pairs get
 # diagrams/noisy.yaml's depth model (axial noise, dropped edge and random pixels) on
 # loading; validation stays clean, so best.pt is still chosen on clean data. Set
