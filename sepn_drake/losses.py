@@ -123,3 +123,20 @@ def link_pose_loss(poses: torch.Tensor, link_poses: torch.Tensor,
     Mean over links and pairs of ``link_pose_errors``.
     """
     return link_pose_errors(poses, link_poses, length_scale).mean()
+
+
+def mask_label_loss(masks: torch.Tensor, parts: torch.Tensor,
+                    points: torch.Tensor) -> torch.Tensor:
+    """Beyond the paper: cross-entropy of the masks (B, K, H, W; probabilities over K)
+    against the true part ids (B, H, W; 0 background, k = link k), over pixels with depth.
+
+    Ties mask channel k to link k, as ``link_pose_loss`` ties pose channel k; without it
+    the 3D loss is free to merge links into one channel (the masks' IoU stays low).
+    """
+    if int(parts.max()) >= masks.shape[1]:
+        raise ValueError(f"part ids up to {int(parts.max())} need at least "
+                         f"{int(parts.max()) + 1} mask channels, the model has {masks.shape[1]}")
+    valid = has_depth(points)
+    p = masks.float().gather(1, parts[:, None].long())[:, 0]
+    nll = -torch.log(p.clamp_min(1e-6))
+    return (nll * valid).sum() / valid.sum().clamp_min(1)

@@ -62,6 +62,9 @@ class TrainConfig:
     # translations measured in units of link_pose_length metres.
     link_pose_weight: float = 0.0
     link_pose_length: float = 0.1
+    # Beyond the paper: weight of the cross-entropy tying mask channel k to link k's true
+    # pixels (losses.mask_label_loss; 0 = off, the paper's self-supervised masks).
+    mask_label_weight: float = 0.0
     # Beyond the paper: the consistency loss also trains the transition net (the original
     # detaches the deltas there; see losses.pose_consistency_loss).
     consistency_trains_transition: bool = False
@@ -218,11 +221,15 @@ def compute_losses(out: dict, batch: dict, config: TrainConfig) -> dict:
         out["flow"], batch["flow"], visible, alpha=config.loss_alpha, beta=config.loss_beta,
         motion_threshold=config.motion_threshold, min_moving=config.min_moving)
     result = {"loss": loss_3d, "loss_3d": loss_3d}
+    if config.mask_label_weight and "masks" in out:
+        loss_mask = losses.mask_label_loss(out["masks"], batch["parts"], batch["points"])
+        result["loss_mask"] = loss_mask
+        result["loss"] = result["loss"] + config.mask_label_weight * loss_mask
     if "poses" in out:
         loss_pose = losses.pose_consistency_loss(out["poses"], out["deltas"], out["next_poses"],
                                                  config.consistency_trains_transition)
         result["loss_pose"] = loss_pose
-        result["loss"] = loss_3d + config.consistency_weight * loss_pose
+        result["loss"] = result["loss"] + config.consistency_weight * loss_pose
         if config.grounding_weight:
             loss_ground = losses.centroid_grounding_loss(out["poses"], out["masks"],
                                                          batch["points"])
@@ -546,8 +553,10 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
         _set_rng_state(rng_states[rank])
 
     train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "loss_link",
+                    "loss_mask",
                     "lr", "seconds", "data_wait_fraction"]
     val_fields = (["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "loss_link",
+                   "loss_mask",
                    "flow_error", "zero_flow_error", "pose_var_min", "transition_skill",
                    "masks_used"]
                   + [f"pose_var_{k}" for k in range(config.model.num_parts)]

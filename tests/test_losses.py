@@ -136,3 +136,15 @@ def test_link_pose_loss_is_zero_at_the_truth_and_grows_with_rotation_and_transla
     assert losses.link_pose_loss(other, links).item() < 1e-10
     with pytest.raises(ValueError, match="pose channels"):
         losses.link_pose_loss(poses[:, :5], links)
+
+
+def test_mask_label_loss_is_small_for_the_true_parts_and_refuses_too_few_channels():
+    parts = torch.randint(0, 8, (2, 6, 5))
+    points = torch.ones(2, 3, 6, 5)
+    points[:, 2, 0] = 0  # a row without depth is ignored
+    right = torch.nn.functional.one_hot(parts, 8).permute(0, 3, 1, 2).float() * 0.93 + 0.01
+    uniform = torch.full((2, 8, 6, 5), 1 / 8)
+    assert losses.mask_label_loss(right, parts, points).item() == pytest.approx(-math.log(0.94))
+    assert losses.mask_label_loss(uniform, parts, points).item() == pytest.approx(math.log(8))
+    with pytest.raises(ValueError, match="mask channels"):
+        losses.mask_label_loss(uniform[:, :4], parts.clamp_min(5), points)

@@ -83,9 +83,11 @@ def test_train_writes_self_describing_checkpoints(tmp_path):
 
 
 def test_link_pose_grounding_is_trained_and_reported(tmp_path):
-    config = tiny_config("sepn", link_pose_weight=1.0, iterations=4, val_every=2)
+    config = tiny_config("sepn", link_pose_weight=1.0, mask_label_weight=1.0, iterations=4,
+                         val_every=2, consistency_trains_transition=True)
     train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path, progress=False)
-    assert all(float(r["loss_link"]) > 0 for r in read_csv(tmp_path / "train_log.csv"))
+    rows = read_csv(tmp_path / "train_log.csv")
+    assert all(float(r["loss_link"]) > 0 and float(r["loss_mask"]) > 0 for r in rows)
     val = read_csv(tmp_path / "val_log.csv")[-1]
     # per-link rotation errors (degrees) and a mean translation error (cm) against the truth
     rot = [float(val[f"link_rot_deg_{j}"]) for j in range(1, 8)]
