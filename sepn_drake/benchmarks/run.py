@@ -69,11 +69,13 @@ def benchmarks(quick: bool, data_dir: str | None = None) -> dict:
                 lambda pr=precision: control.control_hz(SIM, "sepn", "narrow", 60, 80, pr, k),
             f"control_hz_sepn_wide_240x320{p}":
                 lambda pr=precision: control.control_hz(SIM, "sepn", "wide", 240, 320, pr, k),
-            f"control_hz_pointspace_flow_60x80{p}":
-                lambda pr=precision: control.control_hz(SIM, "flow", "narrow", 60, 80, pr, k),
             f"control_hz_pointspace_se3net_60x80{p}":
                 lambda pr=precision: control.control_hz(SIM, "se3net", "narrow", 60, 80, pr, k),
         })
+    # The flow net servos in fp32 only: its controls enter before the bf16 decoder, and the
+    # finite-difference Jacobian drowns in bf16 rounding (servo_models.PointSpaceModel).
+    table["control_hz_pointspace_flow_60x80"] = \
+        lambda: control.control_hz(SIM, "flow", "narrow", 60, 80, "fp32", k)
     return table
 
 
@@ -105,13 +107,15 @@ def main(argv=None) -> None:
         r["collect_speedup_2workers"] = round(
             r["collect_fps_2workers_60x80"] / r["collect_fps_1worker_60x80"], 3)
         print(f"collect_speedup_2workers: {r['collect_speedup_2workers']:.2f}x (goal >= 1.7x)")
-    for a, b in (("control_hz_sepn_60x80", "control_hz_pointspace_flow_60x80"),
-                 ("control_hz_sepn_60x80", "control_hz_pointspace_se3net_60x80")):
-        for p in ("", "_bf16"):
-            if a + p in r and b + p in r:
-                name = f"ratio_{a}{p}_over_{b.removeprefix('control_hz_')}"
-                r[name] = round(r[a + p] / r[b + p], 3)
-                print(f"{name}: {r[name]:.2f} (goal >= 5)")
+    pairs = []  # (pose space, point space): each at its own precision
+    for p in ("", "_bf16"):
+        pairs += [("control_hz_sepn_60x80" + p, "control_hz_pointspace_flow_60x80"),
+                  ("control_hz_sepn_60x80" + p, "control_hz_pointspace_se3net_60x80" + p)]
+    for a, b in pairs:
+        if a in r and b in r:
+            name = f"ratio_{a}_over_{b.removeprefix('control_hz_')}"
+            r[name] = round(r[a] / r[b], 3)
+            print(f"{name}: {r[name]:.2f} (goal >= 5)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)
