@@ -91,6 +91,27 @@ def plot_convergence(results: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def summary_markdown(results: list[dict]) -> str:
+    """One row per (model, method): successes, iterations, final errors (mean over the
+    controlled joints, and per joint s0..w2 averaged over tasks; uncontrolled joints in
+    parentheses)."""
+    lines = ["| model | method | success | mean iterations | final mean error (deg) | "
+             "final error per joint s0..w2 (deg) |", "|---|---|---|---|---|---|"]
+    groups = {}
+    for r in results:
+        groups.setdefault((r["model"], r["method"]), []).append(r)
+    for (model, method), rs in sorted(groups.items()):
+        per_joint = np.mean([r["final_joint_error_deg"] for r in rs], axis=0)
+        controlled = set(rs[0]["controlled_joints"])
+        joints = " ".join(f"{e:.1f}" if j in controlled else f"({e:.1f})"
+                          for j, e in enumerate(per_joint))
+        lines.append(
+            f"| {model} | {method} | {sum(r['success'] for r in rs)}/{len(rs)} | "
+            f"{np.mean([r['iterations'] for r in rs]):.1f} | "
+            f"{np.mean([r['final_mean_error_deg'] for r in rs]):.1f} | {joints} |")
+    return "\n".join(lines) + "\n"
+
+
 def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
               replays=False, task_names=None) -> list[dict]:
     from tqdm import tqdm
@@ -123,6 +144,7 @@ def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
             writer.writerow({**r, "final_joint_error_deg": " ".join(
                 f"{e:.3f}" for e in r["final_joint_error_deg"])})
     plot_convergence(results, out / "convergence.png")
+    (out / "summary.md").write_text(summary_markdown(results))
     totals = {}
     for r in results:
         key = f"{r['model']} {r['method']}"
@@ -160,4 +182,4 @@ def main(argv=None) -> None:
             print(f"{key}: {value['success']}/{value['runs']} succeeded, "
                   f"{value['mean_iterations']:.1f} iterations on average")
     print(f"{len(results)} runs in {summary['wall_s']:.1f} s; wrote {args.out}/summary.csv, "
-          "convergence.png, runs/")
+          "summary.md, convergence.png, runs/")

@@ -58,6 +58,8 @@ def test_servo_sweep_smoke(tmp_path):
     assert all(r["success"] == "True" for r in rows)
     assert (tmp_path / "convergence.png").stat().st_size > 0
     assert len(list((tmp_path / "runs").glob("*.csv"))) == 2
+    table = (tmp_path / "summary.md").read_text()
+    assert "| oracle | gn | 1/1 |" in table and "| oracle | backprop | 1/1 |" in table
 
 
 def test_gpu_benchmark_runs_on_the_cpu(tmp_path):
