@@ -136,7 +136,13 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
                       np.random.default_rng(seed))
 
     # The target: what the servo's model makes of the station at the goal configuration.
-    set_arm_positions(station, station_context, task.goal)
+    # Joints the servo does not control stay at their start values in the target frame
+    # (a six-joint servo cannot turn w2, so a goal image with another w2 is unreachable and
+    # would pull the other joints, w0 above all, away from their goals to compensate).
+    target_q = np.asarray(task.goal, float).copy()
+    held = [j for j in range(len(target_q)) if j not in set(config.controlled_joints)]
+    target_q[held] = np.asarray(task.start, float)[held]
+    set_arm_positions(station, station_context, target_q)
     target = model.target_from(observe(station, station_context))
     set_arm_positions(station, station_context, task.start)
     servo.set_target(servo_context, target)
