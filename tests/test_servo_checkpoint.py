@@ -47,6 +47,15 @@ def test_controlled_joints_follow_what_the_checkpoint_holds(checkpoints, sim_con
     assert servo_config_for(str(checkpoints["sepn"]), "gn").controlled_joints == \
         list(range(6))
     assert servo_config_for("oracle", "gn").controlled_joints == list(range(7))
+    # The target frame holds the joints the servo cannot move at their start values.
+    task = load_tasks()[0]
+    six = run_task(sim_config, str(checkpoints["sepn"]), "gn", task,
+                   servo_overrides={"max_steps": 1})
+    assert six["target_positions"][:6] == pytest.approx(list(task.goal[:6]), abs=1e-6)
+    assert six["target_positions"][6] == pytest.approx(task.start[6], abs=1e-6)
+    seven = run_task(sim_config, str(checkpoints["sepn_ja"]), "gn", task,
+                     servo_overrides={"max_steps": 1})
+    assert seven["target_positions"] == pytest.approx(list(task.goal), abs=1e-6)
 
 
 def test_checkpoint_for_another_resolution_is_refused(checkpoints, sim_config_240x320):
