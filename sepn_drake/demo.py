@@ -14,8 +14,10 @@ from .ground_truth import flow_from_link_poses, visibility_mask
 from .station import camera_intrinsics, make_station, set_arm_positions
 from .visualize import save_diagram_drawing, save_frame_figure
 
-# Trained by this project's pipeline at the CPU default (see models/checkpoints/README.md).
-SHIPPED_MODEL = MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"
+# Trained by this project's pipeline at the CPU default (see models/checkpoints/README.md):
+# the SE3-Pose-Net with joint angles, the shipped model that servos every task
+# (docs/results.md); sepn_cpu_60x80.pt is the depth-only one.
+SHIPPED_MODEL = MODELS_DIR / "checkpoints" / "sepn_ja_cpu_60x80.pt"
 
 
 class ScriptedJointVelocities(LeafSystem):
@@ -161,8 +163,8 @@ def main(argv=None) -> None:
     parser.add_argument("--duration", type=float, default=2.0,
                         help="simulated seconds of the scripted motion (--station-only)")
     parser.add_argument("--model", default=str(SHIPPED_MODEL),
-                        help="a checkpoint (.pt; default: the SE3-Pose-Net shipped in "
-                        "models/checkpoints) or 'oracle' (true link poses)")
+                        help="a checkpoint (.pt; default: the SE3-Pose-Net + joint angles "
+                        "shipped in models/checkpoints) or 'oracle' (true link poses)")
     parser.add_argument("--method", default="gn", choices=["gn", "backprop"])
     parser.add_argument("--task", type=int, default=0, help="index into the tasks file")
     parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks.yaml"))

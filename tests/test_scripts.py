@@ -34,6 +34,7 @@ def test_main_job_servos_task0(tmp_path):
                            "final_joint_error_deg", "control_hz"}
     assert len(result["final_joint_error_deg"]) == 7
     assert result["task"] == "task0" and result["method"] == "gn"
+    assert result["success"], result  # the shipped +JA model servos task 0
     for name in ("convergence.png", "replay.html", "diagram.dot"):
         assert (tmp_path / name).stat().st_size > 0
 
