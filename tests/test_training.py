@@ -190,6 +190,8 @@ def test_shipped_configs_load():
     assert cpu.consistency_trains_transition
     ablation = load_train_config(REPO / "configs" / "train_cpu_paper_losses.yaml")
     assert ablation.link_pose_weight == 0 and not ablation.consistency_trains_transition
+    se3net = load_train_config(REPO / "configs" / "train_cpu_se3net.yaml")
+    assert se3net.mask_label_weight > 0 and (se3net.model.height, se3net.model.width) == (60, 80)
     tuned = load_train_config(REPO / "configs" / "train_cpu_noisy.yaml")
     from sepn_drake.config import load_station_config
 
