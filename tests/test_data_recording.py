@@ -298,13 +298,14 @@ def test_ctrl_c_leaves_no_partial_shard(sim_config, tmp_path, workers):
     out = tmp_path / "data"
     process = subprocess.Popen(
         [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out), "--frames",
-         "600", "--workers", str(workers), "--no-progress"],
+         "6000", "--workers", str(workers), "--no-progress"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # 100 shards: on a fast machine 10 could all finish before the signal lands.
     _wait_for_first_shard(process, out)
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 130, stderr
     assert "rerun the same command to resume" in stderr
     assert not list(out.glob("*.partial-*"))
-    assert 0 < len(list(out.glob("shard-*.h5"))) < 10
+    assert 0 < len(list(out.glob("shard-*.h5"))) < 100
     assert verify(out) == {}  # whatever finished is whole
