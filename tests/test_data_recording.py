@@ -299,7 +299,10 @@ def test_ctrl_c_leaves_no_partial_shard(sim_config, tmp_path, workers):
     process = subprocess.Popen(
         [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out), "--frames",
          "6000", "--workers", str(workers), "--no-progress"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        # A shell that runs pytest in the background starts it with SIGINT ignored, and a
+        # child inherits that: restore the default so Ctrl-C reaches the collector.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     # 100 shards: on a fast machine 10 could all finish before the signal lands.
     _wait_for_first_shard(process, out)
     process.send_signal(signal.SIGINT)
