@@ -30,6 +30,18 @@ def model_label(spec: str) -> str:
     return spec if spec == "oracle" else Path(spec).stem if spec.endswith(".pt") else spec
 
 
+def model_labels(models: list[str]) -> list[str]:
+    """Labels for the sweep's files and tables: file stems, prefixed with their directory
+    where two stems clash (runs/a/best.pt and runs/b/best.pt: a_best, b_best)."""
+    labels = [model_label(m) for m in models]
+    if len(set(labels)) < len(labels):
+        labels = [m if m == "oracle" else f"{Path(m).parent.name}_{Path(m).stem}"
+                  for m in models]
+    if len(set(labels)) < len(labels):
+        raise ValueError(f"models {models} give clashing labels {labels}: pass each once")
+    return labels
+
+
 def _run_one(job: dict) -> dict:
     import torch
 
@@ -123,10 +135,11 @@ def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
     tasks = load_tasks(tasks_path)
     if task_names:
         tasks = [t for t in tasks if t.name in set(task_names)]
-    jobs = [{"model": m, "label": model_label(m), "method": method, "task": t.name,
+    jobs = [{"model": m, "label": label, "method": method, "task": t.name,
              "tasks": str(tasks_path), "config": str(config_path), "out": str(out),
              "replay": replays}
-            for m in models for method in methods for t in tasks]
+            for m, label in zip(models, model_labels(models), strict=True)
+            for method in methods for t in tasks]
     results = []
     start = time.perf_counter()
     if workers > 1:

@@ -41,3 +41,13 @@ def test_tasks_load_from_any_file(tmp_path):
     (task,) = load_tasks(path)
     assert task.name == "a"
     check_task(make_station(), task)
+
+
+def test_sweep_labels_tell_same_named_checkpoints_apart():
+    from sepn_drake.sweep import model_labels
+
+    assert model_labels(["oracle", "models/sepn.pt"]) == ["oracle", "sepn"]
+    assert model_labels(["runs/a/best.pt", "runs/b/best.pt", "oracle"]) == \
+        ["a_best", "b_best", "oracle"]
+    with pytest.raises(ValueError, match="clashing"):
+        model_labels(["runs/a/best.pt", "runs/a/best.pt"])
