@@ -92,18 +92,25 @@ def centroid_grounding_loss(poses: torch.Tensor, masks: torch.Tensor,
     return (sq * keep).sum() / keep.sum().clamp_min(1)
 
 
-def link_pose_errors(poses: torch.Tensor, link_poses: torch.Tensor, length_scale: float):
-    """Per-link squared errors between pose channels 1..L and the L true link poses.
+def link_channels(poses: torch.Tensor, link_poses: torch.Tensor):
+    """Pose channels 1..L beside the L true link poses, both (B, L, 3, 4) in fp32.
 
     ``poses`` (B, K, 3, 4) from the encoder, ``link_poses`` (B, L, 4, 4) in the camera
-    frame, K - 1 >= L (channel 0 is the background's). Returns (B, L) squared rotation
-    (chordal: |R - R*|_F^2) plus squared translation in units of ``length_scale`` metres.
+    frame; channel 0 is the background's, so K - 1 >= L.
     """
     L = link_poses.shape[1]
     if poses.shape[1] - 1 < L:
         raise ValueError(f"link-pose grounding needs at least {L + 1} pose channels "
                          f"(background + {L} links), the model has {poses.shape[1]}")
-    P, T = poses[:, 1:L + 1].float(), link_poses[:, :, :3, :].float()
+    return poses[:, 1:L + 1].float(), link_poses[:, :, :3, :].float()
+
+
+def link_pose_errors(poses: torch.Tensor, link_poses: torch.Tensor, length_scale: float):
+    """Per-link squared errors between pose channels 1..L and the L true link poses
+    (``link_channels``): (B, L) squared rotation (chordal: |R - R*|_F^2) plus squared
+    translation in units of ``length_scale`` metres.
+    """
+    P, T = link_channels(poses, link_poses)
     rot = (P[..., :3] - T[..., :3]).square().sum((-1, -2))
     trans = (P[..., 3] - T[..., 3]).square().sum(-1) / length_scale ** 2
     return rot + trans

@@ -18,6 +18,8 @@ and the transform layer always run in fp32 (small pose deltas deserve it).
 """
 
 import dataclasses
+import functools
+import platform
 
 import torch
 import torch.nn as nn
@@ -80,14 +82,28 @@ def bottleneck_size(height: int, width: int) -> tuple[int, int]:
     return height, width
 
 
+@functools.cache
+def cpu_info() -> tuple[str, frozenset]:
+    """(model name, feature flags) of this machine's CPU from /proc/cpuinfo (empty flags
+    where it cannot be read)."""
+    model, flags = platform.processor(), frozenset()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                if line.startswith("flags"):
+                    flags = frozenset(line.split(":", 1)[1].split())
+                    break
+    except OSError:
+        pass
+    return model, flags
+
+
 def bf16_is_fast() -> bool:
     """Whether this CPU has bf16 matrix units (AMX or AVX512-BF16), where bf16 autocast +
     channels-last runs the convolutions several times faster; elsewhere it is slower."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((line for line in f if line.startswith("flags")), "")
-    except OSError:
-        return False
+    flags = cpu_info()[1]
     return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
@@ -271,6 +287,10 @@ class PoseTransition(nn.Module):
 class _Model(nn.Module):
     """What every model shares: its config, the encoder, and the input-size check."""
 
+    # Whether the control acts only through fp32 layers (heads, SE(3)), so a servo's 1e-3
+    # finite difference of the prediction survives bf16 convolutions.
+    control_path_fp32 = True
+
     def __init__(self, config: ModelConfig):
         super().__init__()
         config.validate()
@@ -365,6 +385,8 @@ class SE3Net(_Model):
 class FlowNet(_Model):
     """Flow baseline: the control (and joint angles) are fused into the bottleneck, and the
     decoder regresses 3 channels of per-point flow directly."""
+
+    control_path_fp32 = False  # the control goes through the (bf16) decoder
 
     def __init__(self, config: ModelConfig):
         super().__init__(config)

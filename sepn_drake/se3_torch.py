@@ -20,6 +20,11 @@ def rotation_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
     return roma.rotmat_to_rotvec(R)
 
 
+def rotation_angle_between(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) x (..., 3, 3) -> (...) angle (radians) of the rotation R1^T R2."""
+    return roma.rotmat_geodesic_distance(R1, R2)
+
+
 def pose_to_matrix(pose: torch.Tensor) -> torch.Tensor:
     """(..., 6) poses [t, axis-angle] -> (..., 3, 4) transforms [R | t]."""
     if pose.shape[-1] != 6:

@@ -30,7 +30,9 @@ def _full_controls(U, joints, dtype=torch.float32) -> torch.Tensor:
 class _Precision:
     """The precision a learned servo model runs its convolutions in: "fp32", "bf16"
     (autocast + channels-last; the vector heads and SE(3) stay fp32, as in training), or
-    "auto" (bf16 where this CPU has bf16 matrix units)."""
+    "auto": bf16 where this CPU has bf16 matrix units and the net's control acts through
+    fp32 layers only (``control_path_fp32``; the flow net's goes through its decoder, and a
+    1e-3 finite difference of its flow drowns in bf16 rounding)."""
 
     def __init__(self, net, precision: str):
         from .models import bf16_is_fast
@@ -38,7 +40,7 @@ class _Precision:
         if precision not in ("auto", "fp32", "bf16"):
             raise ValueError(f"precision {precision!r} is not 'auto', 'fp32' or 'bf16'")
         if precision == "auto":
-            precision = "bf16" if bf16_is_fast() else "fp32"
+            precision = "bf16" if bf16_is_fast() and net.control_path_fp32 else "fp32"
         self.name = precision
         self.bf16 = precision == "bf16"
         if self.bf16:
@@ -167,11 +169,6 @@ class PointSpaceModel:
 
     def __init__(self, net, precision: str = "auto"):
         self.net = net.eval()
-        if precision == "auto" and net.config.family == "flow":
-            # The flow net's control enters before its bf16 decoder, so the flow's change
-            # for a 1e-3 control step drowns in bf16 rounding: finite differences need fp32.
-            # (SE3-Nets' controls act through fp32 heads; their bf16 masks cancel out.)
-            precision = "fp32"
         self.precision = _Precision(self.net, precision)
         self.uses_joint_angles = net.config.joint_angles
         self.inputs = ("point_cloud", "joint_angles", "part_image", "link_poses")

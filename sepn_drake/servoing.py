@@ -3,6 +3,7 @@
 import dataclasses
 import time
 import zlib
+from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -16,19 +17,22 @@ from .tasks import ServoTask, check_task
 SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the original's rule)
 
 
+def _checkpoint_file(model_name: str) -> Path:
+    path = Path(model_name)
+    if not path.is_file():
+        raise FileNotFoundError(f"servo model {model_name!r} is neither 'oracle' nor an "
+                                "existing checkpoint file (.pt).")
+    return path
+
+
 def uses_joint_angles(model_name: str) -> bool:
     """Whether 'oracle' or the checkpoint file ``model_name`` sees the joint angles (what
     the checkpoint says, not its file name)."""
     if model_name == "oracle":
         return True
-    from pathlib import Path
-
     from .training import load_checkpoint
 
-    if not Path(model_name).is_file():
-        raise FileNotFoundError(f"servo model {model_name!r} is neither 'oracle' nor an "
-                                "existing checkpoint file (.pt).")
-    return load_checkpoint(model_name)["model_config"]["kind"].endswith("_ja")
+    return load_checkpoint(_checkpoint_file(model_name))["model_config"]["kind"].endswith("_ja")
 
 
 def servo_config_for(model_name: str, method: str, **overrides) -> ServoConfig:
@@ -45,16 +49,11 @@ def make_servo_model(model_name: str, station, station_config, dt: float,
     ``precision``: the learned model's convolutions ("auto", "fp32" or "bf16")."""
     if model_name == "oracle":
         return OraclePoseModel(station.GetSubsystemByName("plant"), dt)
-    from pathlib import Path
-
     from .servo_models import LearnedPoseModel, PointSpaceModel
     from .station import camera_intrinsics
     from .training import CheckpointMismatch, load_model
 
-    path = Path(model_name)
-    if not path.is_file():
-        raise FileNotFoundError(f"servo model {model_name!r} is neither 'oracle' nor an "
-                                "existing checkpoint file (.pt).")
+    path = _checkpoint_file(model_name)
     c = station_config.camera
     net, checkpoint = load_model(path, resolution=(c.height, c.width),
                                  intrinsics=camera_intrinsics(station_config))

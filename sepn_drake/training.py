@@ -278,10 +278,9 @@ def validate(model, loader, config: TrainConfig, device) -> dict:
             trans_sums[0] += (predicted - out["next_poses"]).flatten(2).norm(dim=-1).sum().item()
             trans_sums[1] += (out["poses"] - out["next_poses"]).flatten(2).norm(dim=-1).sum().item()
             if config.link_pose_weight:  # channel k is link k: how far from the truth
-                P, T = out["poses"][:, 1:8].float(), batch["poses"][:, :, :3].float()
-                cos = ((P[..., :3].transpose(-1, -2) @ T[..., :3]).diagonal(0, -2, -1)
-                       .sum(-1) - 1) / 2
-                rot_err.append(torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).cpu())
+                P, T = losses.link_channels(out["poses"], batch["poses"])
+                angle = se3_torch.rotation_angle_between(P[..., :3], T[..., :3])
+                rot_err.append(torch.rad2deg(angle).cpu())
                 trans_err.append((P[..., 3] - T[..., 3]).norm(dim=-1).cpu() * 100)
         if "masks" in out:
             owner = out["masks"].argmax(1)[valid]

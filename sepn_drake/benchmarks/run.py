@@ -3,7 +3,6 @@
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 
@@ -13,19 +12,11 @@ SIM = str(DIAGRAMS_DIR / "sim.yaml")
 
 
 def machine_info() -> dict:
-    flags = ""
-    model = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                if line.startswith("flags"):
-                    flags = line
-                    break
-    except OSError:
-        pass
     import torch
+
+    from ..models import cpu_info
+
+    model, flags = cpu_info()
 
     return {"cpu": model, "cores": os.cpu_count(), "amx": "amx_bf16" in flags,
             "avx512_bf16": "avx512_bf16" in flags, "python": sys.version.split()[0],
