@@ -36,8 +36,8 @@ val_batches: 20
 checkpoint_every: 1000
 log_every: 50
 seed: 0
-# bf16 autocast for the convolutions + channels-last (AMX); heads and SE(3) stay fp32.
-precision: bf16
-channels_last: true
+# auto: bf16 autocast + channels-last where the CPU has bf16 matrix units (AMX), fp32
+# elsewhere (bf16 is emulated and ~5x slower there); heads and SE(3) always run in fp32.
+precision: auto
 threads: 1
 device: auto

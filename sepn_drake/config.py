@@ -210,15 +210,19 @@ class ConfigError(ValueError):
     """A YAML config could not be loaded; the message names the file and the key."""
 
 
-def load_yaml(path: str | Path, schema):
-    """Loads ``path`` into the dataclass ``schema``; unknown keys are errors."""
+def load_yaml(path: str | Path, schema, base: str | Path | None = None):
+    """Loads ``path`` into the dataclass ``schema``; unknown keys are errors. With ``base``,
+    ``path`` holds only what it changes: every other value comes from ``base``."""
     from pydrake.common.yaml import yaml_load_typed
 
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"Config file {path} does not exist.")
+    defaults = None
+    if base is not None and Path(base).resolve() != path.resolve():
+        defaults = load_yaml(base, schema)
     try:
-        return yaml_load_typed(schema=schema, filename=str(path))
+        return yaml_load_typed(schema=schema, filename=str(path), defaults=defaults)
     except RuntimeError as e:
         raise ConfigError(f"Config file {path} does not match {schema.__name__}: {e}. "
                           "Check the key's spelling against the dataclass in "

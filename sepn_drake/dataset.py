@@ -40,11 +40,27 @@ import numpy as np
 
 from .camera import Intrinsics, depth_to_xyz
 from .ground_truth import flow_from_link_poses, visibility_mask
-from .noise import noisy_depth
+from .noise import jittered_camera_pose, noisy_depth
 from .recording import ShardError, check_consistent, list_shards, read_metadata
 
 SPLITS = ("train", "val", "test")
 DEFAULT_FRACTIONS = (0.7, 0.15, 0.15)
+
+
+def camera_jitter(noise_config, rng: np.random.Generator) -> np.ndarray:
+    """X_C'C, camera frame to a jittered camera's (the noisy station's per-trajectory
+    camera-pose perturbation, ``noise.jittered_camera_pose``), for augmentation: moving the
+    points rigidly stands in for re-rendering from the moved camera (off by a fraction of a
+    pixel at the noisy sensor's 5 mm / 5 mrad)."""
+    if noise_config.camera_position_sigma == 0 and noise_config.camera_rotation_sigma == 0:
+        return np.eye(4)
+    return np.linalg.inv(jittered_camera_pose(np.eye(4), noise_config, rng))
+
+
+def move_points(X: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(3, H, W) points moved by the 4x4 transform X; pixels without depth stay zero."""
+    moved = np.einsum("ij,jhw->ihw", X[:3, :3], points) + X[:3, 3, None, None]
+    return np.where(points[2] > 0, moved, 0.0).astype(np.float32)
 
 
 def trajectory_split(key: str, fractions=DEFAULT_FRACTIONS, seed: int = 0) -> str:
@@ -202,11 +218,16 @@ class FramePairDataset(_TorchDataset):
                              "delete the bad shard and rerun the collection.") from e
         K = self.intrinsics
         depth = [d.astype(np.float32) * self._depth_scale for d in depth]
+        jitter = None
         if self.depth_noise is not None:
             rng = np.random.default_rng([self.noise_seed, index])
             if rng.random() < self.noise_fraction:
                 depth = [noisy_depth(d, self.depth_noise, rng) for d in depth]
+                jitter = camera_jitter(self.depth_noise, rng)
         points = [depth_to_xyz(d, K) for d in depth]
+        if jitter is not None:
+            points = [move_points(jitter, p) for p in points]
+            poses = jitter @ poses  # the links as the moved camera sees them
         flow = flow_from_link_poses(points[0], parts[0], poses[0], poses[1])
         visible = visibility_mask(points[0], parts[0], flow, points[1], parts[1], K)
         return {

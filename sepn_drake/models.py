@@ -54,6 +54,11 @@ class ModelConfig:
     noise_max: float = 0.1
     power_rate: float = 1.0 / 500
     power_max: float = 100.0
+    # SE3-Pose-Nets' pose head: "fc" (the paper's: FC layers on the flattened bottleneck) or
+    # "keypoints" (beyond the paper: spatial soft-argmax 3D keypoints, after deep spatial
+    # autoencoders (Finn et al. 2016), join the bottleneck; see KeypointHead).
+    pose_head: str = "fc"
+    keypoints: int = 32
 
     @property
     def family(self) -> str:
@@ -68,6 +73,10 @@ class ModelConfig:
             raise ValueError(f"model kind {self.kind!r} is not one of {KINDS}")
         if self.channels not in CHANNELS:
             raise ValueError(f"channels {self.channels!r} is not one of {tuple(CHANNELS)}")
+        if self.pose_head not in ("fc", "keypoints"):
+            raise ValueError(f"pose_head {self.pose_head!r} is not 'fc' or 'keypoints'")
+        if self.keypoints < 1:
+            raise ValueError(f"keypoints must be at least 1, got {self.keypoints}")
         if self.masks not in ("power", "softmax"):
             raise ValueError(f"masks {self.masks!r} is not 'power' or 'softmax'")
         if min(self.height, self.width) < 32:
@@ -105,6 +114,16 @@ def bf16_is_fast() -> bool:
     channels-last runs the convolutions several times faster; elsewhere it is slower."""
     flags = cpu_info()[1]
     return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def resolve_precision(precision: str) -> str:
+    """"auto" -> "bf16" where this CPU has bf16 matrix units, else "fp32"; "fp32" and
+    "bf16" pass through. The one place precision is chosen from the CPU."""
+    if precision not in ("auto", "fp32", "bf16"):
+        raise ValueError(f"precision {precision!r} is not 'auto', 'fp32' or 'bf16'")
+    if precision == "auto":
+        return "bf16" if bf16_is_fast() else "fp32"
+    return precision
 
 
 def full_precision(x: torch.Tensor):
@@ -168,6 +187,43 @@ class Decoder(nn.Module):
         for up, norm, skip in zip(self.ups, self.norms, reversed(features[:-1]), strict=True):
             x = norm(up(x, output_size=skip.shape[-2:]) + skip)
         return self.out(x, output_size=size)
+
+
+class KeypointHead(nn.Module):
+    """Encoder maps at 1/4 resolution (block 2, plus block 3 upsampled for context) -> N
+    attention maps -> per keypoint its expected 3D point (the input points pooled to that
+    grid, pixels without depth left out) and its expected image position in [-1, 1]:
+    (B, N x 5). A fully connected layer on a 1x2-cell bottleneck cannot place a small link
+    precisely; a soft-argmax reads positions at sub-cell precision."""
+
+    def __init__(self, channels: tuple[int, ...], num_keypoints: int):
+        super().__init__()
+        c_in, hidden = channels[1] + channels[2], 64
+        self.convs = nn.Sequential(
+            nn.Conv2d(c_in, hidden, 3, padding=1, bias=False), nn.BatchNorm2d(hidden),
+            nn.PReLU(hidden),
+            nn.Conv2d(hidden, hidden, 3, padding=1, bias=False), nn.BatchNorm2d(hidden),
+            nn.PReLU(hidden),
+            nn.Conv2d(hidden, num_keypoints, 1))
+        self.out_features = 5 * num_keypoints
+
+    def forward(self, features: list[torch.Tensor], points: torch.Tensor) -> torch.Tensor:
+        fine = features[1]
+        size = fine.shape[-2:]
+        coarse = F.interpolate(features[2], size=size, mode="bilinear", align_corners=False)
+        logits = self.convs(torch.cat([fine, coarse.to(fine.dtype)], dim=1))
+        with full_precision(points):
+            attention = torch.softmax(logits.float().flatten(2), dim=-1)  # (B, N, h*w)
+            points = points.float()
+            valid = (points[:, 2:3] > 0).float()
+            pooled = (F.adaptive_avg_pool2d(points * valid, size)
+                      / F.adaptive_avg_pool2d(valid, size).clamp_min(1e-6))
+            xyz = attention @ pooled.flatten(2).transpose(1, 2)  # (B, N, 3)
+            v, u = torch.meshgrid(torch.linspace(-1, 1, size[0], device=points.device),
+                                  torch.linspace(-1, 1, size[1], device=points.device),
+                                  indexing="ij")
+            uv = attention @ torch.stack([u.flatten(), v.flatten()], dim=1)  # (B, N, 2)
+            return torch.cat([xyz, uv], dim=2).flatten(1)
 
 
 def mlp(*sizes: int, last_activation: bool = False, small_last: bool = False) -> nn.Sequential:
@@ -317,13 +373,24 @@ class SE3PoseNet(_Model):
         self.sharpen = MaskSharpener(config)
         self.pose_inputs = VectorInputs(self.flat, n, control=False,
                                         joint_angles=config.joint_angles)
-        # Flattened bottleneck (+ joint angles) -> FC 256 -> PReLU -> FC K x 6.
-        self.pose_head = mlp(self.pose_inputs.out_features, EMBED, K * 6, small_last=True)
+        if config.pose_head == "keypoints":
+            # (Bottleneck, keypoints (+ joint angles)) -> FC 256 -> FC 256 -> FC K x 6.
+            self.keypoints = KeypointHead(CHANNELS[config.channels], config.keypoints)
+            self.pose_head = mlp(self.pose_inputs.out_features + self.keypoints.out_features,
+                                 EMBED, EMBED, K * 6, small_last=True)
+        else:
+            # Flattened bottleneck (+ joint angles) -> FC 256 -> PReLU -> FC K x 6.
+            self.keypoints = None
+            self.pose_head = mlp(self.pose_inputs.out_features, EMBED, K * 6, small_last=True)
         self.transition = PoseTransition(K, n)
 
-    def _poses(self, bottleneck, joint_angles) -> torch.Tensor:
-        with full_precision(bottleneck):
-            p = self.pose_head(self.pose_inputs(bottleneck, joint_angles=joint_angles))
+    def _poses(self, features, points, joint_angles) -> torch.Tensor:
+        keypoints = None if self.keypoints is None else self.keypoints(features, points)
+        with full_precision(points):
+            h = self.pose_inputs(features[-1], joint_angles=joint_angles)
+            if keypoints is not None:
+                h = torch.cat([h, keypoints], dim=1)
+            p = self.pose_head(h)
             return se3_torch.pose_to_matrix(p.view(len(p), -1, 6))
 
     def poses(self, points: torch.Tensor, joint_angles: torch.Tensor | None = None):
@@ -332,14 +399,14 @@ class SE3PoseNet(_Model):
         Returns (B, K, 3, 4) poses.
         """
         self.check_input(points)
-        return self._poses(self.encoder(points)[-1], joint_angles)
+        return self._poses(self.encoder(points), points, joint_angles)
 
     def encode(self, points: torch.Tensor, joint_angles: torch.Tensor | None = None):
         """h_enc: points -> (poses (B, K, 3, 4), masks (B, K, H, W))."""
         self.check_input(points)
         features = self.encoder(points)
         masks = self.sharpen(self.mask_decoder(features, points.shape[-2:]))
-        return self._poses(features[-1], joint_angles), masks
+        return self._poses(features, points, joint_angles), masks
 
     def forward(self, batch: dict) -> dict:
         x, x_next = batch["points"], batch["next_points"]
@@ -347,11 +414,12 @@ class SE3PoseNet(_Model):
         B = len(x)
         # One encoder pass over X_t and X_{t+1} together; only M_t is decoded (M_{t+1} is
         # discarded in the paper).
-        features = self.encoder(torch.cat([x, x_next]))
+        both = torch.cat([x, x_next])
+        features = self.encoder(both)
         joint_angles = None
         if self.config.joint_angles:
             joint_angles = torch.cat([batch["joint_angles"], batch["next_joint_angles"]])
-        poses, next_poses = self._poses(features[-1], joint_angles).split(B)
+        poses, next_poses = self._poses(features, both, joint_angles).split(B)
         masks = self.sharpen(self.mask_decoder([f[:B] for f in features], x.shape[-2:]))
         deltas = self.transition(poses, batch["control"])
         flow = transform_layer(x, masks, deltas) - x.float()

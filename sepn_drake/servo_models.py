@@ -35,12 +35,12 @@ class _Precision:
     1e-3 finite difference of its flow drowns in bf16 rounding)."""
 
     def __init__(self, net, precision: str):
-        from .models import bf16_is_fast
+        from .models import resolve_precision
 
-        if precision not in ("auto", "fp32", "bf16"):
-            raise ValueError(f"precision {precision!r} is not 'auto', 'fp32' or 'bf16'")
-        if precision == "auto":
-            precision = "bf16" if bf16_is_fast() and net.control_path_fp32 else "fp32"
+        auto = precision == "auto"
+        precision = resolve_precision(precision)
+        if auto and not net.control_path_fp32:
+            precision = "fp32"
         self.name = precision
         self.bf16 = precision == "bf16"
         if self.bf16:

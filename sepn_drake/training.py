@@ -35,7 +35,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
-from . import losses, se3_torch
+from . import losses, models, se3_torch
 from .config import NoiseConfig, dump_yaml, load_yaml
 from .models import ModelConfig, build_model, set_iteration
 
@@ -92,8 +92,11 @@ class TrainConfig:
     checkpoint_every: int = 1000
     log_every: int = 10
     seed: int = 0
-    # "fp32", or "bf16": convolutions under bf16 autocast (heads and SE(3) stay fp32).
-    precision: str = "fp32"
+    # "auto" (bf16 + channels-last where the CPU has bf16 matrix units, else fp32 in the
+    # default layout), "fp32", or "bf16": convolutions under bf16 autocast (heads and SE(3)
+    # stay fp32). A run records what it used (checkpoint "precision_used").
+    precision: str = "auto"
+    # Channels-last memory layout; only read when precision is "fp32" or "bf16".
     channels_last: bool = False
     # torch threads per process (0: torch's default).
     threads: int = 0
@@ -102,8 +105,8 @@ class TrainConfig:
 
     def validate(self) -> None:
         self.model.validate()
-        if self.precision not in ("fp32", "bf16"):
-            raise ValueError(f"precision {self.precision!r} is not 'fp32' or 'bf16'")
+        if self.precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"precision {self.precision!r} is not 'auto', 'fp32' or 'bf16'")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"device {self.device!r} is not 'auto', 'cpu' or 'cuda'")
         if not 0.0 <= self.depth_noise_fraction <= 1.0:
@@ -118,8 +121,12 @@ class TrainConfig:
 RESUMABLE_CHANGES = {"iterations", "num_workers", "threads", "log_every", "device"}
 
 
+# The CPU default; every other training config holds only what it changes from it.
+BASE_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_cpu.yaml"
+
+
 def load_train_config(path) -> TrainConfig:
-    config = load_yaml(path, TrainConfig)
+    config = load_yaml(path, TrainConfig, base=BASE_CONFIG)
     config.validate()
     return config
 
@@ -468,7 +475,16 @@ def train(config: TrainConfig, train_set, val_set, out_dir, progress: bool = Tru
             dist.destroy_process_group()
 
 
+def resolve_precision(config: TrainConfig) -> TrainConfig:
+    """``config`` with "auto" precision replaced by what this CPU runs fastest."""
+    if config.precision != "auto":
+        return config
+    precision = models.resolve_precision("auto")
+    return dataclasses.replace(config, precision=precision, channels_last=precision == "bf16")
+
+
 def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainResult:
+    requested, config = config, resolve_precision(config)
     torch.set_flush_denormal(True)  # the probe's 4x slowdown from denormals
     if config.threads:
         torch.set_num_threads(config.threads)
@@ -490,7 +506,9 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
     description = {
         "format": CHECKPOINT_FORMAT,
         "model_config": dataclasses.asdict(config.model),
-        "train_config": dataclasses.asdict(config),
+        "train_config": dataclasses.asdict(requested),
+        "precision_used": {"precision": config.precision, "channels_last": config.channels_last,
+                           "cpu": models.cpu_info()[0]},
         "resolution": list(train_set.resolution),
         "intrinsics": _intrinsics_dict(train_set.intrinsics),
         "data": describe_data(train_set),
@@ -501,7 +519,7 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
     start, best_val, best_it, rng_states, schedule_offset = 0, math.inf, 0, None, 0
     if last_path.exists():
         checkpoint = load_checkpoint(last_path)  # on the CPU, where RNG states live
-        _check_resumable(checkpoint, config, train_set, last_path)
+        _check_resumable(checkpoint, requested, train_set, last_path)
         model.load_state_dict(checkpoint["model"])
         optimizer.load_state_dict(checkpoint["optimizer"])
         scheduler.load_state_dict(checkpoint["scheduler"])
@@ -516,7 +534,8 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
             print(f"resuming {out_dir} from iteration {start}")
     elif config.init_from:
         source = load_checkpoint(config.init_from)
-        if source["model_config"] != dataclasses.asdict(config.model):
+        if ({**dataclasses.asdict(ModelConfig()), **source["model_config"]}
+                != dataclasses.asdict(config.model)):
             raise CheckpointMismatch(
                 f"init_from {config.init_from} holds a {source['model_config']} model; this "
                 f"run trains {dataclasses.asdict(config.model)}: they must be equal")
@@ -531,7 +550,9 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
         return TrainResult(model, start, best_val, best_it, last_path, best_path)
 
     if lead:
-        (out_dir / "config.yaml").write_text(dump_yaml(config))
+        (out_dir / "config.yaml").write_text(dump_yaml(requested))
+        print(f"precision: {config.precision}"
+              f"{' + channels-last' if config.channels_last else ''} ({models.cpu_info()[0]})")
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(

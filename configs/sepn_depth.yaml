@@ -1,0 +1,16 @@
+# The depth-only SE3-Pose-Net recipe (issue 9), over configs/train_cpu.yaml. Beyond it:
+# - a keypoint pose head (models.KeypointHead): spatial soft-argmax 3D keypoints from the
+#   1/4-resolution encoder maps join the 1x2-cell bottleneck, so the small forearm and
+#   wrist links can be placed precisely;
+# - the noisy sensor as augmentation: half the training pairs get diagrams/noisy.yaml's
+#   depth noise, dropout and camera jitter (dataset.FramePairDataset); validation stays
+#   clean;
+# - 20k iterations (the 16k run's w0 rotation error was still falling).
+model:
+  pose_head: keypoints
+  keypoints: 32
+iterations: 20000
+lr_milestones: [14000, 18000]
+depth_noise_fraction: 0.5
+depth_noise:                 # as diagrams/noisy.yaml's noise section
+  enabled: true
