@@ -52,6 +52,18 @@ class ServoConfig:
     controlled_joints: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2, 3, 4, 5])
     # Error = error_scale x 0.5 x mean squared residual (the original's x1000).
     error_scale: float = 1000.0
+    # Model monitor: over the last monitor_window steps, the transition's one-step
+    # prediction of the residual is compared with the residual then observed. When it
+    # predicts no better than "no motion" would have (skill below monitor_min_skill) while
+    # the servo commands real motion (mean predicted step at least monitor_min_motion x
+    # the first step's), the model is wrong about what it sees: the servo stops, failed.
+    # 0 disables it.
+    monitor_window: int = 10
+    monitor_min_skill: float = 0.0
+    monitor_min_motion: float = 0.1
+    # Torch threads while a learned model runs in the closed loop (servoing.run_task):
+    # fixed, so that a task's result does not depend on how many cores or workers ran it.
+    threads: int = 1
     # Learned models' convolutions: "auto" (bf16 + channels-last where the CPU has bf16
     # matrix units, else fp32), "fp32" or "bf16".
     precision: str = "auto"
@@ -62,6 +74,9 @@ class ServoConfig:
                              "'bf16'.")
         if self.method not in ("gn", "backprop"):
             raise ValueError(f"servo method {self.method!r} is not 'gn' or 'backprop'.")
+        if self.monitor_window < 0 or self.threads < 1:
+            raise ValueError(f"monitor_window ({self.monitor_window}) must be >= 0 and "
+                             f"threads ({self.threads}) >= 1.")
         bad = [j for j in self.controlled_joints if not 0 <= j < NUM_JOINTS]
         if bad or not self.controlled_joints:
             raise ValueError(f"controlled_joints {self.controlled_joints} must be a non-empty "
@@ -108,6 +123,12 @@ class ServoState:
     errors: list = dataclasses.field(default_factory=list)
     joint_history: list = dataclasses.field(default_factory=list)
     rises: int = 0
+    # The residual observed last step and the one the model predicted for this step (after
+    # the command it chose); per step, |observed - predicted|, |observed - last| and
+    # |predicted - last| (the model monitor's record).
+    last_residual: object = None
+    predicted_residual: object = None
+    surprise: list = dataclasses.field(default_factory=list)
     done: bool = False
     failed: bool = False
     reason: str = ""
@@ -127,7 +148,8 @@ class ServoLogic:
         to (B, m) residuals, or raises ``BadObservation``."""
         c = self.config
         s = dataclasses.replace(state, errors=list(state.errors),
-                                joint_history=list(state.joint_history))
+                                joint_history=list(state.joint_history),
+                                surprise=list(state.surprise))
         if s.done:
             s.command = np.zeros(NUM_JOINTS)
             return s
@@ -153,7 +175,10 @@ class ServoLogic:
         if len(s.errors) > 1 and error < c.stop_below * e0:
             return self._stop(s, "converged")
         if s.rises >= c.max_rises:
-            return self._stop(s, "error rose 10 times in a row", failed=True)
+            return self._stop(s, f"error rose {c.max_rises} times in a row", failed=True)
+        wrong = self._monitor(s, r0)
+        if wrong:
+            return self._stop(s, wrong, failed=True)
         if len(s.errors) > c.max_steps:
             return self._stop(s, "maximum steps")
         if error < c.decay_below * e0:
@@ -171,7 +196,35 @@ class ServoLogic:
         if norm > 0 and np.isfinite(norm):
             u[self.joints] = speed * direction / norm
         s.command = u
+        if c.monitor_window:
+            s.last_residual = r0
+            s.predicted_residual = np.asarray(residuals(u[self.joints][None]),
+                                              np.float64).reshape(-1)
         return s
+
+    def _monitor(self, s: ServoState, r0: np.ndarray) -> str:
+        """Records how well last step's prediction matched ``r0``; returns why the model
+        is wrong, or ''."""
+        c = self.config
+        if not c.monitor_window or s.predicted_residual is None \
+                or s.predicted_residual.shape != r0.shape:  # point space: pixels change
+            return ""
+        s.surprise.append((float(np.linalg.norm(r0 - s.predicted_residual)),
+                           float(np.linalg.norm(r0 - s.last_residual)),
+                           float(np.linalg.norm(s.predicted_residual - s.last_residual))))
+        if len(s.surprise) < c.monitor_window:
+            return ""
+        window = np.array(s.surprise[-c.monitor_window:])
+        missed, still, moved = window.sum(0)
+        skill = 1.0 - missed / max(still, 1e-12)
+        first_step = s.surprise[0][2]
+        if moved >= c.monitor_min_motion * first_step * c.monitor_window \
+                and skill < c.monitor_min_skill:
+            return (f"model monitor: over the last {c.monitor_window} steps the model "
+                    f"predicted the next observation no better than no motion (skill "
+                    f"{skill:.2f} < {c.monitor_min_skill}): what it sees is not what it "
+                    "predicts")
+        return ""
 
     @staticmethod
     def _stop(s: ServoState, reason: str, failed: bool = False) -> ServoState:

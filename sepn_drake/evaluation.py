@@ -113,6 +113,49 @@ def drift(model, dataset, starts: int = 20, steps: int = MAX_DRIFT_STEPS, seed: 
             "drift_starts": len(curves)}
 
 
+@torch.no_grad()
+def link_pose_accuracy(model, dataset, frames: int = 300, seed: int = 0) -> dict:
+    """Mean rotation (degrees) and translation (cm) error of pose channel k against link
+    k's true camera-frame pose, per link s0..w2 (meaningful for link-pose grounded models)."""
+    rng = np.random.default_rng(seed)
+    indices = rng.choice(len(dataset), size=min(frames, len(dataset)), replace=False)
+    rotation, translation = [], []
+    for batch in _batches(dataset, indices):
+        ja = batch["joint_angles"] if model.config.joint_angles else None
+        r, t = losses.link_pose_distances(model.poses(batch["points"], ja), batch["poses"])
+        rotation.append(r)
+        translation.append(t)
+    return {"link_rotation_error_deg": [round(v, 2) for v in torch.cat(rotation).mean(0).tolist()],
+            "link_translation_error_cm": [round(v, 2) for v in
+                                          torch.cat(translation).mean(0).tolist()]}
+
+
+@torch.no_grad()
+def input_shares(model, dataset, frames: int = 300, seed: int = 0) -> dict:
+    """What a +JA model's poses rest on. For frames i paired with other frames j: the pose
+    change when only the depth image is swapped for frame j's (the depth share) or only the
+    joint angles (the joint-angle share), each over the change when both are swapped;
+    arm channels only (the background channel is left out). A depth-only model has depth
+    share 1 and joint-angle share 0 by construction."""
+    if not model.config.joint_angles:
+        return {"depth_share": 1.0, "joint_angle_share": 0.0}
+    rng = np.random.default_rng(seed)
+    indices = rng.choice(len(dataset), size=min(frames, len(dataset)), replace=False)
+    both = depth = joints = 0.0
+    for batch in _batches(dataset, indices):
+        x, q = batch["points"], batch["joint_angles"]
+        perm = torch.roll(torch.arange(len(x)), 1)  # pair each frame with another
+
+        def arm(points, angles):
+            return model.poses(points, angles)[:, 1:].flatten(1).double()
+
+        base = arm(x, q)
+        both += (arm(x[perm], q[perm]) - base).norm(dim=1).sum().item()
+        depth += (arm(x[perm], q) - base).norm(dim=1).sum().item()
+        joints += (arm(x, q[perm]) - base).norm(dim=1).sum().item()
+    return {"depth_share": depth / both, "joint_angle_share": joints / both}
+
+
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
     from scipy.stats import spearmanr
 
@@ -240,6 +283,9 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
             if hasattr(model, "poses"):
                 row.update(pose_joint_correlation(model, dataset))
                 row.update(drift(model, dataset))
+                row.update(input_shares(model, dataset))
+                if checkpoint["train_config"].get("link_pose_weight"):
+                    row.update(link_pose_accuracy(model, dataset))
                 if name == "clean":
                     row.update(joint_sensitivity(model, station_config, row))
             rows.append(row)
@@ -249,21 +295,27 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
     (out / "evaluation.json").write_text(json.dumps(rows, indent=1))
     fields = ["model", "test_set", "iteration", "flow_error", "zero_flow_error",
               "zero_flow_ratio", "mean_iou", "spearman_pose_joint", "spearman_true_pose_joint",
-              "spearman_ratio", "drift_over_pose_spread_30", "sensitivity"]
+              "spearman_ratio", "drift_over_pose_spread_30", "sensitivity", "depth_share",
+              "joint_angle_share", "link_rotation_error_deg", "link_translation_error_cm"]
     with open(out / "prediction_table.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
     lines = ["| model | test set | flow error (cm^2/moving px) | zero flow | ratio | mean IoU |"
-             " Spearman (learned / true) | sensitivity s0..w2 |",
-             "|---|---|---|---|---|---|---|---|"]
+             " Spearman (learned / true) | sensitivity s0..w2 | depth / joint-angle share |"
+             " link rotation error s0..w2 (deg) | link translation error s0..w2 (cm) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         sens = " ".join(f"{v:.2f}" for v in r.get("sensitivity", [])) or "-"
         rho = (f"{r['spearman_pose_joint']:.2f} / {r['spearman_true_pose_joint']:.2f}"
                if "spearman_pose_joint" in r else "-")
         iou = f"{r['mean_iou']:.2f}" if "mean_iou" in r else "-"
+        shares = (f"{r['depth_share']:.2f} / {r['joint_angle_share']:.2f}"
+                  if "depth_share" in r else "-")
+        rot = " ".join(f"{v:.1f}" for v in r.get("link_rotation_error_deg", [])) or "-"
+        trans = " ".join(f"{v:.1f}" for v in r.get("link_translation_error_cm", [])) or "-"
         lines.append(f"| {r['model']} | {r['test_set']} | {r['flow_error']:.3f} | "
                      f"{r['zero_flow_error']:.3f} | {r['zero_flow_ratio']:.1f}x | {iou} | "
-                     f"{rho} | {sens} |")
+                     f"{rho} | {sens} | {shares} | {rot} | {trans} |")
     (out / "prediction_table.md").write_text("\n".join(lines) + "\n")
     return rows

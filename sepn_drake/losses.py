@@ -105,6 +105,14 @@ def link_channels(poses: torch.Tensor, link_poses: torch.Tensor):
     return poses[:, 1:L + 1].float(), link_poses[:, :, :3, :].float()
 
 
+def link_pose_distances(poses: torch.Tensor, link_poses: torch.Tensor):
+    """Per frame and link, how far pose channel k is from link k's true pose: rotation
+    angle (degrees) and translation distance (cm), each (B, L)."""
+    P, T = link_channels(poses, link_poses)
+    rotation = torch.rad2deg(se3_torch.rotation_angle_between(P[..., :3], T[..., :3]))
+    return rotation, (P[..., 3] - T[..., 3]).norm(dim=-1) * 100
+
+
 def link_pose_errors(poses: torch.Tensor, link_poses: torch.Tensor, length_scale: float):
     """Per-link squared errors between pose channels 1..L and the L true link poses
     (``link_channels``): (B, L) squared rotation (chordal: |R - R*|_F^2) plus squared

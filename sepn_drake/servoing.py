@@ -1,5 +1,6 @@
 """Closed-loop servo runs: the station and a servo composed in one Diagram, one task."""
 
+import contextlib
 import dataclasses
 import time
 import zlib
@@ -112,6 +113,20 @@ def observe(station, station_context) -> dict:
     }
 
 
+@contextlib.contextmanager
+def torch_threads(n: int):
+    """Torch runs on ``n`` threads inside, as before outside: a convolution's sums are
+    ordered by its thread count, and a servo near its tolerance can tip either way."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def run_task(station_config, model_name: str, method: str, task: ServoTask,
              servo_overrides: dict | None = None, meshcat=None, progress=None,
              on_built=None) -> dict:
@@ -151,11 +166,12 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
     if meshcat is not None:
         meshcat.StartRecording(frames_per_second=30.0)
     steps = 0
-    while not servo.state(servo_context).done and steps <= config.max_steps + 1:
-        simulator.AdvanceTo((steps + 1) * period - 1e-9)
-        steps += 1
-        if progress is not None:
-            progress(servo.state(servo_context))
+    with torch_threads(config.threads):
+        while not servo.state(servo_context).done and steps <= config.max_steps + 1:
+            simulator.AdvanceTo((steps + 1) * period - 1e-9)
+            steps += 1
+            if progress is not None:
+                progress(servo.state(servo_context))
     wall = time.perf_counter() - start
     if meshcat is not None:
         meshcat.StopRecording()
@@ -172,6 +188,7 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
         "success": bool(np.all(final[joints] < SUCCESS_DEG)),
         "iterations": len(state.errors), "stop_reason": state.reason,
         "servo_failed": bool(state.failed),
+        "model_surprise": [list(x) for x in state.surprise],
         "final_joint_error_deg": final.round(3).tolist(),
         "initial_mean_error_deg": float(joint_errors_deg[0][joints].mean()),
         "final_mean_error_deg": float(final[joints].mean()),

@@ -285,10 +285,9 @@ def validate(model, loader, config: TrainConfig, device) -> dict:
             trans_sums[0] += (predicted - out["next_poses"]).flatten(2).norm(dim=-1).sum().item()
             trans_sums[1] += (out["poses"] - out["next_poses"]).flatten(2).norm(dim=-1).sum().item()
             if config.link_pose_weight:  # channel k is link k: how far from the truth
-                P, T = losses.link_channels(out["poses"], batch["poses"])
-                angle = se3_torch.rotation_angle_between(P[..., :3], T[..., :3])
-                rot_err.append(torch.rad2deg(angle).cpu())
-                trans_err.append((P[..., 3] - T[..., 3]).norm(dim=-1).cpu() * 100)
+                rotation, translation = losses.link_pose_distances(out["poses"], batch["poses"])
+                rot_err.append(rotation.cpu())
+                trans_err.append(translation.cpu())
         if "masks" in out:
             owner = out["masks"].argmax(1)[valid]
             u = torch.bincount(owner, minlength=out["masks"].shape[1]).cpu()

@@ -105,6 +105,46 @@ def test_linear_servo_converges_and_never_at_step_zero():
     assert len(state.errors) > 1 and state.errors[-1] < 1e-4 * state.errors[0]
 
 
+def _servo_linear_plant(A_model, A_world, max_rises=10, steps=300):
+    """The servo steering with A_model while the observations move by A_world."""
+    logic = ServoLogic(ServoConfig(max_rises=max_rises))
+    r = A_model.T @ np.random.default_rng(1).normal(size=len(A_model))
+    state = ServoState(target=np.zeros(1))
+    for _ in range(steps):
+        state = logic.step(state, lambda U, r=r: r + np.asarray(U) @ A_model / 30.0)
+        if state.done:
+            break
+        r = r + state.command[:6] @ A_world / 30.0
+    return state
+
+
+def test_model_monitor_stays_quiet_while_the_model_predicts_what_it_sees():
+    A = LinearModel(n=6, m=12).A
+    state = _servo_linear_plant(A, A)
+    assert state.reason == "converged" and not state.failed
+    missed = np.array(state.surprise)[:, 0]
+    assert len(missed) > 10 and np.all(missed < 1e-9)  # a linear model predicts exactly
+
+
+def test_model_monitor_fails_a_servo_whose_model_is_wrong():
+    """The observations move against the prediction (a corrupted encoder): with the error
+    rule switched off, the monitor alone stops it, after one window of steps."""
+    A = LinearModel(n=6, m=12).A
+    state = _servo_linear_plant(A, -A, max_rises=1000)
+    assert state.failed and "model monitor" in state.reason
+    assert len(state.errors) == ServoConfig().monitor_window + 1
+
+
+def test_model_monitor_fails_a_servo_whose_sensor_froze():
+    """A frozen sensor: the servo commands motion and nothing it observes moves."""
+    simulator, servo, ctx = _fresh_diagram(np.ones((3, 8, 10), np.float32), LinearModel())
+    simulator.AdvanceTo(1.0)
+    state = servo.state(ctx)
+    assert state.failed and "model monitor" in state.reason
+    assert servo.GetOutputPort("failed").Eval(ctx)[0] == 1.0
+    assert np.all(servo.GetOutputPort("joint_velocities").Eval(ctx) == 0.0)
+
+
 def test_collapsed_pose_space_fails_instead_of_converging():
     """A collapsed pose space puts start and goal at the same poses: e0 ~ 0. A loose
     absolute threshold would call that convergence at step 0; the servo must fail."""
