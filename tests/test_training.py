@@ -192,14 +192,21 @@ def test_shipped_configs_load():
     assert ablation.link_pose_weight == 0 and not ablation.consistency_trains_transition
     se3net = load_train_config(REPO / "configs" / "train_cpu_se3net.yaml")
     assert se3net.mask_label_weight > 0 and (se3net.model.height, se3net.model.width) == (60, 80)
-    tuned = load_train_config(REPO / "configs" / "train_cpu_noisy.yaml")
     from sepn_drake.config import load_station_config
 
     noisy = load_station_config(REPO / "diagrams" / "noisy.yaml").noise
-    for name in ("depth_sigma_base", "depth_sigma_quadratic", "depth_sigma_offset",
-                 "edge_threshold", "edge_dropout", "random_dropout"):
-        assert getattr(tuned.depth_noise, name) == getattr(noisy, name), name
-    assert tuned.depth_noise_fraction > 0 and tuned.init_from
+    for config in ("sepn_depth.yaml", "sepn_finetune_noisy.yaml"):
+        tuned = load_train_config(REPO / "configs" / config)
+        for name in ("depth_sigma_base", "depth_sigma_quadratic", "depth_sigma_offset",
+                     "edge_threshold", "edge_dropout", "random_dropout",
+                     "camera_position_sigma", "camera_rotation_sigma"):
+            assert getattr(tuned.depth_noise, name) == getattr(noisy, name), (config, name)
+        assert tuned.depth_noise_fraction > 0 and tuned.precision == "auto"
+        # an override file holds only what it changes: the rest is train_cpu.yaml's
+        assert tuned.consistency_weight == cpu.consistency_weight
+        assert tuned.link_pose_weight == cpu.link_pose_weight
+    assert load_train_config(REPO / "configs" / "sepn_depth.yaml").model.pose_head == "keypoints"
+    assert load_train_config(REPO / "configs" / "sepn_finetune_noisy.yaml").init_from
     assert (cpu.model.height, cpu.model.width, cpu.model.channels) == (60, 80, "narrow")
     assert (paper.model.height, paper.model.width, paper.model.channels) == (240, 320, "wide")
     assert paper.iterations == 100000 and paper.learning_rate == 1e-4
