@@ -475,10 +475,11 @@ def train(config: TrainConfig, train_set, val_set, out_dir, progress: bool = Tru
 
 
 def resolve_precision(config: TrainConfig) -> TrainConfig:
-    """``config`` with "auto" precision replaced by what this CPU runs fastest."""
+    """``config`` with "auto" precision replaced by what this CPU runs fastest (fp32 on
+    CUDA)."""
     if config.precision != "auto":
         return config
-    precision = models.resolve_precision("auto")
+    precision = "fp32" if _device(config).type == "cuda" else models.resolve_precision("auto")
     return dataclasses.replace(config, precision=precision, channels_last=precision == "bf16")
 
 
