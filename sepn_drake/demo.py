@@ -144,7 +144,8 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
     if meshcat is not None:
         (out_dir / "replay.html").write_text(meshcat.StaticHtml())
     plot_convergence([result], out_dir / "convergence.png")
-    record = {k: result[k] for k in ("task", "model", "method", "success", "iterations",
+    record = {k: result[k] for k in ("task", "model", "model_inputs", "method", "success",
+                                     "iterations",
                                      "final_joint_error_deg", "control_hz", "stop_reason",
                                      "initial_mean_error_deg", "final_mean_error_deg")}
     record["model"] = model_label(model)

@@ -83,6 +83,7 @@ class OraclePoseModel:
     """
 
     inputs = ("joint_angles", "camera_pose")
+    reads = "true link poses (joint angles + kinematics)"
 
     def __init__(self, plant, dt: float):
         from .station import arm_instance, arm_link_bodies
@@ -134,6 +135,7 @@ class LearnedPoseModel:
         self.uses_joint_angles = net.config.joint_angles
         self.inputs = ("point_cloud", "joint_angles") if self.uses_joint_angles \
             else ("point_cloud",)
+        self.reads = "depth+joint_angles" if self.uses_joint_angles else "depth"
 
     @torch.no_grad()
     def poses(self, observation: dict) -> torch.Tensor:
@@ -172,6 +174,8 @@ class PointSpaceModel:
         self.precision = _Precision(self.net, precision)
         self.uses_joint_angles = net.config.joint_angles
         self.inputs = ("point_cloud", "joint_angles", "part_image", "link_poses")
+        self.reads = ("depth+joint_angles" if self.uses_joint_angles else "depth") \
+            + " (+ true data association)"
 
     def target_from(self, goal: dict):
         return np.asarray(goal["link_poses"]).copy()  # association is made per frame

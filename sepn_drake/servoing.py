@@ -184,7 +184,7 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
     final = joint_errors_deg[-1]
     joints = config.controlled_joints
     return {
-        "task": task.name, "model": model_name, "method": method,
+        "task": task.name, "model": model_name, "method": method, "model_inputs": model.reads,
         "success": bool(np.all(final[joints] < SUCCESS_DEG)),
         "iterations": len(state.errors), "stop_reason": state.reason,
         "servo_failed": bool(state.failed),

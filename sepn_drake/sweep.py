@@ -43,9 +43,6 @@ def model_labels(models: list[str]) -> list[str]:
 
 
 def _run_one(job: dict) -> dict:
-    import torch
-
-    torch.set_num_threads(1)  # one process per core
     from .servoing import run_task
 
     config = load_station_config(job["config"])
@@ -55,7 +52,8 @@ def _run_one(job: dict) -> dict:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
-    result = run_task(config, job["model"], job["method"], task, meshcat=meshcat)
+    result = run_task(config, job["model"], job["method"], task,
+                      servo_overrides=job["servo_overrides"], meshcat=meshcat)
     result["model"] = job["label"]
     out = Path(job["out"])
     with open(out / "runs" / f"{job['label']}__{job['method']}__{task.name}.csv", "w",
@@ -124,20 +122,46 @@ def summary_markdown(results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def parse_overrides(items: list[str]) -> dict:
+    """["stop_below=1e-6", ...] -> {"stop_below": 1e-6}: ServoConfig fields, typed by
+    their defaults."""
+    import dataclasses
+
+    from .control import ServoConfig
+
+    fields = {f.name: f for f in dataclasses.fields(ServoConfig)}
+    defaults = ServoConfig()
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"--servo {item!r}: expected KEY=VALUE with KEY one of "
+                             f"{', '.join(fields)}")
+        kind = type(getattr(defaults, key))
+        try:
+            out[key] = ([int(v) for v in value.split(",")] if kind is list
+                        else value.lower() in ("1", "true", "yes") if kind is bool
+                        else kind(value))
+        except ValueError as e:
+            raise ValueError(f"--servo {item!r}: {key} takes a {kind.__name__} ({e})") from e
+    return out
+
+
 def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
-              replays=False, task_names=None) -> list[dict]:
+              replays=False, task_names=None, servo_overrides=None) -> list[dict]:
     from tqdm import tqdm
 
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     config = load_station_config(config_path)
     (out / "config.yaml").write_text(dump_yaml(config))
+    (out / "servo_overrides.json").write_text(json.dumps(servo_overrides or {}))
     tasks = load_tasks(tasks_path)
     if task_names:
         tasks = [t for t in tasks if t.name in set(task_names)]
     jobs = [{"model": m, "label": label, "method": method, "task": t.name,
              "tasks": str(tasks_path), "config": str(config_path), "out": str(out),
-             "replay": replays}
+             "replay": replays, "servo_overrides": servo_overrides or {}}
             for m, label in zip(models, model_labels(models), strict=True)
             for method in methods for t in tasks]
     results = []
@@ -185,10 +209,13 @@ def main(argv=None) -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--replays", action="store_true", help="write Meshcat HTML replays")
     parser.add_argument("--task-names", nargs="*", help="run only these tasks")
+    parser.add_argument("--servo", nargs="*", metavar="KEY=VALUE",
+                        help="ServoConfig overrides, e.g. stop_below=1e-6 monitor_window=0")
     args = parser.parse_args(argv)
+    overrides = parse_overrides(args.servo)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     results = run_sweep(args.models, methods, args.tasks, args.config, args.out,
-                        args.workers, args.replays, args.task_names)
+                        args.workers, args.replays, args.task_names, overrides)
     summary = json.loads((Path(args.out) / "summary.json").read_text())
     for key, value in summary.items():
         if key != "wall_s":
