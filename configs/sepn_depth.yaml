@@ -5,12 +5,10 @@
 # - the noisy sensor as augmentation: half the training pairs get diagrams/noisy.yaml's
 #   depth noise, dropout and camera jitter (dataset.FramePairDataset); validation stays
 #   clean;
-# - 20k iterations (the 16k run's w0 rotation error was still falling).
+# Same 16k iterations and schedule as the shipped fc model, for a like-for-like row.
 model:
   pose_head: keypoints
   keypoints: 32
-iterations: 20000
-lr_milestones: [14000, 18000]
 depth_noise_fraction: 0.5
 depth_noise:                 # as diagrams/noisy.yaml's noise section
   enabled: true

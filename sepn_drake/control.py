@@ -58,9 +58,12 @@ class ServoConfig:
     # the servo commands real motion (mean predicted step at least monitor_min_motion x
     # the first step's), the model is wrong about what it sees: the servo stops, failed.
     # 0 disables it.
+    # It watches while the error is above monitor_above x the initial error: near the
+    # goal the sensor's noise, not the model, dominates the one-step change.
     monitor_window: int = 10
     monitor_min_skill: float = 0.0
     monitor_min_motion: float = 0.1
+    monitor_above: float = 0.05
     # Torch threads while a learned model runs in the closed loop (servoing.run_task):
     # fixed, so that a task's result does not depend on how many cores or workers ran it.
     threads: int = 1
@@ -196,10 +199,13 @@ class ServoLogic:
         if norm > 0 and np.isfinite(norm):
             u[self.joints] = speed * direction / norm
         s.command = u
-        if c.monitor_window:
+        # A model trained on frame pairs h periods apart predicts h periods ahead
+        # (``residuals.horizon``; None: residuals not comparable step to step).
+        horizon = getattr(residuals, "horizon", 1.0)
+        if c.monitor_window and horizon:
+            predicted = np.asarray(residuals(u[self.joints][None]), np.float64).reshape(-1)
             s.last_residual = r0
-            s.predicted_residual = np.asarray(residuals(u[self.joints][None]),
-                                              np.float64).reshape(-1)
+            s.predicted_residual = r0 + (predicted - r0) / horizon
         return s
 
     def _monitor(self, s: ServoState, r0: np.ndarray) -> str:
@@ -212,7 +218,7 @@ class ServoLogic:
         s.surprise.append((float(np.linalg.norm(r0 - s.predicted_residual)),
                            float(np.linalg.norm(r0 - s.last_residual)),
                            float(np.linalg.norm(s.predicted_residual - s.last_residual))))
-        if len(s.surprise) < c.monitor_window:
+        if len(s.surprise) < c.monitor_window or s.errors[-1] < c.monitor_above * s.errors[0]:
             return ""
         window = np.array(s.surprise[-c.monitor_window:])
         missed, still, moved = window.sum(0)

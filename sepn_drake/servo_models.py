@@ -56,8 +56,9 @@ class _Precision:
 class _TorchResidual:
     """r(U) for numpy callers, plus the autograd gradient of the error at u = 0."""
 
-    def __init__(self, fn, joints):
+    def __init__(self, fn, joints, horizon=1.0):
         self._fn = fn
+        self.horizon = horizon
         self._joints = joints
 
     def __call__(self, U):
@@ -126,10 +127,13 @@ class LearnedPoseModel:
     The residual is D(P_t, u) P_t - P_goal over the K poses' 3x4 matrices.
     """
 
-    def __init__(self, net, precision: str = "auto"):
+    def __init__(self, net, precision: str = "auto", horizon: float = 1.0):
+        """``horizon``: servo periods between the frames of the model's training pairs
+        (its transition predicts that far ahead)."""
         from . import se3_torch
 
         self._se3 = se3_torch
+        self.horizon = horizon
         self.net = net.eval()
         self.precision = _Precision(self.net, precision)
         self.uses_joint_angles = net.config.joint_angles
@@ -158,7 +162,7 @@ class LearnedPoseModel:
             predicted = self._se3.compose(self.net.transition(P, controls), P)
             return (predicted - target).flatten(1)
 
-        return _TorchResidual(fn, joints)
+        return _TorchResidual(fn, joints, self.horizon)
 
 
 class PointSpaceModel:
@@ -200,4 +204,4 @@ class PointSpaceModel:
             predicted = (points + flow)[:, :, mask]
             return (predicted - goal).flatten(1)
 
-        return _TorchResidual(fn, joints)
+        return _TorchResidual(fn, joints, horizon=None)  # its pixels change every frame

@@ -67,7 +67,7 @@ def make_servo_model(model_name: str, station, station_config, dt: float,
                 f"checkpoint {path} was trained with the camera {offset:.3f} m from where "
                 "this station's camera is; use the config it was trained with.")
     if net.config.family == "sepn":
-        return LearnedPoseModel(net, precision)
+        return LearnedPoseModel(net, precision, horizon=checkpoint["data"]["dt"] / dt)
     return PointSpaceModel(net, precision)
 
 

@@ -84,3 +84,25 @@ def test_exported_checkpoint_is_smaller_and_servos(checkpoints, sim_config, tmp_
     result = run_task(sim_config, str(exported), "gn", load_tasks()[0],
                       servo_overrides={"max_steps": 2})
     assert result["iterations"] >= 1
+
+
+def test_servo_result_does_not_depend_on_the_callers_torch_threads(sim_config):
+    """A sweep's worker (1 thread) and a direct run (2 threads) must give the same run."""
+    import torch
+
+    from sepn_drake.config import MODELS_DIR
+
+    model = str(MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt")
+    task = load_tasks()[0]
+    before = torch.get_num_threads()
+    runs = []
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            runs.append(run_task(sim_config, model, "gn", task, {"max_steps": 8}))
+            assert torch.get_num_threads() == threads  # the caller's setting is restored
+    finally:
+        torch.set_num_threads(before)
+    assert runs[0]["pose_errors"] == runs[1]["pose_errors"]
+    assert runs[0]["joint_errors_deg"] == runs[1]["joint_errors_deg"]
+    assert runs[0]["model_inputs"] == "depth"
