@@ -213,11 +213,12 @@ class KeypointHead(nn.Module):
         coarse = F.interpolate(features[2], size=size, mode="bilinear", align_corners=False)
         logits = self.convs(torch.cat([fine, coarse.to(fine.dtype)], dim=1))
         with full_precision(points):
-            attention = torch.softmax(logits.float().flatten(2), dim=-1)  # (B, N, h*w)
             points = points.float()
             valid = (points[:, 2:3] > 0).float()
-            pooled = (F.adaptive_avg_pool2d(points * valid, size)
-                      / F.adaptive_avg_pool2d(valid, size).clamp_min(1e-6))
+            share = F.adaptive_avg_pool2d(valid, size).clamp_min(1e-6)  # cells with depth
+            pooled = F.adaptive_avg_pool2d(points * valid, size) / share
+            # A cell without depth gets (almost) no attention: it has no point to offer.
+            attention = torch.softmax((logits.float() + share.log()).flatten(2), dim=-1)
             xyz = attention @ pooled.flatten(2).transpose(1, 2)  # (B, N, 3)
             v, u = torch.meshgrid(torch.linspace(-1, 1, size[0], device=points.device),
                                   torch.linspace(-1, 1, size[1], device=points.device),

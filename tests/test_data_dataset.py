@@ -131,7 +131,29 @@ def test_depth_noise_augmentation_is_repeatable_and_keeps_ground_truth(data_dir,
     dz = (b["points"][2] - a["points"][2])[has]
     assert 1e-4 < dz.abs().mean() < 1e-2  # millimetres of axial noise
     assert (b["points"][2] == 0).sum() > (a["points"][2] == 0).sum()  # dropped pixels
-    torch.testing.assert_close(b["poses"], a["poses"])  # ground truth is never perturbed
     torch.testing.assert_close(b["control"], a["control"])
+    # The camera jitter moves the points and the true link poses together, rigidly: a
+    # pixel's point in its link's frame is where it was without the jitter.
+    assert (b["poses"] - a["poses"]).abs().max() > 1e-4
+    parts = a["parts"]
+    for k in (1, 5):  # s0 and w0
+        pixels = (parts == k) & (a["points"][2] > 0) & (b["points"][2] > 0)
+        assert pixels.sum() > 3
+
+        def in_link(item, k=k, pixels=pixels):
+            X = torch.linalg.inv(item["poses"][k - 1].double())
+            p = item["points"][:, pixels].double()
+            return X[:3, :3] @ p + X[:3, 3:]
+
+        assert (in_link(b) - in_link(a)).abs().max() < 0.05  # depth noise is mm, not cm
+        clean_jitter = FramePairDataset(
+            data_dir, split=None, noise_fraction=1.0, noise_seed=3,
+            depth_noise=NoiseConfig(enabled=True, depth_sigma_base=0.0,
+                                    depth_sigma_quadratic=0.0, edge_dropout=0.0,
+                                    random_dropout=0.0))[5]
+        torch.testing.assert_close(in_link(clean_jitter), in_link(a), atol=1e-5, rtol=0)
+    # flow is still the links' exact motion of the (moved) points
+    moving = b["visible"] & (b["points"][2] > 0) & (parts > 0)
+    assert moving.sum() > 10
     n_noisy = sum(not torch.equal(half[i]["points"], clean[i]["points"]) for i in range(len(half)))
     assert 0.25 * len(half) < n_noisy < 0.75 * len(half)

@@ -50,6 +50,36 @@ def test_every_model_runs_at_any_size(kind, size):
     assert any(g.abs().sum() > 0 for g in grads)
 
 
+@pytest.mark.parametrize("size", [(60, 80), (50, 70)])
+def test_keypoint_pose_head_reads_where_the_points_are(size):
+    """The soft-argmax keypoints are expected input points: moving the whole cloud moves
+    them by as much, so the keypoint head sees positions, not only features."""
+    H, W = size
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(kind="sepn", pose_head="keypoints", height=H, width=W))
+    model.eval()
+    batch = _batch(2, H, W)
+    out = model(batch)
+    assert out["poses"].shape == (2, 8, 3, 4)
+    features = model.encoder(batch["points"])
+    kp = model.keypoints(features, batch["points"]).view(2, -1, 5)
+    shift = torch.tensor([0.1, -0.2, 0.3])
+    moved = model.keypoints(features, batch["points"] + shift[:, None, None]).view(2, -1, 5)
+    torch.testing.assert_close(moved[..., :3] - kp[..., :3], shift.expand(2, 32, 3),
+                               atol=1e-5, rtol=0)
+    torch.testing.assert_close(moved[..., 3:], kp[..., 3:])
+    assert kp[..., 3:].abs().max() <= 1.0
+    # pixels without depth are left out of the expected points
+    holes = batch["points"].clone()
+    holes[:, :, :, : W // 2] = 0.0
+    kp_holes = model.keypoints(features, holes).view(2, -1, 5)
+    assert (kp_holes[..., 2] > 1.0).all()  # no pull towards the camera origin
+    out["poses"].square().sum().backward()
+    assert all(p.grad is not None for p in model.keypoints.parameters())
+    with pytest.raises(ValueError, match="pose_head"):
+        build_model(ModelConfig(pose_head="soft"))
+
+
 def test_wide_channels_and_bad_configs():
     wide = build_model(ModelConfig(kind="sepn", channels="wide", height=64, width=64))
     narrow = build_model(ModelConfig(kind="sepn", channels="narrow", height=64, width=64))
