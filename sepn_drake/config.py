@@ -212,8 +212,12 @@ class ConfigError(ValueError):
 
 def load_yaml(path: str | Path, schema, base: str | Path | None = None):
     """Loads ``path`` into the dataclass ``schema``; unknown keys are errors. With ``base``,
-    ``path`` holds only what it changes: every other value comes from ``base``."""
-    from pydrake.common.yaml import yaml_load_typed
+    ``path`` holds only what it changes: every other value comes from ``base``.
+
+    Every value is checked first (``check_document``), so that a wrong type, NaN or
+    infinity is a ``ConfigError`` naming the file and the dotted key."""
+    import yaml
+    from pydrake.common.yaml import yaml_load, yaml_load_typed
 
     path = Path(path)
     if not path.is_file():
@@ -222,11 +226,92 @@ def load_yaml(path: str | Path, schema, base: str | Path | None = None):
     if base is not None and Path(base).resolve() != path.resolve():
         defaults = load_yaml(base, schema)
     try:
+        document = yaml_load(filename=str(path))
+    except yaml.YAMLError as e:
+        raise ConfigError(f"Config file {path} is not valid YAML: {e}") from e
+    check_document(document, schema, path)
+    try:
         return yaml_load_typed(schema=schema, filename=str(path), defaults=defaults)
-    except RuntimeError as e:
+    except (RuntimeError, TypeError, ValueError) as e:
         raise ConfigError(f"Config file {path} does not match {schema.__name__}: {e}. "
                           "Check the key's spelling against the dataclass in "
                           f"{schema.__module__}.") from e
+
+
+_TYPE_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
+def check_document(node, schema, path, key: str = "") -> None:
+    """Raises ``ConfigError`` for the first value in the YAML ``node`` (as ``yaml_load``
+    parses it) that ``schema`` cannot hold, naming ``path`` and the dotted key.
+
+    It converts scalars as ``yaml_load_typed`` does, but that names neither the file nor
+    the whole key (``width: "eighty"`` gives only "invalid literal for int()"), and it
+    accepts NaN and infinity, which reach Drake or the optimiser as an obscure failure."""
+    import math
+    import types
+    import typing
+
+    where = f"Config file {path}: {key or 'the document'}"
+    if dataclasses.is_dataclass(schema):
+        if not isinstance(node, dict):
+            raise ConfigError(f"{where} must be a mapping of {schema.__name__} settings, got "
+                              f"{node!r}.")
+        hints = typing.get_type_hints(schema)
+        for name, value in node.items():
+            dotted = f"{key}.{name}" if key else str(name)
+            if name not in hints:
+                raise ConfigError(f"Config file {path}: {dotted} is not a setting of "
+                                  f"{schema.__name__} (it has {', '.join(hints)}); check "
+                                  f"its spelling against {schema.__module__}.")
+            check_document(value, hints[name], path, dotted)
+        return
+    origin, args = typing.get_origin(schema), typing.get_args(schema)
+    if origin in (typing.Union, types.UnionType):  # Optional[X]: None or an X
+        if node is not None:
+            check_document(node, next(a for a in args if a is not type(None)), path, key)
+        return
+    if origin is list:
+        if not isinstance(node, list):
+            raise ConfigError(f"{where} must be a list, got {node!r}.")
+        for i, item in enumerate(node):
+            label = f"{key}[{i}]"
+            if isinstance(item, dict) and isinstance(item.get("name"), str):
+                label += f" ({item['name']})"  # tasks are known by name
+            check_document(item, args[0], path, label)
+        return
+    if origin is dict:
+        if not isinstance(node, dict):
+            raise ConfigError(f"{where} must be a mapping, got {node!r}.")
+        for name, value in node.items():
+            check_document(value, args[1], path, f"{key}.{name}")
+        return
+    if schema not in _TYPE_NAMES:
+        return  # no other types in this package's configs
+    value = _convert_scalar(node, schema)
+    if value is None:
+        raise ConfigError(f"{where} must be {_TYPE_NAMES[schema]}, got {node!r}"
+                          f"{' (a string)' if isinstance(node, str) else ''}.")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{where} is {node!r}: every number in a config must be finite.")
+
+
+def _convert_scalar(node, schema):
+    """``node`` as ``schema`` by ``yaml_load_typed``'s rules, or None where it refuses."""
+    if type(node) is schema:
+        return node
+    if schema is float and type(node) is int:
+        return float(node)
+    if schema is int and type(node) is float:
+        return int(node) if node.is_integer() else None
+    if schema in (int, float) and type(node) is str:
+        try:
+            return schema(node)
+        except ValueError:
+            return None
+    if schema is bool and node in ("true", "false"):
+        return node == "true"
+    return None
 
 
 def load_station_config(path: str | Path = DIAGRAMS_DIR / "sim.yaml") -> StationConfig:

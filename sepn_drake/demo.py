@@ -171,6 +171,15 @@ def main(argv=None) -> None:
     parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks.yaml"))
     parser.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
     args = parser.parse_args(argv)
+    try:
+        _run(args)
+    # ConfigError, TaskError and the checkpoint errors are ValueErrors whose message names
+    # the file and the fix: a traceback would only bury it.
+    except (ValueError, FileNotFoundError) as e:
+        parser.exit(1, f"build_and_sim.py: error: {e}\n")
+
+
+def _run(args) -> None:
     if args.station_only:
         summary = run_station_demo(args.config, args.out, args.duration,
                                    meshcat_replay=not args.no_replay)

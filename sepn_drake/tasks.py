@@ -51,13 +51,20 @@ def link_pixel_counts(station, context, q) -> np.ndarray:
 
 
 def check_task(station, task: ServoTask) -> None:
-    """Both ends inside the joint limits and every link in view, or a TaskError."""
+    """Both ends finite, inside the joint limits and with every link in view, or a
+    TaskError."""
     from .station import RIGHT_ARM_JOINTS, joint_limits
 
     lower, upper = joint_limits(station)
     context = station.CreateDefaultContext()
     for key in ("start", "goal"):
         q = np.asarray(getattr(task, key), float)
+        # NaN passes the limit test below and stops Drake with a message naming no task.
+        bad = np.flatnonzero(~np.isfinite(q))
+        if len(bad):
+            j = bad[0]
+            raise TaskError(f"{task.name}: {key} {RIGHT_ARM_JOINTS[j]} is {q[j]}; every joint "
+                            "position must be a finite number of radians.")
         outside = np.flatnonzero((q < lower) | (q > upper))
         if len(outside):
             j = outside[0]
