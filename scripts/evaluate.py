@@ -6,9 +6,12 @@
 """
 
 import argparse
+import sys
 
-from sepn_drake.config import DIAGRAMS_DIR, load_station_config
+from sepn_drake.config import DIAGRAMS_DIR, ConfigError, load_station_config
 from sepn_drake.evaluation import evaluate
+from sepn_drake.recording import ShardError
+from sepn_drake.training import CheckpointError
 
 
 def main() -> None:
@@ -25,8 +28,11 @@ def main() -> None:
     test_sets = {"clean": args.data}
     if args.noisy_data:
         test_sets["noisy"] = args.noisy_data
-    evaluate(args.checkpoints, test_sets, load_station_config(args.config), args.out,
-             args.pairs)
+    try:
+        evaluate(args.checkpoints, test_sets, load_station_config(args.config), args.out,
+                 args.pairs)
+    except (CheckpointError, ConfigError, ShardError) as e:  # each names file and fix
+        sys.exit(f"evaluate.py: error: {e}")
     print(f"wrote {args.out}/prediction_table.md, prediction_table.csv, evaluation.json, "
           "masks.png")
 

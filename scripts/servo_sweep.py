@@ -5,7 +5,15 @@
         --tasks diagrams/tasks.yaml --config diagrams/sim.yaml --out outputs/sweep --workers 2
 """
 
+import sys
+
+from sepn_drake.config import ConfigError
 from sepn_drake.sweep import main
+from sepn_drake.tasks import TaskError
+from sepn_drake.training import CheckpointError
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (CheckpointError, ConfigError, TaskError, FileNotFoundError) as e:
+        sys.exit(f"servo_sweep.py: error: {e}")

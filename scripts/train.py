@@ -18,7 +18,7 @@ from pathlib import Path
 from sepn_drake.config import ConfigError
 from sepn_drake.models import KINDS
 from sepn_drake.training import (
-    CheckpointMismatch,
+    CheckpointError,
     TrainingDiverged,
     load_train_config,
     train,
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
         val_set = FramePairDataset(args.data, split="val", step=config.frame_step,
                                    skip_bad=args.skip_bad)
         result = train(config, train_set, val_set, args.out)
-    except (ConfigError, ShardError, ValueError, CheckpointMismatch, TrainingDiverged) as e:
+    except (ConfigError, ShardError, ValueError, CheckpointError, TrainingDiverged) as e:
         print(f"train.py: error: {e}", file=sys.stderr)
         return 1
     print(f"done: {result.iteration} iterations; best validation loss {result.best_val_loss:.6g}"

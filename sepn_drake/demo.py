@@ -9,9 +9,10 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from .config import DIAGRAMS_DIR, MODELS_DIR, dump_yaml, load_station_config
+from .config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, dump_yaml, load_station_config
 from .ground_truth import flow_from_link_poses, visibility_mask
 from .station import camera_intrinsics, make_station, set_arm_positions
+from .tasks import TaskError
 from .visualize import save_diagram_drawing, save_frame_figure
 
 # Trained by this project's pipeline at the CPU default (see models/checkpoints/README.md):
@@ -123,7 +124,7 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
     (out_dir / "config.yaml").write_text(dump_yaml(config))
     tasks = load_tasks(tasks_path)
     if not 0 <= task_index < len(tasks):
-        raise ValueError(f"--task {task_index} is not in 0..{len(tasks) - 1} ({tasks_path}).")
+        raise TaskError(f"--task {task_index} is not in 0..{len(tasks) - 1} ({tasks_path}).")
     task = tasks[task_index]
     meshcat = None
     if meshcat_replay:
@@ -171,23 +172,23 @@ def main(argv=None) -> None:
     parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks.yaml"))
     parser.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
     args = parser.parse_args(argv)
-    try:
-        _run(args)
-    # ConfigError, TaskError and the checkpoint errors are ValueErrors whose message names
-    # the file and the fix: a traceback would only bury it.
-    except (ValueError, FileNotFoundError) as e:
-        parser.exit(1, f"build_and_sim.py: error: {e}\n")
-
-
-def _run(args) -> None:
+    # These errors name the file and the fix: a traceback would only bury the message.
     if args.station_only:
-        summary = run_station_demo(args.config, args.out, args.duration,
-                                   meshcat_replay=not args.no_replay)
+        try:
+            summary = run_station_demo(args.config, args.out, args.duration,
+                                       meshcat_replay=not args.no_replay)
+        except ConfigError as e:
+            parser.exit(1, f"build_and_sim.py: error: {e}\n")
         for key, value in summary.items():
             print(f"{key}: {value}")
         print(f"wrote {args.out}/frames.png, diagram.*, replay.html, summary.json")
         return
-    record = run_servo_demo(args.config, args.out, args.model, args.method, args.task,
-                            args.tasks, meshcat_replay=not args.no_replay)
+    from .training import CheckpointError  # torch: not needed by --station-only
+
+    try:
+        record = run_servo_demo(args.config, args.out, args.model, args.method, args.task,
+                                args.tasks, meshcat_replay=not args.no_replay)
+    except (ConfigError, TaskError, CheckpointError, FileNotFoundError) as e:
+        parser.exit(1, f"build_and_sim.py: error: {e}\n")
     print(json.dumps(record, indent=1))
     print(f"wrote {args.out}/result.json, convergence.png, diagram.*, replay.html")

@@ -27,6 +27,7 @@ import numpy as np
 
 from . import __version__
 from .config import StationConfig, dump_yaml
+from .files import fsync_dir
 
 FORMAT_VERSION = 1
 SHARD_GLOB = "shard-*.h5"
@@ -220,7 +221,7 @@ class Recorder:
                     writer.add_trajectory(j, self.record_trajectory(
                         seed, rec.trajectory_frames, progress))
             os.replace(tmp, final)
-            _fsync_dir(out_dir)
+            fsync_dir(out_dir)
         except BaseException as e:
             tmp.unlink(missing_ok=True)
             if isinstance(e, OSError):
@@ -231,17 +232,6 @@ class Recorder:
             raise
         return {"index": index, "frames": frames_per_shard(self.config), "start": t_start,
                 "end": time.time(), "cpu": time.process_time() - cpu_start}
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 class ShardWriter:

@@ -23,20 +23,26 @@ Datasets yield dicts with "points", "next_points" (3, H, W), "control", "joint_a
 import csv
 import dataclasses
 import hashlib
+import io
 import math
 import os
+import pickle
 import random
+import re
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.distributed as dist
+from torch.torch_version import TorchVersion
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
 from . import losses, models, se3_torch
 from .config import NoiseConfig, dump_yaml, load_yaml
+from .files import write_atomically
 from .models import ModelConfig, build_model, set_iteration
 
 CHECKPOINT_FORMAT = "sepn_drake checkpoint 1"
@@ -135,8 +141,14 @@ class TrainingDiverged(RuntimeError):
     pass
 
 
-class CheckpointMismatch(ValueError):
-    pass
+class CheckpointError(ValueError):
+    """A checkpoint file cannot be used (missing, truncated, corrupt, not a sepn_drake
+    checkpoint, holding more than weights and plain metadata) or cannot be written; the
+    message names the file and what to do."""
+
+
+class CheckpointMismatch(CheckpointError):
+    """A readable checkpoint belongs to another model, camera or run."""
 
 
 # ----------------------------------------------------------------------------------------
@@ -320,7 +332,10 @@ def _autocast(config: TrainConfig, device):
 
 
 def _rng_state() -> dict:
-    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
+    # numpy's key array as a list: an array would need a full unpickle to load.
+    kind, keys, position, has_gauss, gauss = np.random.get_state()
+    state = {"torch": torch.get_rng_state(),
+             "numpy": [kind, keys.tolist(), position, has_gauss, gauss],
              "python": random.getstate()}
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
@@ -329,38 +344,127 @@ def _rng_state() -> dict:
 
 def _set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
+    np.random.set_state(tuple(state["numpy"]))  # a list or (older runs) an array of keys
     random.setstate(state["python"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
 def _save(path: Path, checkpoint: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(checkpoint, tmp)
-    os.replace(tmp, path)  # never a half-written checkpoint
+    """Writes ``checkpoint`` atomically: serialised in memory, then written and renamed by
+    ``files.write_atomically``, so a full disk is a CheckpointError and ``path`` keeps the
+    previous checkpoint (torch.save writing to the file fails inside its C++ writer and
+    leaves the partial file behind)."""
+    buffer = io.BytesIO()
+    torch.save(checkpoint, buffer)
+    had = path.exists()
+    try:
+        write_atomically(path, buffer.getbuffer())
+    except OSError as e:
+        kept = ("still holds the previous checkpoint" if had else "was not written")
+        raise CheckpointError(
+            f"writing checkpoint {path} failed ({e}): nothing partial is left and "
+            f"{path.name} {kept}. If the disk is full, free space and rerun the same "
+            "command: a run resumes from its last.pt.") from e
 
 
-def load_checkpoint(path, map_location="cpu") -> dict:
-    """Loads a checkpoint written by ``train`` (it holds random-generator states, so it is
-    unpickled in full: load only checkpoints you trust)."""
-    checkpoint = torch.load(path, map_location=map_location, weights_only=False)
+# Checkpoints written before torch_version was stored as a str hold torch's version
+# string, a str subclass: the one non-plain type inference loading allows.
+_SAFE_GLOBALS = [TorchVersion]
+REQUIRED_KEYS = ("model_config", "model", "resolution", "intrinsics")
+
+
+def _archive_problem(path: Path) -> str | None:
+    """What is wrong with the zip archive torch.save writes, or None. torch.load reads a
+    damaged tensor record without noticing; zipfile checks every record's CRC-32."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
+        return (f"is not a whole PyTorch checkpoint archive ({e}): it is truncated, or not "
+                "a checkpoint at all")
+    if bad is not None:
+        return f"is corrupt: its record {bad} fails its checksum"
+    return None
+
+
+def load_checkpoint(path, map_location="cpu", trusted: bool = False) -> dict:
+    """Loads a checkpoint written by ``train`` or ``export_checkpoint``; a CheckpointError
+    that names the file if it is missing, truncated, corrupt or not a checkpoint.
+
+    It is loaded with ``torch.load(weights_only=True)``: tensors and plain values only, so
+    a shared file cannot run code. ``trusted`` unpickles in full, for resuming a run's own
+    ``last.pt`` (runs begun before random states were stored as lists hold numpy arrays)
+    and for exporting: use it only on files you made."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    problem = _archive_problem(path)
+    if problem:
+        raise CheckpointError(f"checkpoint {path} {problem}. Copy it again; a run's own "
+                              "last.pt can be deleted to train that run from the start.")
+    try:
+        if trusted:
+            checkpoint = torch.load(path, map_location=map_location, weights_only=False)
+        else:
+            with torch.serialization.safe_globals(_SAFE_GLOBALS):
+                checkpoint = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as e:
+        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(e))
+        if trusted or found is None:
+            raise CheckpointError(f"checkpoint {path} cannot be unpickled: it is corrupt "
+                                  f"({_first_line(e)})") from e
+        raise CheckpointError(
+            f"checkpoint {path} holds {found.group(1)}, not only weights and plain metadata: "
+            "loading it could run code, so it is refused. If it is a run of your own, "
+            "export_checkpoint(path, new_path) writes a plain copy.") from e
+    except Exception as e:  # torch's readers raise RuntimeError, EOFError, KeyError, ...
+        raise CheckpointError(f"checkpoint {path} cannot be read ({type(e).__name__}: "
+                              f"{_first_line(e)}): it is corrupt") from e
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointMismatch(f"{path} is not a sepn_drake checkpoint")
+        raise CheckpointError(f"{path} is not a sepn_drake checkpoint (no format "
+                              f"{CHECKPOINT_FORMAT!r})")
+    missing = [k for k in REQUIRED_KEYS if k not in checkpoint]
+    if missing:
+        raise CheckpointError(f"checkpoint {path} is incomplete: it lacks {missing}")
     return checkpoint
 
 
+def _first_line(error: BaseException) -> str:
+    return (str(error).strip().splitlines() or [""])[0][:200]
+
+
+def plain(value, key: str = "checkpoint"):
+    """``value`` as dicts, lists, str, int, float, bool, None and tensors only (what
+    ``weights_only=True`` loads with no allowlist): tuples become lists, numpy values
+    Python ones; a CheckpointError names a key holding anything else."""
+    if value is None or isinstance(value, torch.Tensor) or type(value) in (bool, int, float):
+        return value
+    if isinstance(value, str):
+        return str(value)  # e.g. torch.__version__, a TorchVersion
+    if isinstance(value, (np.generic, np.ndarray)):
+        return value.tolist()
+    if isinstance(value, dict):
+        return {k: plain(v, f"{key}.{k}") for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v, f"{key}[{i}]") for i, v in enumerate(value)]
+    raise CheckpointError(f"{key} holds a {type(value).__name__}, which an inference "
+                          "checkpoint cannot hold")
+
+
 def export_checkpoint(src, dst) -> Path:
-    """Writes an inference-only copy of a checkpoint (no optimizer, scheduler or random
-    states: a third of the size), as shipped in the repository; it still describes itself
-    and loads with ``load_model``, but cannot resume training."""
-    checkpoint = load_checkpoint(src)
+    """Writes an inference-only copy of a checkpoint you trust (it is unpickled in full):
+    no optimizer, scheduler or random states (a third of the size), and only plain types,
+    so that ``load_model`` loads it with ``weights_only=True``. It still describes itself,
+    as shipped in the repository, but cannot resume training. ``dst`` may be ``src``."""
+    checkpoint = load_checkpoint(src, trusted=True)
     for key in ("optimizer", "scheduler", "rng"):
         checkpoint.pop(key, None)
-    checkpoint["exported_from"] = {"path": str(src), "iteration": checkpoint.get("iteration")}
+    checkpoint.setdefault("exported_from", {"path": str(src),
+                                            "iteration": checkpoint.get("iteration")})
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    _save(dst, checkpoint)
+    _save(dst, plain(checkpoint))
     return dst
 
 
@@ -383,13 +487,18 @@ def check_checkpoint(checkpoint: dict, resolution=None, intrinsics=None, where="
 
 def load_model(path, resolution=None, intrinsics=None, device="cpu"):
     """Rebuilds the model a checkpoint describes, in eval mode; returns (model, checkpoint).
+    The file is loaded with ``weights_only=True`` (``load_checkpoint``).
 
     Given the resolution and/or intrinsics of the setting it is for, refuses a checkpoint
     trained for another."""
     checkpoint = load_checkpoint(path, map_location=device)
     check_checkpoint(checkpoint, resolution, intrinsics, where=str(path))
-    model = build_model(ModelConfig(**checkpoint["model_config"]))
-    model.load_state_dict(checkpoint["model"])
+    try:
+        model = build_model(ModelConfig(**checkpoint["model_config"]))
+        model.load_state_dict(checkpoint["model"])
+    except (TypeError, RuntimeError) as e:  # unknown settings; weights of other shapes
+        raise CheckpointError(f"checkpoint {path} does not hold the model it describes "
+                              f"({_first_line(e)})") from e
     return model.to(device).eval(), checkpoint
 
 
@@ -512,13 +621,17 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
         "resolution": list(train_set.resolution),
         "intrinsics": _intrinsics_dict(train_set.intrinsics),
         "data": describe_data(train_set),
-        "torch_version": torch.__version__,
+        "torch_version": str(torch.__version__),  # not a TorchVersion: plain types only
     }
 
     # A fine-tuning run (init_from) continues its source's mask-sharpening schedule.
     start, best_val, best_it, rng_states, schedule_offset = 0, math.inf, 0, None, 0
+    if lead:  # a kill -9 during a checkpoint write leaves its temporary file
+        for stale in out_dir.glob("*.pt.tmp"):
+            stale.unlink(missing_ok=True)
     if last_path.exists():
-        checkpoint = load_checkpoint(last_path)  # on the CPU, where RNG states live
+        # On the CPU, where RNG states live; in full: it is this run's own file.
+        checkpoint = load_checkpoint(last_path, trusted=True)
         _check_resumable(checkpoint, requested, train_set, last_path)
         model.load_state_dict(checkpoint["model"])
         optimizer.load_state_dict(checkpoint["optimizer"])
@@ -673,6 +786,11 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
 
 
 def _check_resumable(checkpoint: dict, config: TrainConfig, train_set, path: Path) -> None:
+    missing = [k for k in ("iteration", "train_config", "optimizer", "scheduler", "rng")
+               if checkpoint.get(k) is None]
+    if missing:
+        raise CheckpointError(f"{path} cannot resume a run: it lacks {missing} (an "
+                              "inference-only export?). Move it away to train from the start.")
     check_checkpoint(checkpoint, train_set.resolution, train_set.intrinsics, where=str(path))
     old, new = checkpoint["train_config"], dataclasses.asdict(config)
     defaults = dataclasses.asdict(TrainConfig())  # settings added after the run began

@@ -1,14 +1,31 @@
 """Bad inputs and faults (issue 12, docs/reliability.md): each is refused with an error that
 names the file, the key or task, and the fix; nothing is lost, nothing runs from a file."""
 
+import io
+import os
+import resource
 import subprocess
 import sys
+import zipfile
 
 import pytest
+import torch
+from synthetic_data import SyntheticPairs
 
 from sepn_drake.config import REPO_ROOT, ConfigError, StationConfig, load_yaml
+from sepn_drake.models import ModelConfig
+from sepn_drake.servoing import uses_joint_angles
 from sepn_drake.tasks import ServoTask, TaskError, check_task, load_tasks
-from sepn_drake.training import TrainConfig, load_train_config
+from sepn_drake.training import (
+    CHECKPOINT_FORMAT,
+    CheckpointError,
+    TrainConfig,
+    export_checkpoint,
+    load_checkpoint,
+    load_model,
+    load_train_config,
+    train,
+)
 
 # Configs ------------------------------------------------------------------------------------
 
@@ -98,3 +115,135 @@ def test_build_and_sim_names_a_nan_task_without_a_traceback(tmp_path):
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
     assert f"build_and_sim.py: error: Config file {path}: tasks[1] (broken)" in proc.stderr
+
+
+# Checkpoints --------------------------------------------------------------------------------
+
+SHIPPED = REPO_ROOT / "models" / "checkpoints"
+
+
+def _flip_a_weight(good: bytes, path):
+    """A byte of the largest tensor record flipped: torch.load alone reads it silently."""
+    with zipfile.ZipFile(io.BytesIO(good)) as archive:
+        info = max(archive.infolist(), key=lambda i: i.file_size)
+    data = bytearray(good)
+    header = 30 + int.from_bytes(data[info.header_offset + 26:info.header_offset + 28],
+                                 "little") + int.from_bytes(
+        data[info.header_offset + 28:info.header_offset + 30], "little")
+    data[info.header_offset + header + info.file_size // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+class _Payload:
+    """Unpickled in full, this creates a file: what a shared checkpoint could do."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def _bad_checkpoint(tmp_path, fault):
+    good = (SHIPPED / "sepn_cpu_60x80.pt").read_bytes()
+    path = tmp_path / f"{fault}.pt"
+    if fault == "random bytes":
+        path.write_bytes(os.urandom(len(good) // 10))
+    elif fault == "truncated":
+        path.write_bytes(good[: len(good) // 2])
+    elif fault == "empty":
+        path.write_bytes(b"")
+    elif fault == "flipped byte":
+        _flip_a_weight(good, path)
+    elif fault == "code":
+        torch.save({"format": CHECKPOINT_FORMAT, "model": _Payload(tmp_path / "ran")}, path)
+    elif fault == "not a checkpoint":
+        torch.save({"weights": torch.zeros(3)}, path)
+    return path
+
+
+@pytest.mark.parametrize("fault,says", [
+    ("random bytes", "is not a whole PyTorch checkpoint archive"),
+    ("truncated", "is not a whole PyTorch checkpoint archive"),
+    ("empty", "is not a whole PyTorch checkpoint archive"),
+    ("flipped byte", "is corrupt: its record .* fails its checksum"),
+    ("code", "holds io.open, not only weights and plain metadata"),
+    ("not a checkpoint", "is not a sepn_drake checkpoint"),
+    ("missing", "does not exist"),
+])
+def test_bad_checkpoints_give_one_error_naming_the_file(tmp_path, fault, says):
+    path = _bad_checkpoint(tmp_path, fault)
+    with pytest.raises(CheckpointError, match=f"{path} {says}"):
+        load_model(path)
+    if fault != "missing":  # servoing reads what the checkpoint says first
+        with pytest.raises(CheckpointError, match=str(path)):
+            uses_joint_angles(str(path))
+    assert not (tmp_path / "ran").exists()  # nothing in the file was run
+
+
+def _tiny_train_config(**kw):
+    base = dict(model=ModelConfig(kind="sepn", height=32, width=32), iterations=4,
+                batch_size=4, learning_rate=1e-3, val_every=4, val_batches=1,
+                checkpoint_every=2, log_every=1, min_moving=10, threads=1)
+    return TrainConfig(**{**base, **kw})
+
+
+def test_new_checkpoints_load_with_weights_only_and_export_plain(tmp_path):
+    train(_tiny_train_config(), SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path,
+          progress=False)
+    for name in ("last.pt", "best.pt"):  # random states, optimizer and all
+        torch.load(tmp_path / name, weights_only=True)
+    exported = export_checkpoint(tmp_path / "last.pt", tmp_path / "shipped.pt")
+    checkpoint = torch.load(exported, weights_only=True)
+    assert not {"optimizer", "scheduler", "rng"} & set(checkpoint)
+    assert type(checkpoint["torch_version"]) is str
+    model, _ = load_model(exported)
+    for key, value in torch.load(tmp_path / "last.pt", weights_only=True)["model"].items():
+        assert torch.equal(model.state_dict()[key], value), key
+
+
+@pytest.mark.parametrize("fault", ["random bytes", "truncated"])
+def test_resuming_from_a_bad_last_checkpoint_names_it(tmp_path, fault):
+    (tmp_path / "last.pt").write_bytes(_bad_checkpoint(tmp_path, fault).read_bytes())
+    with pytest.raises(CheckpointError, match=f"{tmp_path / 'last.pt'} is not a whole"):
+        train(_tiny_train_config(), SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path,
+              progress=False)
+
+
+def test_full_disk_while_checkpointing_keeps_the_last_good_one(tmp_path):
+    """A real write failure: the file-size limit (RLIMIT_FSIZE) makes the checkpoint's write
+    fail with EFBIG as a full disk fails with ENOSPC. The previous last.pt stays whole, no
+    temporary file is left, and the rerun resumes from it onto the uninterrupted curve."""
+    def run(out, iterations):
+        return train(_tiny_train_config(iterations=iterations), SyntheticPairs(16),
+                     SyntheticPairs(8, seed=1), out, progress=False)
+
+    for out in ("whole", "run"):  # the same history: 2 iterations, then 2 more
+        run(tmp_path / out, 2)
+    run(tmp_path / "whole", 4)
+    size = (tmp_path / "run" / "last.pt").stat().st_size
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (size // 2, hard))
+    try:
+        with pytest.raises(CheckpointError, match=r"writing checkpoint .*\.pt failed "
+                           r"\(\[Errno 27\] File too large\): nothing partial is left"):
+            run(tmp_path / "run", 4)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    assert not list((tmp_path / "run").glob("*.tmp"))
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["iteration"] == 2
+    resumed = run(tmp_path / "run", 4)
+    assert resumed.iteration == 4
+    whole = load_checkpoint(tmp_path / "whole" / "last.pt")["model"]
+    for key, value in load_checkpoint(tmp_path / "run" / "last.pt")["model"].items():
+        assert torch.equal(value, whole[key]), key
+
+
+def test_build_and_sim_names_a_bad_checkpoint_without_a_traceback(tmp_path):
+    path = _bad_checkpoint(tmp_path, "random bytes")
+    proc = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "build_and_sim.py"),
+                           "--model", str(path), "--out", str(tmp_path / "out"),
+                           "--no-replay"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    assert f"build_and_sim.py: error: checkpoint {path} is not a whole" in proc.stderr
