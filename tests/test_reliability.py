@@ -181,6 +181,15 @@ def test_bad_checkpoints_give_one_error_naming_the_file(tmp_path, fault, says):
     assert not (tmp_path / "ran").exists()  # nothing in the file was run
 
 
+def test_shipped_checkpoints_hold_only_weights_and_plain_metadata():
+    paths = sorted(SHIPPED.glob("*.pt"))
+    assert len(paths) == 4
+    for path in paths:
+        torch.load(path, weights_only=True)  # no allowlist at all
+        model, checkpoint = load_model(path)
+        assert "optimizer" not in checkpoint and checkpoint["exported_from"]["iteration"]
+
+
 def _tiny_train_config(**kw):
     base = dict(model=ModelConfig(kind="sepn", height=32, width=32), iterations=4,
                 batch_size=4, learning_rate=1e-3, val_every=4, val_batches=1,
