@@ -16,6 +16,9 @@ during the final write), which the next run of the same command deletes and redo
 from __future__ import annotations
 
 import dataclasses
+import errno
+import fcntl
+import functools
 import json
 import os
 import sys
@@ -181,31 +184,6 @@ class Recorder:
         attrs = {"camera_pose": X_WC, "start_positions": q0, "motions": json.dumps(motions)}
         return {"data": out, "attrs": attrs}
 
-    def metadata(self, index: int | None = None) -> dict:
-        """Root attributes of a shard written by this recorder."""
-        from .baxter_model import PART_NAMES, RIGHT_ARM_JOINTS
-
-        c = self.config
-        meta = {
-            "format_version": FORMAT_VERSION,
-            "package_version": __version__,
-            "config_yaml": dump_yaml(c),
-            "seed": int(c.recording.seed),
-            "intrinsics": json.dumps(self.intrinsics.as_dict()),
-            "resolution": np.array([self.intrinsics.height, self.intrinsics.width]),
-            "camera_pose": self.X_WC,
-            "fps": float(c.camera.fps),
-            "depth_scale": float(c.recording.depth_scale),
-            "part_names": json.dumps(list(PART_NAMES)),
-            "joint_names": json.dumps(list(RIGHT_ARM_JOINTS)),
-            "noise_enabled": bool(c.noise.enabled),
-            "trajectory_frames": int(c.recording.trajectory_frames),
-            "num_trajectories": int(c.recording.trajectories_per_shard),
-        }
-        if index is not None:
-            meta["shard_index"] = int(index)
-        return meta
-
     def record_shard(self, index: int, out_dir: str | Path,
                      progress: Callable[[int], None] | None = None) -> dict:
         """Records shard ``index`` into ``out_dir`` atomically; returns timing stats."""
@@ -216,7 +194,8 @@ class Recorder:
         seeds = shard_seed(self.config, index).spawn(rec.trajectories_per_shard)
         t_start, cpu_start = time.time(), time.process_time()
         try:
-            with ShardWriter(tmp, self.metadata(index), rec.compression_level) as writer:
+            meta = shard_metadata(self.config, self.intrinsics, self.X_WC, index)
+            with ShardWriter(tmp, meta, rec.compression_level) as writer:
                 for j, seed in enumerate(seeds):
                     writer.add_trajectory(j, self.record_trajectory(
                         seed, rec.trajectory_frames, progress))
@@ -225,13 +204,43 @@ class Recorder:
         except BaseException as e:
             tmp.unlink(missing_ok=True)
             if isinstance(e, OSError):
+                full = e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
                 raise ShardError(
                     f"Writing {final} failed ({e}); its partial file was removed and finished "
-                    "shards are kept. If the disk is full, free space and rerun the same "
-                    "command to resume.") from e
+                    "shards are kept. "
+                    + ("The disk is full: free space and rerun" if full else "Rerun")
+                    + " the same command to resume.") from e
             raise
         return {"index": index, "frames": frames_per_shard(self.config), "start": t_start,
                 "end": time.time(), "cpu": time.process_time() - cpu_start}
+
+
+def shard_metadata(config: StationConfig, intrinsics, X_WC: np.ndarray,
+                   index: int | None = None) -> dict:
+    """Root attributes of a shard recorded with ``config`` by a camera with ``intrinsics``
+    at ``X_WC``."""
+    from .baxter_model import PART_NAMES, RIGHT_ARM_JOINTS
+
+    c = config
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "package_version": __version__,
+        "config_yaml": dump_yaml(c),
+        "seed": int(c.recording.seed),
+        "intrinsics": json.dumps(intrinsics.as_dict()),
+        "resolution": np.array([intrinsics.height, intrinsics.width]),
+        "camera_pose": X_WC,
+        "fps": float(c.camera.fps),
+        "depth_scale": float(c.recording.depth_scale),
+        "part_names": json.dumps(list(PART_NAMES)),
+        "joint_names": json.dumps(list(RIGHT_ARM_JOINTS)),
+        "noise_enabled": bool(c.noise.enabled),
+        "trajectory_frames": int(c.recording.trajectory_frames),
+        "num_trajectories": int(c.recording.trajectories_per_shard),
+    }
+    if index is not None:
+        meta["shard_index"] = int(index)
+    return meta
 
 
 class ShardWriter:
@@ -351,8 +360,41 @@ def camera_signature(meta: dict) -> tuple:
             float(meta["depth_scale"]), float(meta["fps"]))
 
 
+# The config sections that say what a recorded frame means: the scene, the sensor (and its
+# noise) and how the arm answers a command. The rest (seeds, lengths, the sampling and
+# motion distributions, compression) may differ between the shards of one dataset.
+MEANING_SECTIONS = ("model", "arm", "camera", "room", "noise")
+NOT_MEANING = ("model.cache_dir", "arm.initial_positions")
+
+
+@functools.lru_cache(maxsize=64)
+def data_meaning(config_yaml: str) -> dict:
+    """{dotted key: value} of the settings in a shard's ``config_yaml`` that change what
+    its data means; a clean sensor's noise parameters are left out (they are unused)."""
+    import yaml
+
+    config = yaml.safe_load(config_yaml)
+    flat = {}
+
+    def walk(node, key):
+        if isinstance(node, dict):
+            for name, value in node.items():
+                walk(value, f"{key}.{name}")
+        elif key not in NOT_MEANING:
+            flat[key] = node
+
+    for section in MEANING_SECTIONS:
+        walk(config.get(section, {}), section)
+    if not flat.get("noise.enabled", False):
+        flat = {k: v for k, v in flat.items() if k == "noise.enabled"
+                or not k.startswith("noise.")}
+    flat["recording.depth_scale"] = config.get("recording", {}).get("depth_scale")
+    return flat
+
+
 def check_consistent(metas: dict[Path, dict]) -> None:
-    """ShardError naming two shards whose resolution, camera or rate differ."""
+    """ShardError naming two shards whose resolution, camera or rate differ, or any other
+    setting that changes what the data means (``data_meaning``: noise, scene, arm)."""
     items = list(metas.items())
     if not items:
         return
@@ -367,6 +409,20 @@ def check_consistent(metas: dict[Path, dict]) -> None:
                 f"Shards {first_path} and {path} differ in {', '.join(diff)} "
                 f"(resolution {ref[0]} vs {sig[0]}): one dataset must come from one camera. "
                 "Put them in separate data directories.")
+    ref = data_meaning(first["config_yaml"])
+    for path, meta in items[1:]:
+        if meta["config_yaml"] == first["config_yaml"]:
+            continue
+        other = data_meaning(meta["config_yaml"])
+        # Keys only one of them has are settings added to the package in between.
+        diff = [k for k in ref if k in other and ref[k] != other[k]]
+        if diff:
+            raise ShardError(
+                f"Shards {first_path} and {path} were recorded with different settings: "
+                + "; ".join(f"{k} {ref[k]!r} vs {other[k]!r}" for k in diff[:4])
+                + (f" and {len(diff) - 4} more" if len(diff) > 4 else "")
+                + ". Their data means different things: put them in separate data "
+                "directories.")
 
 
 def verify_shard(path: str | Path) -> str | None:
@@ -390,6 +446,11 @@ def verify_shard(path: str | Path) -> str | None:
                         return f"{name}/{d} holds non-finite values"
                     if d == "parts" and data.max(initial=0) > 7:
                         return f"{name}/parts holds part ids above 7"
+                    if d == "parts" and not data.any(axis=(1, 2)).all():
+                        empty = np.flatnonzero(~data.any(axis=(1, 2)))
+                        return (f"{name}: {len(empty)} of {T} frames hold no arm pixel (first: "
+                                f"frame {empty[0]}): the camera does not see the arm. Check "
+                                "camera.position and camera.target in its config_yaml")
     except ShardError as e:
         return str(e)
     except (OSError, KeyError, ValueError) as e:
@@ -439,6 +500,78 @@ def _check_manifest(out_dir: Path, config: StationConfig, frames: int) -> None:
     tmp = out_dir / f"{MANIFEST}.partial-{os.getpid()}"
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+class ViewError(ValueError):
+    """The camera sees too little of the arm to record data; the message says what to
+    change."""
+
+
+MIN_ARM_SHARE = 0.05  # of the image at the reset pose; sim.yaml's view shows about 20%
+
+
+def check_view(config: StationConfig, station) -> None:
+    """ViewError unless the camera sees the arm at the centre of the reset poses
+    (``sampling.center``): at least ``MIN_ARM_SHARE`` of the image and every link. A camera
+    pointing away would otherwise record shards with no arm in them."""
+    from .baxter_model import PART_NAMES
+    from .config import CameraConfig
+    from .station import joint_limits
+    from .tasks import MIN_LINK_PIXELS, link_pixel_counts
+
+    lower, upper = joint_limits(station)
+    q = np.clip(config.sampling.center, lower, upper)
+    counts = link_pixel_counts(station, station.CreateDefaultContext(), q)
+    c = config.camera
+    share = counts.sum() / (c.width * c.height)
+    hidden = [PART_NAMES[i] for i in np.flatnonzero(counts < MIN_LINK_PIXELS)]
+    if share >= MIN_ARM_SHARE and not hidden:
+        return
+    default = CameraConfig()
+    raise ViewError(
+        f"the camera sees too little of the arm at the reset pose (sampling.center): "
+        f"{share:.1%} of the image is arm (at least {MIN_ARM_SHARE:.0%} needed)"
+        + (f", and link(s) {', '.join(hidden)} have fewer than {MIN_LINK_PIXELS} pixels"
+           if hidden else "")
+        + f". Aim the camera at the arm: now camera.position is {c.position}, camera.target "
+        f"{c.target}, camera.reference_focal {c.reference_focal}; the default view has "
+        f"{default.position}, {default.target} and {default.reference_focal}. Or move "
+        "sampling.center into view.")
+
+
+LOCK = "collection.lock"
+
+
+class ShardLocks:
+    """Locks on the shards this process is about to record: byte k of ``collection.lock`` in
+    the output directory for shard k (``fcntl.lockf``). Two collections into one directory
+    then never record the same shard nor delete each other's partial files, while
+    ``--shard i/n`` splits still share it. The kernel drops the locks when the process
+    ends, ``kill -9`` included, so none is ever stale."""
+
+    def __init__(self, out_dir: Path, indices):
+        self.path = Path(out_dir) / LOCK
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        busy = []
+        for k in indices:
+            try:
+                fcntl.lockf(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB, 1, k)
+            except OSError as e:
+                if e.errno not in (errno.EACCES, errno.EAGAIN):
+                    raise
+                busy.append(k)
+        if busy:
+            self.close()
+            shown = ", ".join(str(k) for k in busy[:10]) + (" ..." if len(busy) > 10 else "")
+            raise ShardError(
+                f"Another collection is recording into {out_dir} now: it holds the locks "
+                f"({self.path}) of shard(s) {shown}. Wait for it to end and rerun to record "
+                "what is left, or split one collection between processes with --shard i/n.")
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # releases every lock of this process on the file
+            self._fd = None
 
 
 def _remove_partials(out_dir: Path, indices) -> None:
@@ -512,8 +645,10 @@ def collect(config: StationConfig, out_dir: str | Path, frames: int, workers: in
     _check_manifest(out_dir, config, frames)
     i, n = shard
     mine = [k for k in range(num_shards(config, frames)) if k % n == i]
-    _remove_partials(out_dir, mine)
+    locks = ShardLocks(out_dir, [k for k in mine if not (out_dir / shard_name(k)).exists()])
+    # Under the locks: no other collection can be writing these shards' partial files.
     todo = [k for k in mine if not (out_dir / shard_name(k)).exists()]
+    _remove_partials(out_dir, todo)
     per_shard = frames_per_shard(config)
     bar = tqdm(total=len(todo) * per_shard, unit="frame", disable=not show_progress,
                desc=f"shards {len(mine) - len(todo)}/{len(mine)} done", smoothing=0.1)
@@ -524,15 +659,20 @@ def collect(config: StationConfig, out_dir: str | Path, frames: int, workers: in
             pass
         elif not processes and (workers == 1 or len(todo) == 1):
             recorder = Recorder(config)
+            check_view(config, recorder.station)
             for k in todo:
                 stats.append(recorder.record_shard(k, out_dir, bar.update))
         else:
+            from .station import make_station
+
+            check_view(config, make_station(config))
             stats = _collect_parallel(config, out_dir, todo, workers, bar)
     except BaseException:
         _remove_partials(out_dir, todo)
         raise
     finally:
         bar.close()
+        locks.close()
     recorded = sorted(s["index"] for s in stats)
     frames_done = sum(s["frames"] for s in stats)
     span = (max(s["end"] for s in stats) - min(s["start"] for s in stats)) if stats else 0.0
@@ -627,6 +767,9 @@ def cli_main(argv=None, doc: str | None = None) -> int:
         shard = parse_shard_spec(args.shard)
         result = collect(config, args.out, args.frames, workers=args.workers, shard=shard,
                          show_progress=not args.no_progress)
+    except ViewError as e:
+        print(f"error: {args.config}: {e}", file=sys.stderr)
+        return 2
     except (ShardError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -7,6 +7,8 @@ translation 0.01 u_{k+3} m along x; its image position shifts with the joint ang
 Background (a wall at 2 m) is static; a corner has no depth.
 """
 
+from pathlib import Path
+
 import torch
 
 from sepn_drake.camera import Intrinsics
@@ -77,3 +79,45 @@ class SyntheticPairs(torch.utils.data.Dataset):
         if self.nan_after is not None and self.calls > self.nan_after:
             item = {**item, "points": torch.full_like(item["points"], float("nan"))}
         return item
+
+
+def write_shard(out_dir, index: int, config, trajectories: int = 2, frames: int = 6,
+                arm: bool = True):
+    """Shard ``index`` as the recorder writes it (``recording.ShardWriter``, a real HDF5
+    file) with ``config``'s metadata, but without Drake: a wall 2 m away and, with ``arm``,
+    the blocks of ``SyntheticPairs`` as links 1-3, moving sideways a pixel a frame."""
+    import copy
+    import json
+
+    import numpy as np
+
+    from sepn_drake.camera import look_at, scaled_intrinsics
+    from sepn_drake.recording import ShardWriter, shard_metadata, shard_name
+
+    config = copy.deepcopy(config)
+    c = config.camera
+    K = scaled_intrinsics(c)
+    X_WC = look_at(c.position, c.target, c.up)
+    config.recording.trajectories_per_shard = trajectories
+    config.recording.trajectory_frames = frames
+    path = Path(out_dir) / shard_name(index)
+    scale = config.recording.depth_scale
+    with ShardWriter(path, shard_metadata(config, K, X_WC, index)) as writer:
+        for j in range(trajectories):
+            depth = np.full((frames, c.height, c.width), round(2.0 / scale), np.uint16)
+            parts = np.zeros((frames, c.height, c.width), np.uint8)
+            poses = np.tile(np.eye(4), (frames, 7, 1, 1))
+            for t in range(frames):
+                for k, (rows, cols) in enumerate(BLOCKS if arm else (), start=1):
+                    cols = slice(cols.start + t, cols.stop + t)
+                    depth[t, rows, cols] = round((1.5 + 0.05 * k) / scale)
+                    parts[t, rows, cols] = k
+                    poses[t, k - 1, 0, 3] = t * (1.5 + 0.05 * k) / K.fx  # a pixel a frame
+            q = np.linspace(0, 0.1 * (j + 1), frames)[:, None] * np.ones(7)
+            data = {"depth": depth, "parts": parts, "position": q, "velocity": np.zeros_like(q),
+                    "position_commanded": q, "command": np.zeros_like(q),
+                    "command_applied": np.zeros_like(q), "link_poses": poses,
+                    "time": np.arange(frames) / c.fps}
+            writer.add_trajectory(j, {"data": data, "attrs": {
+                "camera_pose": X_WC, "start_positions": q[0], "motions": json.dumps([])}})
+    return path

@@ -145,7 +145,8 @@ def test_full_disk_loses_only_the_shard_in_progress(sim_config, tmp_path):
     assert full.returncode == 2
     assert f"Writing {out / shard_name(1)} failed" in full.stderr
     assert "disk is full" in full.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["collection.yaml", shard_name(0)]
+    assert sorted(p.name for p in out.iterdir()) == ["collection.lock", "collection.yaml",
+                                                     shard_name(0)]
     assert verify(out) == {}
     again = subprocess.run(command + ["160"], capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "1 recorded now" in again.stdout
@@ -288,7 +289,7 @@ def test_killed_collection_resumes_without_corruption(sim_config, tmp_path, work
     assert resumed.returncode == 0, resumed.stderr
     assert f"{shards - len(kept)} recorded now" in resumed.stdout
     assert verify(out) == {}
-    assert sorted(p.name for p in out.iterdir()) == ["collection.yaml"] + [
+    assert sorted(p.name for p in out.iterdir()) == ["collection.lock", "collection.yaml"] + [
         shard_name(i) for i in range(shards)]  # the stale partial file is gone
 
 

@@ -1,19 +1,30 @@
 """Bad inputs and faults (issue 12, docs/reliability.md): each is refused with an error that
 names the file, the key or task, and the fix; nothing is lost, nothing runs from a file."""
 
+import copy
 import io
 import os
 import resource
 import subprocess
 import sys
+import time
 import zipfile
 
 import pytest
 import torch
-from synthetic_data import SyntheticPairs
+from synthetic_data import SyntheticPairs, write_shard
 
-from sepn_drake.config import REPO_ROOT, ConfigError, StationConfig, load_yaml
+from sepn_drake.config import REPO_ROOT, ConfigError, StationConfig, dump_yaml, load_yaml
+from sepn_drake.dataset import FramePairDataset
 from sepn_drake.models import ModelConfig
+from sepn_drake.recording import (
+    ShardError,
+    ShardLocks,
+    ViewError,
+    collect,
+    shard_name,
+    verify,
+)
 from sepn_drake.servoing import uses_joint_angles
 from sepn_drake.tasks import ServoTask, TaskError, check_task, load_tasks
 from sepn_drake.training import (
@@ -256,3 +267,116 @@ def test_build_and_sim_names_a_bad_checkpoint_without_a_traceback(tmp_path):
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
     assert f"build_and_sim.py: error: checkpoint {path} is not a whole" in proc.stderr
+
+
+# Shards and collections ---------------------------------------------------------------------
+
+COLLECT = REPO_ROOT / "scripts" / "collect_data.py"
+
+
+def small_config(sim_config, **camera):
+    config = copy.deepcopy(sim_config)
+    config.recording.trajectory_frames, config.recording.trajectories_per_shard = 5, 1
+    for key, value in camera.items():
+        setattr(config.camera, key, value)
+    return config
+
+
+def test_a_camera_pointing_away_is_refused_before_recording(sim_config, tmp_path):
+    away = small_config(sim_config, target=[0.55, -3.0, 0.15])  # the issue's camera
+    with pytest.raises(ViewError, match=r"sees too little of the arm at the reset pose "
+                       r"\(sampling.center\): 0.0% of the image is arm .*camera.target"):
+        collect(away, tmp_path / "away", 10, show_progress=False)
+    assert not list((tmp_path / "away").glob("shard-*"))
+    zoomed = small_config(sim_config, target=[0.8, -0.26, 0.15],
+                          reference_focal=1.5 * sim_config.camera.reference_focal)
+    with pytest.raises(ViewError, match=r"link\(s\) s0, s1, e0 have fewer than 5 pixels"):
+        collect(zoomed, tmp_path / "zoomed", 10, show_progress=False)
+
+
+def test_collect_script_names_the_config_of_a_camera_pointing_away(sim_config, tmp_path):
+    path = tmp_path / "away.yaml"
+    path.write_text(dump_yaml(small_config(sim_config, target=[0.55, -3.0, 0.15])))
+    proc = subprocess.run([sys.executable, str(COLLECT), "--config", str(path), "--out",
+                           str(tmp_path / "data"), "--frames", "10", "--no-progress"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"error: {path}: the camera sees too little of the arm" in proc.stderr
+
+
+def test_verify_flags_shards_whose_frames_hold_no_arm(tmp_path):
+    config = StationConfig()
+    config.camera.width = config.camera.height = 32
+    write_shard(tmp_path, 0, config)
+    empty = write_shard(tmp_path, 1, config, arm=False)
+    bad = verify(tmp_path)
+    assert list(bad) == [empty]
+    assert "trajectory_0000: 6 of 6 frames hold no arm pixel" in bad[empty]
+    proc = subprocess.run([sys.executable, str(COLLECT), "--out", str(tmp_path), "--verify"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and f"BAD {empty}: trajectory_0000: 6 of 6" in proc.stdout
+
+
+def _config_32(**changes):
+    config = StationConfig()
+    config.camera.width = config.camera.height = 32
+    for dotted, value in changes.items():
+        section, key = dotted.split("__")
+        setattr(getattr(config, section), key, value)
+    return config
+
+
+@pytest.mark.parametrize("change,says", [
+    ({"noise__enabled": True}, "noise.enabled False vs True"),
+    ({"arm__kp": [900.0] * 7}, r"arm.kp \[800.0"),
+    ({"room__back_wall_y": 1.5}, "room.back_wall_y 0.9 vs 1.5"),
+    ({"camera__depth_range": [0.1, 3.0]}, r"camera.depth_range \[0.1, 6.0\] vs \[0.1, 3.0\]"),
+])
+def test_shards_whose_data_means_something_else_are_refused(tmp_path, change, says):
+    clean = _config_32()
+    write_shard(tmp_path, 0, clean)
+    write_shard(tmp_path, 1, clean)
+    odd = write_shard(tmp_path, 2, _config_32(**change))
+    with pytest.raises(ShardError, match=rf"{tmp_path / shard_name(0)} and {odd} were recorded "
+                       rf"with different settings: {says}"):
+        FramePairDataset(tmp_path, split=None)
+    assert "different settings" in verify(tmp_path)[tmp_path]
+
+
+def test_shards_that_differ_only_in_bookkeeping_mix(tmp_path):
+    """Seeds, the sampling and motion distributions, and a clean sensor's unused noise
+    parameters do not change what the data means."""
+    write_shard(tmp_path, 0, _config_32())
+    write_shard(tmp_path, 1, _config_32(recording__seed=7, motions__ramp_time=0.5,
+                                        sampling__center=[0.7, -0.3, 0, 1.3, 0, 0.5, 0],
+                                        noise__depth_sigma_base=0.01,
+                                        arm__initial_positions=[0.0] * 7))
+    assert verify(tmp_path) == {}
+    assert FramePairDataset(tmp_path, split=None).metadata["seeds"] == [0, 7]
+
+
+def test_a_second_collection_into_the_same_folder_is_refused(sim_config, tmp_path):
+    """The issue's fault: the same command twice at once. The second is refused while the
+    first holds its shards' locks, and deletes nothing of the first's; after kill -9 of the
+    first, its locks are gone with it."""
+    cfg = tmp_path / "c.yaml"
+    config = small_config(sim_config)
+    cfg.write_text(dump_yaml(config))
+    out = tmp_path / "data"
+    first = subprocess.Popen([sys.executable, str(COLLECT), "--config", str(cfg), "--out",
+                              str(out), "--frames", "2000", "--no-progress"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 60
+        while not list(out.glob("shard-*.h5")) and time.time() < deadline:
+            assert first.poll() is None, "the first collection ended early"
+            time.sleep(0.05)
+        with pytest.raises(ShardError, match=f"Another collection is recording into {out} "
+                           "now: it holds the locks"):
+            collect(config, out, 2000, show_progress=False)
+        assert first.poll() is None  # still recording: nothing of it was deleted
+    finally:
+        first.kill()  # SIGKILL
+        first.wait()
+    ShardLocks(out, range(400)).close()  # every lock went with the killed process
+    assert verify(out) == {}
