@@ -380,3 +380,59 @@ def test_a_second_collection_into_the_same_folder_is_refused(sim_config, tmp_pat
         first.wait()
     ShardLocks(out, range(400)).close()  # every lock went with the killed process
     assert verify(out) == {}
+
+
+@pytest.fixture(scope="module")
+def synthetic_shards(tmp_path_factory):
+    """Six 32x32 shards of four trajectories: every split holds pairs."""
+    root = tmp_path_factory.mktemp("shards")
+    config = StationConfig()
+    config.camera.width = config.camera.height = 32
+    for i in range(6):
+        write_shard(root, i, config, trajectories=4)
+    return root
+
+
+def test_checkpoints_of_recorded_data_hold_only_plain_types(synthetic_shards, tmp_path):
+    config = _tiny_train_config(iterations=2, val_every=2)
+    train(config, FramePairDataset(synthetic_shards, "train"),
+          FramePairDataset(synthetic_shards, "val"), tmp_path, progress=False)
+    for name in ("last.pt", "best.pt"):
+        checkpoint = torch.load(tmp_path / name, weights_only=True)
+        assert len(checkpoint["data"]["camera_pose"]) == 4  # an array, stored as lists
+
+
+def _script(name, *args):
+    return subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / name), *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_train_script_names_a_bad_last_checkpoint_without_a_traceback(synthetic_shards,
+                                                                       tmp_path):
+    config = tmp_path / "tiny.yaml"
+    config.write_text("model:\n  height: 32\n  width: 32\nbatch_size: 2\nthreads: 1\n")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "last.pt").write_bytes(os.urandom(4096))
+    proc = _script("train.py", "--model", "sepn", "--data", synthetic_shards, "--out", run,
+                   "--config", config)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert f"train.py: error: checkpoint {run / 'last.pt'} is not a whole" in proc.stderr
+
+
+def test_evaluate_script_names_a_bad_checkpoint_without_a_traceback(synthetic_shards,
+                                                                     tmp_path):
+    path = _bad_checkpoint(tmp_path, "truncated")
+    proc = _script("evaluate.py", "--checkpoints", path, "--data", synthetic_shards, "--out",
+                   tmp_path / "eval")
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert f"evaluate.py: error: checkpoint {path} is not a whole" in proc.stderr
+
+
+def test_servo_sweep_names_a_bad_checkpoint_without_a_traceback(tmp_path):
+    path = _bad_checkpoint(tmp_path, "code")
+    proc = _script("servo_sweep.py", "--models", path, "--methods", "gn", "--task-names",
+                   "task0", "--out", tmp_path / "sweep")
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert f"servo_sweep.py: error: checkpoint {path} holds io.open" in proc.stderr
+    assert not (tmp_path / "ran").exists()
