@@ -138,10 +138,10 @@ def _flip_a_weight(good: bytes, path):
     with zipfile.ZipFile(io.BytesIO(good)) as archive:
         info = max(archive.infolist(), key=lambda i: i.file_size)
     data = bytearray(good)
-    header = 30 + int.from_bytes(data[info.header_offset + 26:info.header_offset + 28],
-                                 "little") + int.from_bytes(
-        data[info.header_offset + 28:info.header_offset + 30], "little")
-    data[info.header_offset + header + info.file_size // 2] ^= 0xFF
+    at = info.header_offset  # a local file header: 30 bytes, then the name and extra field
+    name_length = int.from_bytes(data[at + 26:at + 28], "little")
+    extra_length = int.from_bytes(data[at + 28:at + 30], "little")
+    data[at + 30 + name_length + extra_length + info.file_size // 2] ^= 0xFF
     path.write_bytes(bytes(data))
 
 
@@ -317,26 +317,27 @@ def test_verify_flags_shards_whose_frames_hold_no_arm(tmp_path):
     assert proc.returncode == 1 and f"BAD {empty}: trajectory_0000: 6 of 6" in proc.stdout
 
 
-def _config_32(**changes):
+def _config_32(changes=None):
+    """A 32x32 station config with ``changes`` ({"section.key": value})."""
     config = StationConfig()
     config.camera.width = config.camera.height = 32
-    for dotted, value in changes.items():
-        section, key = dotted.split("__")
+    for dotted, value in (changes or {}).items():
+        section, key = dotted.split(".")
         setattr(getattr(config, section), key, value)
     return config
 
 
 @pytest.mark.parametrize("change,says", [
-    ({"noise__enabled": True}, "noise.enabled False vs True"),
-    ({"arm__kp": [900.0] * 7}, r"arm.kp \[800.0"),
-    ({"room__back_wall_y": 1.5}, "room.back_wall_y 0.9 vs 1.5"),
-    ({"camera__depth_range": [0.1, 3.0]}, r"camera.depth_range \[0.1, 6.0\] vs \[0.1, 3.0\]"),
+    ({"noise.enabled": True}, "noise.enabled False vs True"),
+    ({"arm.kp": [900.0] * 7}, r"arm.kp \[800.0"),
+    ({"room.back_wall_y": 1.5}, "room.back_wall_y 0.9 vs 1.5"),
+    ({"camera.depth_range": [0.1, 3.0]}, r"camera.depth_range \[0.1, 6.0\] vs \[0.1, 3.0\]"),
 ])
 def test_shards_whose_data_means_something_else_are_refused(tmp_path, change, says):
     clean = _config_32()
     write_shard(tmp_path, 0, clean)
     write_shard(tmp_path, 1, clean)
-    odd = write_shard(tmp_path, 2, _config_32(**change))
+    odd = write_shard(tmp_path, 2, _config_32(change))
     with pytest.raises(ShardError, match=rf"{tmp_path / shard_name(0)} and {odd} were recorded "
                        rf"with different settings: {says}"):
         FramePairDataset(tmp_path, split=None)
@@ -347,10 +348,10 @@ def test_shards_that_differ_only_in_bookkeeping_mix(tmp_path):
     """Seeds, the sampling and motion distributions, and a clean sensor's unused noise
     parameters do not change what the data means."""
     write_shard(tmp_path, 0, _config_32())
-    write_shard(tmp_path, 1, _config_32(recording__seed=7, motions__ramp_time=0.5,
-                                        sampling__center=[0.7, -0.3, 0, 1.3, 0, 0.5, 0],
-                                        noise__depth_sigma_base=0.01,
-                                        arm__initial_positions=[0.0] * 7))
+    write_shard(tmp_path, 1, _config_32({"recording.seed": 7, "motions.ramp_time": 0.5,
+                                         "sampling.center": [0.7, -0.3, 0, 1.3, 0, 0.5, 0],
+                                         "noise.depth_sigma_base": 0.01,
+                                         "arm.initial_positions": [0.0] * 7}))
     assert verify(tmp_path) == {}
     assert FramePairDataset(tmp_path, split=None).metadata["seeds"] == [0, 7]
 
