@@ -6,7 +6,9 @@ writes into ``out_dir``:
 - ``config.yaml``: the resolved ``TrainConfig``;
 - ``last.pt`` (every ``checkpoint_every`` iterations and at the end) and ``best.pt`` (lowest
   validation loss): self-describing checkpoints (model config, resolution, camera
-  intrinsics, training config, data description) that ``load_model`` rebuilds without flags;
+  intrinsics, training config, data description) that ``load_model`` rebuilds without flags
+  and reads with ``torch.load(weights_only=True)`` (they hold only tensors and plain
+  values), written atomically so that a crash or a full disk keeps the previous one;
 - ``train_log.csv`` and ``val_log.csv`` (plus TensorBoard events if tensorboard is installed).
 
 A run whose ``out_dir`` holds a ``last.pt`` resumes from it exactly: data order is a
