@@ -52,7 +52,7 @@ def make_servo_model(model_name: str, station, station_config, dt: float,
         return OraclePoseModel(station.GetSubsystemByName("plant"), dt)
     from .servo_models import LearnedPoseModel, PointSpaceModel
     from .station import camera_intrinsics
-    from .training import CheckpointMismatch, load_model
+    from .training import CheckpointError, CheckpointMismatch, load_model
 
     path = _checkpoint_file(model_name)
     c = station_config.camera
@@ -67,7 +67,11 @@ def make_servo_model(model_name: str, station, station_config, dt: float,
                 f"checkpoint {path} was trained with the camera {offset:.3f} m from where "
                 "this station's camera is; use the config it was trained with.")
     if net.config.family == "sepn":
-        return LearnedPoseModel(net, precision, horizon=checkpoint["data"]["dt"] / dt)
+        data_dt = checkpoint.get("data", {}).get("dt")
+        if not data_dt:
+            raise CheckpointError(f"checkpoint {path} does not say how far apart its training "
+                                  "frames were (data.dt): retrain it with scripts/train.py.")
+        return LearnedPoseModel(net, precision, horizon=data_dt / dt)
     return PointSpaceModel(net, precision)
 
 

@@ -24,7 +24,9 @@ class SyntheticPairs(torch.utils.data.Dataset):
         self.intrinsics = Intrinsics(width=width, height=height, fx=30.0, fy=30.0,
                                      cx=width / 2 - 0.5, cy=height / 2 - 0.5)
         self.resolution = (height, width)
-        self.metadata = {"version": "synthetic-1", "seed": seed, "pairs": n}
+        # frames 2 apart at 30 Hz, as recorded data (the servo reads its prediction horizon)
+        self.metadata = {"version": "synthetic-1", "seed": seed, "pairs": n, "fps": 30.0,
+                         "step": 2, "dt": 2 / 30}
         self.crash_after, self.nan_after, self.calls = crash_after, nan_after, 0
         g = torch.Generator().manual_seed(seed)
         self.items = [self._make(g) for _ in range(n)]
