@@ -314,8 +314,13 @@ def _convert_scalar(node, schema):
     return None
 
 
-def load_station_config(path: str | Path = DIAGRAMS_DIR / "sim.yaml") -> StationConfig:
-    config = load_yaml(path, StationConfig)
+# The clean station at the CPU default; every other station config holds only what it
+# changes from it.
+BASE_STATION_CONFIG = DIAGRAMS_DIR / "sim.yaml"
+
+
+def load_station_config(path: str | Path = BASE_STATION_CONFIG) -> StationConfig:
+    config = load_yaml(path, StationConfig, base=BASE_STATION_CONFIG)
     config.validate()
     return config
 
