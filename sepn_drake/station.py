@@ -38,7 +38,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import PdControllerGains
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
@@ -52,8 +52,101 @@ RENDERER = "vtk_egl"
 NUM_JOINTS = len(RIGHT_ARM_JOINTS)
 
 
-class VelocityCommandIntegrator(LeafSystem):
+class _FiniteCommandCheck(LeafSystem):
+    """Passes the velocity command through, refusing a NaN or infinite one with an error.
+
+    Its output depends on its input only (not on time), so Drake caches it: the check runs
+    once per new command value, not on every integrator tick.
+    """
+
+    def __init__(self, n: int):
+        super().__init__()
+        self._n = n
+        self._command = self.DeclareVectorInputPort("velocity_command", n)
+        self.DeclareVectorOutputPort(
+            "velocity_command", n, self._calc,
+            prerequisites_of_calc={self.input_port_ticket(self._command.get_index())})
+
+    def _calc(self, context, output):
+        v = self._command.Eval(context)
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"baxter.velocity_command holds a non-finite value {v.tolist()} "
+                             f"at t = {context.get_time():.4f} s; it was not integrated. "
+                             "Send finite joint velocities (rad/s).")
+        output.SetFromVector(v)
+
+
+class VelocityCommandIntegrator(Diagram):
     """Integrates joint-velocity commands into position commands clamped to joint limits.
+
+    Every ``period`` (first at t = 0): q <- clip(q + period v, lower, upper) and the
+    velocity actually applied v_a <- (q_new - q) / period (zero on a joint held at a
+    limit). Outputs the position command q and the PD desired state [q, v_a]. A NaN or
+    infinite command is refused with an error instead of being integrated.
+
+    The same update as ``LeafVelocityCommandIntegrator`` (the Python reference), built from
+    Drake's C++ systems: two ZeroOrderHolds (q and v_a, the discrete state, updated
+    together from the pre-update values) around Gain, Adder and Saturation. At 250 Hz the
+    Python callback was most of a station step's cost; this form agrees with it to
+    rounding (``tests/test_station.py``).
+    """
+
+    def __init__(self, lower, upper, period: float):
+        super().__init__()
+        from pydrake.systems.primitives import (
+            Adder,
+            Gain,
+            MatrixGain,
+            Multiplexer,
+            Saturation,
+            ZeroOrderHold,
+        )
+
+        lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+        n = len(lower)
+        self._n, self._lower, self._upper = n, lower, upper
+        b = DiagramBuilder()
+        check = b.AddNamedSystem("finite_check", _FiniteCommandCheck(n))
+        step = b.AddNamedSystem("step", Gain(period, n))  # period * v
+        add = b.AddNamedSystem("add", Adder(2, n))  # q + period * v
+        clamp = b.AddNamedSystem("clamp", Saturation(lower, upper))
+        self._q = b.AddNamedSystem("q", ZeroOrderHold(period, n))
+        pair = b.AddNamedSystem("q_new_and_q", Multiplexer([n, n]))
+        diff = b.AddNamedSystem("difference", MatrixGain(np.hstack([np.eye(n), -np.eye(n)])))
+        rate = b.AddNamedSystem("rate", Gain(1.0 / period, n))  # (q_new - q) / period
+        self._v = b.AddNamedSystem("v_applied", ZeroOrderHold(period, n))
+        desired = b.AddNamedSystem("desired_state", Multiplexer([n, n]))
+        b.Connect(check.get_output_port(), step.get_input_port())
+        b.Connect(self._q.get_output_port(), add.get_input_port(0))
+        b.Connect(step.get_output_port(), add.get_input_port(1))
+        b.Connect(add.get_output_port(), clamp.get_input_port())
+        b.Connect(clamp.get_output_port(), self._q.get_input_port())
+        b.Connect(clamp.get_output_port(), pair.get_input_port(0))
+        b.Connect(self._q.get_output_port(), pair.get_input_port(1))
+        b.Connect(pair.get_output_port(), diff.get_input_port())
+        b.Connect(diff.get_output_port(), rate.get_input_port())
+        b.Connect(rate.get_output_port(), self._v.get_input_port())
+        b.Connect(self._q.get_output_port(), desired.get_input_port(0))
+        b.Connect(self._v.get_output_port(), desired.get_input_port(1))
+        b.ExportInput(check.get_input_port(), "velocity_command")
+        b.ExportOutput(self._q.get_output_port(), "position_commanded")
+        b.ExportOutput(desired.get_output_port(), "desired_state")
+        b.BuildInto(self)
+
+    def set_positions(self, context, q) -> None:
+        q = np.asarray(q, float)
+        if q.shape != (self._n,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"commanded positions must be {self._n} finite values, got {q}.")
+        q = np.clip(q, self._lower, self._upper)
+        self._q.SetVectorState(self.GetMutableSubsystemContext(self._q, context), q)
+        self._v.SetVectorState(self.GetMutableSubsystemContext(self._v, context),
+                               np.zeros(self._n))
+
+
+class LeafVelocityCommandIntegrator(LeafSystem):
+    """The Python reference of ``VelocityCommandIntegrator`` (the station used it until
+    the C++ form replaced it; kept for the equivalence test): integrates joint-velocity
+    commands into position commands clamped to joint limits.
 
     State (discrete, in the Context): the commanded positions and the velocity actually
     applied (zeroed on a joint held at a limit). Outputs the position command and the PD
@@ -292,14 +385,19 @@ def _camera(config: StationConfig, scene_graph) -> RgbdSensor:
 
 
 def make_station(config: StationConfig | None = None, meshcat=None, apply_noise: bool = False,
-                 noise_seed: int = 0):
+                 noise_seed: int = 0, integrator: str = "drake"):
     """Builds the station Diagram (see the module docstring for its ports).
 
     With ``apply_noise`` and ``config.noise.enabled`` the diagram itself is the noisy
     sensor (depth noise and dropout, command latency and noise; ground-truth ports stay
     exact), as servoing in the noisy condition needs. The recorder leaves it off: it
     applies the same noise model frame by frame to what it stores.
+
+    ``integrator``: "drake" (``VelocityCommandIntegrator``, Drake's C++ systems) or
+    "python" (``LeafVelocityCommandIntegrator``, the reference it replaced).
     """
+    if integrator not in ("drake", "python"):
+        raise ValueError(f"integrator {integrator!r} is not 'drake' or 'python'")
     config = config or StationConfig()
     config.validate()
     builder = DiagramBuilder()
@@ -323,20 +421,21 @@ def make_station(config: StationConfig | None = None, meshcat=None, apply_noise:
 
     lower = plant.GetPositionLowerLimits()
     upper = plant.GetPositionUpperLimits()
-    integrator = builder.AddNamedSystem(
+    integrator_system = builder.AddNamedSystem(
         "velocity_integrator",
-        VelocityCommandIntegrator(lower, upper, config.arm.command_period))
-    builder.Connect(integrator.GetOutputPort("desired_state"),
+        (VelocityCommandIntegrator if integrator == "drake" else LeafVelocityCommandIntegrator)(
+            lower, upper, config.arm.command_period))
+    builder.Connect(integrator_system.GetOutputPort("desired_state"),
                     plant.get_desired_state_input_port(instance))
     noisy = apply_noise and config.noise.enabled
     if noisy:
         channel = builder.AddNamedSystem(
             "command_channel", NoisyCommandChannel(config.noise, config.camera.fps, noise_seed))
-        builder.Connect(channel.get_output_port(), integrator.get_input_port())
+        builder.Connect(channel.get_output_port(), integrator_system.get_input_port())
         builder.ExportInput(channel.get_input_port(), "baxter.velocity_command")
     else:
-        builder.ExportInput(integrator.get_input_port(), "baxter.velocity_command")
-    builder.ExportOutput(integrator.GetOutputPort("position_commanded"),
+        builder.ExportInput(integrator_system.get_input_port(), "baxter.velocity_command")
+    builder.ExportOutput(integrator_system.GetOutputPort("position_commanded"),
                          "baxter.position_commanded")
 
     demux = builder.AddNamedSystem("state_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
@@ -433,4 +532,5 @@ def label_lookup(station) -> np.ndarray:
 
 
 __all__ = ["make_station", "set_arm_positions", "joint_limits", "label_lookup",
-           "camera_intrinsics", "PART_NAMES", "RIGHT_ARM_JOINTS", "VelocityCommandIntegrator"]
+           "camera_intrinsics", "PART_NAMES", "RIGHT_ARM_JOINTS", "VelocityCommandIntegrator",
+           "LeafVelocityCommandIntegrator"]

@@ -143,3 +143,33 @@ def test_noisy_station_perturbs_depth_and_commands_not_ground_truth():
     moved = noisy.GetOutputPort("baxter.position_commanded").Eval(context) - \
         config.arm.initial_positions
     assert moved.min() > 0.02
+
+
+def test_drake_integrator_matches_the_python_reference(sim_config):
+    """The C++ VelocityCommandIntegrator gives the Python reference's position commands
+    bit for bit along a scripted command that also drives joints into their limits; the
+    PD desired velocity (and so the measured joints) agree to rounding."""
+    from sepn_drake.station import LeafVelocityCommandIntegrator, VelocityCommandIntegrator
+
+    station = make_station(sim_config)
+    lower, upper = joint_limits(station)
+    period = sim_config.arm.command_period
+    outputs = []
+    for cls in (LeafVelocityCommandIntegrator, VelocityCommandIntegrator):
+        system = cls(lower, upper, period)
+        simulator = Simulator(system)
+        context = simulator.get_mutable_context()
+        system.set_positions(context, sim_config.arm.initial_positions)
+        rows = []
+        for i in range(40):
+            t = i / 30
+            v = 0.8 * np.sin(np.arange(1, 8) * 0.7 * t + np.arange(7)) + (3.0 if i > 20 else 0)
+            system.get_input_port().FixValue(context, v)
+            simulator.AdvanceTo((i + 1) / 30)
+            rows.append(np.concatenate([system.GetOutputPort(p).Eval(context)
+                                        for p in ("position_commanded", "desired_state")]))
+        outputs.append(np.array(rows))
+    python, drake = outputs
+    assert np.any(drake[:, :7] == upper)  # some joints reached their limit
+    np.testing.assert_array_equal(drake[:, :14], python[:, :14])
+    np.testing.assert_allclose(drake[:, 14:], python[:, 14:], rtol=1e-12, atol=1e-12)
