@@ -1,0 +1,164 @@
+"""Inference runtimes for the SE3-Pose-Net pose path (encoder + pose head): the servo's
+per-frame network call.
+
+``pose_encoder(net, runtime, precision)`` returns ``f(points, joint_angles=None)`` ->
+(B, K, 3, 4) float32 poses, the same as ``net.poses`` under the servo's precision:
+
+- ``"eager"``: plain PyTorch (the fallback; always available).
+- ``"compile"``: ``torch.compile`` (inductor; needs a C compiler at the first call).
+- ``"onnxruntime"``: exported to ONNX, run by ONNX Runtime (fp32 only).
+- ``"openvino"``: converted by OpenVINO from the PyTorch module (fp32, or bf16 where
+  the CPU has bf16 units).
+
+The last two are optional packages (``pip install sepn_drake[fast]``); ``available()``
+says which runtimes this environment has. Both pose heads ("fc", "keypoints") export.
+Every runtime is built for one input shape (batch 1 by default, the servo's), on the
+net's weights at build time: rebuild it after changing them.
+
+Precision "bf16" means what it means for the servo (``servo_models._Precision``):
+the convolutions in bf16 (autocast + channels-last in torch; OpenVINO's bf16 inference
+hint), the vector heads and SE(3) maths in fp32 where the runtime keeps them so.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import tempfile
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+RUNTIMES = ("eager", "compile", "onnxruntime", "openvino")
+_MODULES = {"onnxruntime": ("onnxruntime", "onnx"), "openvino": ("openvino",)}
+
+
+def available() -> tuple[str, ...]:
+    """The runtimes whose packages are installed here."""
+    return tuple(r for r in RUNTIMES
+                 if all(importlib.util.find_spec(m) is not None for m in _MODULES.get(r, ())))
+
+
+class PosePath(nn.Module):
+    """``net.poses`` as a module of its own (what the runtimes export): points (B, 3, H, W)
+    [, joint angles (B, n)] -> poses (B, K, 3, 4)."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, points, joint_angles=None):
+        return self.net.poses(points, joint_angles)
+
+
+def _example(net, batch: int):
+    c = net.config
+    g = torch.Generator().manual_seed(0)
+    points = torch.randn(batch, 3, c.height, c.width, generator=g) * 0.3
+    points[:, 2] += 1.5
+    q = torch.randn(batch, c.num_joints, generator=g) if c.joint_angles else None
+    return points, q
+
+
+def _threads(threads: int | None) -> int:
+    return int(threads or torch.get_num_threads())
+
+
+def pose_encoder(net, runtime: str = "eager", precision: str = "fp32", batch: int = 1,
+                 threads: int | None = None):
+    """The pose path of the SE3-Pose-Net ``net`` (eval mode) on ``runtime`` (see the module
+    docstring), in ``precision`` "fp32" or "bf16"; ``threads`` for the runtimes with their
+    own thread pools (default: torch's). Returns f(points, joint_angles=None) -> poses."""
+    if runtime not in RUNTIMES:
+        raise ValueError(f"runtime {runtime!r} is not one of {RUNTIMES}")
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision {precision!r} is not 'fp32' or 'bf16'")
+    if runtime not in available():
+        raise ImportError(f"runtime {runtime!r} needs the package(s) {_MODULES[runtime]}: "
+                          "pip install 'sepn_drake[fast]'")
+    net = net.eval()
+    bf16 = precision == "bf16"
+    if runtime == "onnxruntime" and bf16:
+        raise ValueError("ONNX Runtime runs the pose path in fp32 only")
+    if runtime in ("eager", "compile"):
+        return _torch_encoder(net, bf16, runtime == "compile")
+    example = _example(net, batch)
+    if runtime == "onnxruntime":
+        return _onnxruntime_encoder(net, example, _threads(threads))
+    return _openvino_encoder(net, example, bf16, _threads(threads))
+
+
+def _torch_encoder(net, bf16: bool, compiled: bool):
+    layout = torch.channels_last if bf16 else torch.contiguous_format
+    if bf16:
+        net.to(memory_format=torch.channels_last)
+
+    def run(points, joint_angles=None):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            return net.poses(points.contiguous(memory_format=layout), joint_angles).float()
+
+    if compiled:
+        run = torch.compile(run, dynamic=False)
+
+    @torch.no_grad()
+    def encode(points, joint_angles=None):
+        return run(points, joint_angles)
+
+    return encode
+
+
+def _inputs(example):
+    points, q = example
+    names = ["points"] + (["joint_angles"] if q is not None else [])
+    args = (points,) if q is None else (points, q)
+    return names, args
+
+
+def _onnxruntime_encoder(net, example, threads: int):
+    import onnxruntime as ort
+
+    names, args = _inputs(example)
+    with tempfile.TemporaryDirectory(prefix="sepn_onnx_") as tmp:
+        path = os.path.join(tmp, "pose_path.onnx")
+        with torch.no_grad():
+            torch.onnx.export(PosePath(net), args, path, input_names=names,
+                              output_names=["poses"], dynamo=True, optimize=True,
+                              external_data=False, verbose=False)
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
+    run = session.run
+
+    def encode(points, joint_angles=None):
+        feed = {"points": np.ascontiguousarray(points.detach().numpy(), np.float32)}
+        if joint_angles is not None:
+            feed["joint_angles"] = np.asarray(joint_angles, np.float32)
+        return torch.from_numpy(run(None, feed)[0])
+
+    return encode
+
+
+def _openvino_encoder(net, example, bf16: bool, threads: int):
+    import openvino as ov
+
+    names, args = _inputs(example)
+    with torch.no_grad():
+        model = ov.convert_model(PosePath(net), example_input=args,
+                                 input=[(n, list(a.shape)) for n, a in zip(names, args)])
+    config = {"INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32",
+              "INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY",
+              "NUM_STREAMS": 1}
+    compiled = ov.Core().compile_model(model, "CPU", config)
+    request = compiled.create_infer_request()
+
+    def encode(points, joint_angles=None):
+        feed = [np.ascontiguousarray(points.detach().numpy(), np.float32)]
+        if joint_angles is not None:
+            feed.append(np.asarray(joint_angles, np.float32))
+        request.infer(feed)
+        return torch.from_numpy(request.get_output_tensor(0).data.copy())
+
+    return encode

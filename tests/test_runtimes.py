@@ -1,0 +1,58 @@
+"""The pose path on every installed inference runtime matches eager fp32 PyTorch."""
+
+import pytest
+import torch
+
+from sepn_drake.models import ModelConfig, build_model
+from sepn_drake.runtimes import RUNTIMES, available, pose_encoder
+
+
+def _net(kind, pose_head, size=(32, 48)):
+    torch.manual_seed(0)
+    net = build_model(ModelConfig(kind=kind, height=size[0], width=size[1],
+                                  pose_head=pose_head, keypoints=4)).eval()
+    with torch.no_grad():  # poses well away from the identity, so errors show
+        net.pose_head[-1].weight.mul_(300)
+    return net
+
+
+def _inputs(net, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    c = net.config
+    points = torch.randn(1, 3, c.height, c.width, generator=g) * 0.3
+    points[:, 2] += 1.5
+    q = torch.randn(1, 7, generator=g) if c.joint_angles else None
+    return points, q
+
+
+@pytest.mark.parametrize("runtime", ["eager", "onnxruntime", "openvino"])
+@pytest.mark.parametrize("kind,pose_head", [("sepn", "fc"), ("sepn_ja", "keypoints")])
+def test_runtime_matches_eager_fp32(runtime, kind, pose_head):
+    if runtime not in available():
+        pytest.skip(f"{runtime} is not installed (pip install 'sepn_drake[fast]')")
+    net = _net(kind, pose_head)
+    points, q = _inputs(net)  # not the export's example input
+    with torch.no_grad():
+        reference = net.poses(points, q)
+    assert reference[..., 3].abs().max() > 1e-2  # far from the identity
+    poses = pose_encoder(net, runtime, "fp32")(points, q)
+    assert poses.shape == reference.shape and poses.dtype == torch.float32
+    torch.testing.assert_close(poses, reference, atol=1e-4, rtol=0)
+
+
+def test_compiled_pose_path_matches_eager_fp32():
+    net = _net("sepn", "fc")
+    points, q = _inputs(net)
+    with torch.no_grad():
+        reference = net.poses(points, q)
+    torch.testing.assert_close(pose_encoder(net, "compile", "fp32")(points, q), reference,
+                               atol=1e-4, rtol=0)
+
+
+def test_unknown_runtime_and_precision_are_named():
+    net = _net("sepn", "fc")
+    with pytest.raises(ValueError, match="tensorrt"):
+        pose_encoder(net, "tensorrt")
+    with pytest.raises(ValueError, match="fp16"):
+        pose_encoder(net, "eager", "fp16")
+    assert "eager" in available() and set(available()) <= set(RUNTIMES)
