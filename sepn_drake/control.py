@@ -70,11 +70,18 @@ class ServoConfig:
     # Learned models' convolutions: "auto" (bf16 + channels-last where the CPU has bf16
     # matrix units, else fp32), "fp32" or "bf16".
     precision: str = "auto"
+    # SE3-Pose-Nets' pose path (the per-frame encoder call) on "eager" PyTorch, or on
+    # "openvino", "onnxruntime" (fp32 only) or "compile" (torch.compile): the optional
+    # runtimes of sepn_drake.runtimes (pip install 'sepn_drake[fast]' for the first two).
+    runtime: str = "eager"
 
     def validate(self) -> None:
         if self.precision not in ("auto", "fp32", "bf16"):
             raise ValueError(f"servo precision {self.precision!r} is not 'auto', 'fp32' or "
                              "'bf16'.")
+        if self.runtime not in ("eager", "compile", "onnxruntime", "openvino"):
+            raise ValueError(f"servo runtime {self.runtime!r} is not 'eager', 'compile', "
+                             "'onnxruntime' or 'openvino'.")
         if self.method not in ("gn", "backprop"):
             raise ValueError(f"servo method {self.method!r} is not 'gn' or 'backprop'.")
         if self.monitor_window < 0 or self.threads < 1:

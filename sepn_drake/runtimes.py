@@ -155,10 +155,13 @@ def _openvino_encoder(net, example, bf16: bool, threads: int):
     request = compiled.create_infer_request()
 
     def encode(points, joint_angles=None):
-        feed = [np.ascontiguousarray(points.detach().numpy(), np.float32)]
+        # Tensors that share the arrays' memory, then a plain infer(): no data dispatcher.
+        arrays = [np.ascontiguousarray(points.detach().numpy(), np.float32)]
         if joint_angles is not None:
-            feed.append(np.asarray(joint_angles, np.float32))
-        request.infer(feed)
+            arrays.append(np.ascontiguousarray(np.asarray(joint_angles), np.float32))
+        for i, a in enumerate(arrays):
+            request.set_input_tensor(i, ov.Tensor(a, shared_memory=True))
+        request.infer()
         return torch.from_numpy(request.get_output_tensor(0).data.copy())
 
     return encode

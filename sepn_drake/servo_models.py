@@ -124,10 +124,13 @@ class OraclePoseModel:
 class LearnedPoseModel:
     """An SE3-Pose-Net: poses from the encoder's pose path, prediction by its transition.
 
-    The residual is D(P_t, u) P_t - P_goal over the K poses' 3x4 matrices.
+    The residual is D(P_t, u) P_t - P_goal over the K poses' 3x4 matrices. ``runtime``
+    runs the pose path on another inference runtime (``sepn_drake.runtimes``; "eager" is
+    PyTorch itself); the transition stays in PyTorch.
     """
 
-    def __init__(self, net, precision: str = "auto", horizon: float = 1.0):
+    def __init__(self, net, precision: str = "auto", horizon: float = 1.0,
+                 runtime: str = "eager"):
         """``horizon``: servo periods between the frames of the model's training pairs
         (its transition predicts that far ahead)."""
         from . import se3_torch
@@ -136,6 +139,12 @@ class LearnedPoseModel:
         self.horizon = horizon
         self.net = net.eval()
         self.precision = _Precision(self.net, precision)
+        self.runtime = runtime
+        self._encode = None
+        if runtime != "eager":
+            from .runtimes import pose_encoder
+
+            self._encode = pose_encoder(self.net, runtime, self.precision.name)
         self.uses_joint_angles = net.config.joint_angles
         self.inputs = ("point_cloud", "joint_angles") if self.uses_joint_angles \
             else ("point_cloud",)
@@ -147,6 +156,8 @@ class LearnedPoseModel:
         q = None
         if self.uses_joint_angles:
             q = torch.as_tensor(np.asarray(observation["joint_angles"]))[None].float()
+        if self._encode is not None:
+            return self._encode(points, q)
         with self.precision():  # only the encoder: the transition runs outside autocast
             return self.net.poses(self.precision.layout(points), q).float()
 

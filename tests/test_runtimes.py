@@ -56,3 +56,23 @@ def test_unknown_runtime_and_precision_are_named():
     with pytest.raises(ValueError, match="fp16"):
         pose_encoder(net, "eager", "fp16")
     assert "eager" in available() and set(available()) <= set(RUNTIMES)
+
+
+@pytest.mark.parametrize("runtime", ["onnxruntime", "openvino"])
+def test_servo_model_on_a_runtime_gives_eager_residuals(runtime):
+    import copy
+
+    import numpy as np
+
+    from sepn_drake.servo_models import LearnedPoseModel
+
+    if runtime not in available():
+        pytest.skip(f"{runtime} is not installed (pip install 'sepn_drake[fast]')")
+    net = _net("sepn_ja", "fc")
+    points, q = _inputs(net, seed=2)
+    observation = {"point_cloud": points[0].numpy(), "joint_angles": q[0].numpy()}
+    models = [LearnedPoseModel(copy.deepcopy(net), "fp32", runtime=r) for r in ("eager", runtime)]
+    target = models[0].target_from(observation) + 0.01
+    U = np.vstack([np.zeros(7), 1e-3 * np.eye(7)])
+    eager, other = (m.residuals(observation, target, list(range(7)))(U) for m in models)
+    np.testing.assert_allclose(other, eager, atol=1e-4, rtol=0)
