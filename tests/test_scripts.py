@@ -47,6 +47,29 @@ def test_benchmark_quick_writes_json(tmp_path):
     assert results["results"]["render_fps_60x80"] > 0
     assert "station_overhead_60x80" in results["results"]
     assert results["machine"]["cores"] >= 1
+    from sepn_drake.models import cpu_info
+
+    assert results["machine"]["cpu"] == cpu_info()[0]  # every JSON names the CPU
+    assert results["rows"]["render_fps_60x80"]["precision"] == "-"
+
+
+def test_benchmark_rows_say_their_precision_and_skip_emulated_bf16(monkeypatch):
+    from sepn_drake import models
+    from sepn_drake.benchmarks.run import benchmarks
+
+    monkeypatch.setattr(models, "bf16_is_fast", lambda: False)  # an AMD EPYC, say
+    table = benchmarks(quick=True)
+    bf16 = [name for name, row in table.items() if row.precision == "bf16"]
+    assert "control_hz_sepn_wide_240x320_bf16" in bf16
+    assert "train_step_ms_sepn_wide_240x320_b16_bf16_channels_last" in bf16
+    for name in bf16:
+        assert table[name].skip and "bf16" in table[name].skip, name
+    for name, row in table.items():
+        assert row.precision in ("-", "fp32", "bf16", "auto"), name
+        if row.precision == "fp32" and row.runtime == "eager":
+            assert row.skip is None, name
+    monkeypatch.setattr(models, "bf16_is_fast", lambda: True)
+    assert benchmarks(quick=True)["control_hz_sepn_wide_240x320_bf16"].skip is None
 
 
 def test_servo_sweep_smoke(tmp_path):

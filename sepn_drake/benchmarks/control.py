@@ -1,5 +1,11 @@
-"""Controller speed: one servo step (encode + finite-difference Jacobian + solve)."""
+"""Controller speed: one servo step (encode + finite-difference Jacobian + solve).
 
+``control_rates`` measures several models / precisions / runtimes interleaved in one
+process (rounds of steps, each variant in turn), so that their ratios hold on a machine
+whose speed drifts; ``control_hz`` is one variant alone.
+"""
+
+import statistics
 import time
 
 import numpy as np
@@ -24,20 +30,64 @@ def _observations(config_path, height, width):
     return start, observe(station, context)
 
 
-def control_hz(config_path, kind: str, channels: str, height: int, width: int,
-               precision: str = "fp32", steps: int = 50) -> float:
-    """Servo steps per second for an (untrained: speed does not depend on the weights)
-    model of ``kind``; ``precision`` "fp32" or "bf16" (autocast + channels-last)."""
-    start, goal = _observations(config_path, height, width)
+def _stepper(observations, kind, channels, height, width, precision, runtime):
+    """One servo step at a time for an (untrained: speed does not depend on the weights)
+    model; restarts the servo state when it stops."""
+    start, goal = observations
+    torch.manual_seed(0)
     net = build_model(ModelConfig(kind=kind, channels=channels, height=height, width=width))
-    model = (LearnedPoseModel if kind.startswith("sepn") else PointSpaceModel)(net, precision)
+    if kind.startswith("sepn"):
+        model = LearnedPoseModel(net, precision, runtime=runtime)
+    elif runtime == "eager":
+        model = PointSpaceModel(net, precision)
+    else:
+        raise ValueError("runtimes other than eager are for SE3-Pose-Nets' pose path only")
     logic = ServoLogic(ServoConfig(method="gn"))
     with torch.no_grad():
         target = model.target_from(goal)
-        state = ServoState(target=target)
-        for i in range(steps + 3):
-            if i == 3:
+    state = [ServoState(target=target)]
+
+    @torch.no_grad()
+    def step():
+        s = ServoState(target=target, errors=[1e9]) if state[0].done else state[0]
+        state[0] = logic.step(s, model.residuals(start, target, logic.joints))
+
+    return step
+
+
+def control_rates(config_path, variants: dict, height: int, width: int, steps: int = 50,
+                  rounds: int = 5, threads: int = 1) -> dict:
+    """Servo steps per second of each variant, name -> (kind, channels, precision,
+    runtime), measured interleaved: ``rounds`` rounds of ``steps`` steps of every variant
+    in turn, the median round per variant. ``threads``: torch's (and the runtimes') thread
+    count, the servo's own default (``ServoConfig.threads``, 1)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        observations = _observations(config_path, height, width)
+        steppers = {name: _stepper(observations, kind, channels, height, width, precision,
+                                   runtime)
+                    for name, (kind, channels, precision, runtime) in variants.items()}
+        for step in steppers.values():
+            for _ in range(3):
+                step()
+        seconds = {name: [] for name in steppers}
+        for _ in range(rounds):
+            for name, step in steppers.items():
                 t0 = time.perf_counter()
-            state = logic.step(ServoState(target=target, errors=[1e9]) if state.done else state,
-                               model.residuals(start, target, logic.joints))
-    return steps / (time.perf_counter() - t0)
+                for _ in range(steps):
+                    step()
+                seconds[name].append((time.perf_counter() - t0) / steps)
+    finally:
+        torch.set_num_threads(previous)
+    return {name: 1.0 / statistics.median(s) for name, s in seconds.items()}
+
+
+def control_hz(config_path, kind: str, channels: str, height: int, width: int,
+               precision: str = "fp32", steps: int = 50, runtime: str = "eager",
+               threads: int = 1) -> float:
+    """Servo steps per second for one model of ``kind``; ``precision`` "fp32" or "bf16"
+    (autocast + channels-last); ``runtime`` the pose path's (``sepn_drake.runtimes``;
+    SE3-Pose-Nets only)."""
+    return control_rates(config_path, {"x": (kind, channels, precision, runtime)}, height,
+                         width, steps, 1, threads)["x"]

@@ -79,12 +79,20 @@ def train_step_ms(kind: str = "sepn", channels: str = "narrow", height: int = 60
 
 def encode_ms(channels: str = "narrow", height: int = 60, width: int = 80,
               precision: str = "fp32", channels_last: bool = False, steps: int = 30,
-              warmup: int = 5, threads: int = 0) -> float:
-    """Median ms of the SE3-Pose-Net pose path (encoder + pose head) on one frame."""
+              warmup: int = 5, threads: int = 0, runtime: str = "eager") -> float:
+    """Median ms of the SE3-Pose-Net pose path (encoder + pose head) on one frame, on
+    ``runtime`` (``sepn_drake.runtimes``; "eager" is PyTorch, in bf16 with
+    ``channels_last`` as given)."""
     if threads:
         torch.set_num_threads(threads)
-    model = _model("sepn", channels, height, width, channels_last).eval()
-    points = _batch(1, height, width, channels_last)["points"]
+    model = _model("sepn", channels, height, width, channels_last and runtime == "eager")
+    model.eval()
+    points = _batch(1, height, width, channels_last and runtime == "eager")["points"]
+    if runtime != "eager":
+        from ..runtimes import pose_encoder
+
+        run = pose_encoder(model, runtime, precision, threads=threads or None)
+        return _median_ms(lambda: run(points), steps, warmup)
 
     @torch.no_grad()
     def encode():
@@ -113,3 +121,28 @@ def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: in
         with open(Path(out) / "train_log.csv", newline="") as f:
             rows = list(csv.DictReader(f))[1:]
     return statistics.mean(float(r["data_wait_fraction"]) for r in rows)
+
+
+def pose_error(checkpoint, config_path, runtime: str, precision: str) -> float:
+    """Largest |pose entry| difference between the pose path on ``runtime`` in
+    ``precision`` and eager fp32 PyTorch, for the trained ``checkpoint`` on a station
+    frame (the start and a moved arm) at the checkpoint's resolution: the runtimes'
+    accuracy rule is 1e-3."""
+    import copy
+
+    import numpy as np
+
+    from ..runtimes import pose_encoder
+    from ..training import load_model
+    from .control import _observations
+
+    net, _ = load_model(checkpoint)
+    c = net.config
+    frames = [(torch.as_tensor(np.asarray(o["point_cloud"]))[None].float(),
+               torch.as_tensor(np.asarray(o["joint_angles"]))[None].float()
+               if c.joint_angles else None)
+              for o in _observations(config_path, c.height, c.width)]
+    with torch.no_grad():
+        reference = [net.poses(x, q) for x, q in frames]
+    run = pose_encoder(copy.deepcopy(net), runtime, precision)
+    return max(float((run(x, q) - r).abs().max()) for (x, q), r in zip(frames, reference))

@@ -1,10 +1,13 @@
 """Runs the benchmarks by name; ``scripts/benchmark.py`` is its command line."""
 
 import argparse
+import dataclasses
+import functools
 import json
 import os
 import sys
 import time
+from collections.abc import Callable
 
 from ..config import DIAGRAMS_DIR, REPO_ROOT
 
@@ -14,59 +17,142 @@ SIM = str(DIAGRAMS_DIR / "sim.yaml")
 def machine_info() -> dict:
     import torch
 
-    from ..models import cpu_info
+    from ..models import bf16_is_fast, cpu_info
 
     model, flags = cpu_info()
 
     return {"cpu": model, "cores": os.cpu_count(), "amx": "amx_bf16" in flags,
-            "avx512_bf16": "avx512_bf16" in flags, "python": sys.version.split()[0],
-            "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+            "avx512_bf16": "avx512_bf16" in flags, "bf16_is_fast": bf16_is_fast(),
+            "python": sys.version.split()[0], "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
 
 
-def benchmarks(quick: bool, data_dir: str | None = None) -> dict:
-    """name -> zero-argument function returning the measured number."""
+@dataclasses.dataclass
+class Row:
+    """One benchmark: ``fn()`` returns its number. ``precision`` and ``runtime`` are those
+    it runs in ("-" where no network runs); ``skip`` says why it does not run here."""
+
+    fn: Callable[[], float]
+    precision: str = "-"
+    runtime: str = "-"
+    skip: str | None = None
+
+
+def _bf16_skip() -> str | None:
+    from ..models import bf16_is_fast
+
+    if bf16_is_fast():
+        return None
+    return ("no bf16 matrix units (AMX / AVX512-BF16) on this CPU: bf16 is emulated there, "
+            "several times slower than fp32 (a 60x80 bf16 training step took 1332 ms "
+            "against 244 ms in fp32 on an AMD EPYC)")
+
+
+def _runtime_skip(runtime: str) -> str | None:
+    from ..runtimes import available
+
+    if runtime in available():
+        return None
+    return f"{runtime} is not installed (pip install 'sepn_drake[fast]')"
+
+
+def benchmarks(quick: bool, data_dir: str | None = None,
+               names: list[str] | None = None) -> dict[str, Row]:
+    """name -> Row. ``names``: the rows that will run (the interleaved control groups
+    measure only those), default all."""
+    from ..runtimes import RUNTIMES
     from . import collect, control, models, station
 
+    bf16_skip = _bf16_skip()
     n = 20 if quick else 200
     k = 5 if quick else 50
     table = {
-        "render_fps_60x80": lambda: station.render_fps(SIM, 60, 80, n),
-        "render_fps_240x320": lambda: station.render_fps(SIM, 240, 320, n),
-        "station_fps_60x80": lambda: station.station_fps(SIM, 60, 80, n),
-        "station_fps_240x320": lambda: station.station_fps(SIM, 240, 320, n),
+        "render_fps_60x80": Row(lambda: station.render_fps(SIM, 60, 80, n)),
+        "render_fps_240x320": Row(lambda: station.render_fps(SIM, 240, 320, n)),
+        "station_fps_60x80": Row(lambda: station.station_fps(SIM, 60, 80, n)),
+        "station_fps_240x320": Row(lambda: station.station_fps(SIM, 240, 320, n)),
     }
     frames = 300 if quick else 2400
-    table["collect_fps_1worker_60x80"] = lambda: collect.collect_fps(1, SIM, frames)
-    table["collect_fps_2workers_60x80"] = lambda: collect.collect_fps(2, SIM, frames)
+    table["collect_fps_1worker_60x80"] = Row(lambda: collect.collect_fps(1, SIM, frames))
+    table["collect_fps_2workers_60x80"] = Row(lambda: collect.collect_fps(2, SIM, frames))
     steps = 3 if quick else 20
     for precision, last, p in (("fp32", False, ""), ("bf16", True, "_bf16_channels_last")):
-        table[f"train_step_ms_sepn_60x80_b16{p}"] = lambda pr=precision, cl=last: \
-            models.train_step_ms("sepn", "narrow", 60, 80, 16, pr, cl, steps, 2, threads=1)
-        table[f"train_step_ms_sepn_wide_240x320_b16{p}"] = lambda pr=precision, cl=last: \
-            models.train_step_ms("sepn", "wide", 240, 320, 16, pr, cl, max(2, steps // 5),
-                                 1, threads=1)
-        table[f"encode_ms_sepn_60x80{p}"] = lambda pr=precision, cl=last: \
-            models.encode_ms("narrow", 60, 80, pr, cl, 10 * steps, 5, threads=1)
-        table[f"encode_ms_sepn_wide_240x320{p}"] = lambda pr=precision, cl=last: \
-            models.encode_ms("wide", 240, 320, pr, cl, 3 * steps, 3, threads=1)
+        skip = bf16_skip if precision == "bf16" else None
+        table[f"train_step_ms_sepn_60x80_b16{p}"] = Row(
+            lambda pr=precision, cl=last: models.train_step_ms(
+                "sepn", "narrow", 60, 80, 16, pr, cl, steps, 2, threads=1), precision,
+            "eager", skip)
+        table[f"train_step_ms_sepn_wide_240x320_b16{p}"] = Row(
+            lambda pr=precision, cl=last: models.train_step_ms(
+                "sepn", "wide", 240, 320, 16, pr, cl, max(2, steps // 5), 1, threads=1),
+            precision, "eager", skip)
+        table[f"encode_ms_sepn_60x80{p}"] = Row(
+            lambda pr=precision, cl=last: models.encode_ms(
+                "narrow", 60, 80, pr, cl, 10 * steps, 5, threads=1), precision, "eager", skip)
+        table[f"encode_ms_sepn_wide_240x320{p}"] = Row(
+            lambda pr=precision, cl=last: models.encode_ms(
+                "wide", 240, 320, pr, cl, 3 * steps, 3, threads=1), precision, "eager", skip)
+    # The pose path on the other runtimes (sepn_drake.runtimes), and its accuracy against
+    # eager fp32 on the trained 60x80 checkpoint (the rule: within 1e-3).
+    checkpoint = REPO_ROOT / "models" / "checkpoints" / "sepn_cpu_60x80.pt"
+    for runtime in RUNTIMES[1:]:
+        for precision in ("fp32", "bf16"):
+            if runtime == "onnxruntime" and precision == "bf16":
+                continue  # fp32 only
+            p = f"_{runtime}" + ("_bf16" if precision == "bf16" else "")
+            skip = _runtime_skip(runtime) or (bf16_skip if precision == "bf16" else None)
+            table[f"encode_ms_sepn_60x80{p}"] = Row(
+                lambda pr=precision, rt=runtime: models.encode_ms(
+                    "narrow", 60, 80, pr, False, 10 * steps, 5, threads=1, runtime=rt),
+                precision, runtime, skip)
+            table[f"encode_ms_sepn_wide_240x320{p}"] = Row(
+                lambda pr=precision, rt=runtime: models.encode_ms(
+                    "wide", 240, 320, pr, False, 3 * steps, 3, threads=1, runtime=rt),
+                precision, runtime, skip)
+            table[f"pose_error_sepn_60x80{p}"] = Row(
+                lambda pr=precision, rt=runtime: models.pose_error(checkpoint, SIM, rt, pr),
+                precision, runtime,
+                skip or (None if checkpoint.exists() else f"{checkpoint} is missing"))
+    table["pose_error_sepn_60x80_bf16"] = Row(
+        lambda: models.pose_error(checkpoint, SIM, "eager", "bf16"), "bf16", "eager",
+        bf16_skip or (None if checkpoint.exists() else f"{checkpoint} is missing"))
     if data_dir:
-        table["data_wait_fraction"] = lambda: models.data_wait_fraction(
-            data_dir, str(REPO_ROOT / "configs" / "train_cpu.yaml"), "sepn", 60)
-    for precision in ("fp32", "bf16"):
-        p = "" if precision == "fp32" else "_bf16"
-        table.update({
-            f"control_hz_sepn_60x80{p}":
-                lambda pr=precision: control.control_hz(SIM, "sepn", "narrow", 60, 80, pr, k),
-            f"control_hz_sepn_wide_240x320{p}":
-                lambda pr=precision: control.control_hz(SIM, "sepn", "wide", 240, 320, pr, k),
-            f"control_hz_pointspace_se3net_60x80{p}":
-                lambda pr=precision: control.control_hz(SIM, "se3net", "narrow", 60, 80, pr, k),
-        })
-    # The flow net servos in fp32 only: its controls enter before the bf16 decoder, and the
-    # finite-difference Jacobian drowns in bf16 rounding (servo_models.PointSpaceModel).
-    table["control_hz_pointspace_flow_60x80"] = \
-        lambda: control.control_hz(SIM, "flow", "narrow", 60, 80, "fp32", k)
+        table["data_wait_fraction"] = Row(lambda: models.data_wait_fraction(
+            data_dir, str(REPO_ROOT / "configs" / "train_cpu.yaml"), "sepn", 60), "auto",
+            "eager")
+    # Control rates: each resolution's variants measured interleaved in one process (so
+    # the ratios hold on a drifting machine), 1 thread as the servo runs.
+    variants = {"60x80": {}, "240x320": {}}
+    for runtime in ("eager", "openvino", "onnxruntime", "compile"):
+        for precision in ("fp32", "bf16"):
+            if runtime == "onnxruntime" and precision == "bf16":
+                continue
+            p = ("" if runtime == "eager" else f"_{runtime}") + \
+                ("" if precision == "fp32" else "_bf16")
+            skip = (_runtime_skip(runtime) if runtime != "eager" else None) or \
+                (bf16_skip if precision == "bf16" else None)
+            rows = {f"control_hz_sepn_60x80{p}": ("60x80", "sepn", "narrow"),
+                    f"control_hz_sepn_wide_240x320{p}": ("240x320", "sepn", "wide")}
+            if runtime == "eager":
+                rows[f"control_hz_pointspace_se3net_60x80{p}"] = ("60x80", "se3net", "narrow")
+                if precision == "fp32":
+                    # The flow net servos in fp32 only: its controls enter before the bf16
+                    # decoder, and the finite-difference Jacobian drowns in bf16 rounding
+                    # (servo_models.PointSpaceModel).
+                    rows["control_hz_pointspace_flow_60x80"] = ("60x80", "flow", "narrow")
+            for name, (group, kind, channels) in rows.items():
+                table[name] = Row(lambda g=group, nm=name: _rates(g)[nm], precision, runtime,
+                                  skip)
+                if not skip:
+                    variants[group][name] = (kind, channels, precision, runtime)
+
+    @functools.cache
+    def _rates(group):
+        h, w = (int(x) for x in group.split("x"))
+        chosen = {n: v for n, v in variants[group].items() if names is None or n in names}
+        return control.control_rates(SIM, chosen, h, w, k, 3 if quick else 5)
+
     return table
 
 
@@ -77,17 +163,30 @@ def main(argv=None) -> None:
     parser.add_argument("--only", nargs="*", help="run only these benchmarks")
     parser.add_argument("--data", help="recorded shards, for data_wait_fraction")
     args = parser.parse_args(argv)
-    table = benchmarks(args.quick, args.data)
+    table = benchmarks(args.quick, args.data, args.only)
     names = args.only or list(table)
     unknown = set(names) - set(table)
     if unknown:
         parser.error(f"unknown benchmarks {sorted(unknown)}; known: {sorted(table)}")
     results = {"machine": machine_info(), "quick": args.quick,
-               "date": time.strftime("%Y-%m-%d %H:%M:%S"), "results": {}}
+               "date": time.strftime("%Y-%m-%d %H:%M:%S"), "results": {}, "rows": {},
+               "skipped": {}}
+    start = time.perf_counter()
     for name in names:
-        value = table[name]()
-        results["results"][name] = round(float(value), 3)
-        print(f"{name}: {value:.2f}", flush=True)
+        row = table[name]
+        if row.skip:
+            results["skipped"][name] = row.skip
+            print(f"{name}: skipped ({row.skip})", flush=True)
+            continue
+        t = time.perf_counter()
+        value = row.fn()
+        results["results"][name] = round(float(value), 6 if name.startswith("pose_error")
+                                          else 3)
+        results["rows"][name] = {"precision": row.precision, "runtime": row.runtime,
+                                 "seconds": round(time.perf_counter() - t, 1)}
+        print(f"{name}: {value:.4g} [{row.precision}, {row.runtime}, "
+              f"{time.perf_counter() - t:.0f} s]", flush=True)
+    results["seconds"] = round(time.perf_counter() - start, 1)
     r = results["results"]
     for res in ("60x80", "240x320"):
         if f"render_fps_{res}" in r and f"station_fps_{res}" in r:
@@ -102,11 +201,16 @@ def main(argv=None) -> None:
     for p in ("", "_bf16"):
         pairs += [("control_hz_sepn_60x80" + p, "control_hz_pointspace_flow_60x80"),
                   ("control_hz_sepn_60x80" + p, "control_hz_pointspace_se3net_60x80" + p)]
+    # The pose path on another runtime (fp32, as accurate as eager) against the flow net in
+    # eager PyTorch: a runtime for the encoder is what this project adds on the pose side.
+    pairs += [(f"control_hz_sepn_60x80_{rt}", "control_hz_pointspace_flow_60x80")
+              for rt in ("openvino", "compile")]
     for a, b in pairs:
         if a in r and b in r:
             name = f"ratio_{a}_over_{b.removeprefix('control_hz_')}"
             r[name] = round(r[a] / r[b], 3)
             print(f"{name}: {r[name]:.2f} (goal >= 5)")
+    print(f"total: {results['seconds']:.0f} s (goal <= 600 s)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)
