@@ -41,13 +41,19 @@ def flow_from_link_poses(points_t: np.ndarray, part_ids_t: np.ndarray,
     """
     D = part_motions(poses_t, poses_ts)
     points_t = np.asarray(points_t, np.float32)
-    ids = np.where(points_t[2] > 0, part_ids_t, 0)
+    ids = np.where(points_t[2] > 0, part_ids_t, 0).ravel()
     flow = np.zeros_like(points_t)
+    # The arm pixels grouped by part with one stable sort (not a full-image mask per part):
+    # each pixel gets the same arithmetic as before, in float64.
+    order = np.argsort(ids, kind="stable")
+    ends = np.cumsum(np.bincount(ids, minlength=NUM_PARTS + 1))
+    points = points_t.reshape(3, -1)
+    out = flow.reshape(3, -1)
     for k in range(1, NUM_PARTS + 1):  # a loop over parts, not pixels
-        mask = ids == k
-        if mask.any():
-            p = points_t[:, mask].astype(np.float64)
-            flow[:, mask] = (D[k, :3, :3] - np.eye(3)) @ p + D[k, :3, 3:4]
+        pixels = order[ends[k - 1]:ends[k]]
+        if len(pixels):
+            p = points[:, pixels].astype(np.float64)
+            out[:, pixels] = (D[k, :3, :3] - np.eye(3)) @ p + D[k, :3, 3:4]
     return flow
 
 

@@ -85,3 +85,31 @@ def test_visibility_marks_occluded_and_vanished_points(station, sim_config):
     visible = visibility_mask(x0, p0, flow, x0, p0, K)
     assert visible[p0 == 7].mean() < 0.05
     assert visible[(p0 > 0) & (p0 < 7)].all()
+
+
+def test_flow_equals_the_per_part_mask_reference():
+    """The sorted-pixel flow gives the earlier per-part-mask computation bit for bit."""
+    from scipy.spatial.transform import Rotation
+
+    from sepn_drake.ground_truth import NUM_PARTS, flow_from_link_poses, part_motions
+
+    rng = np.random.default_rng(3)
+    H, W = 48, 64
+    points = rng.normal(0, 0.3, (3, H, W)).astype(np.float32)
+    points[2] += 1.5
+    points[2][rng.random((H, W)) < 0.1] = 0
+    parts = np.where(rng.random((H, W)) < 0.6, 0, rng.integers(1, 8, (H, W))).astype(np.uint8)
+    poses = []
+    for _ in range(2):
+        T = np.tile(np.eye(4), (7, 1, 1))
+        T[:, :3, :3] = Rotation.random(7, random_state=rng.integers(1 << 30)).as_matrix()
+        T[:, :3, 3] = rng.normal(0, 1, (7, 3))
+        poses.append(T)
+    D = part_motions(*poses)
+    ids = np.where(points[2] > 0, parts, 0)
+    reference = np.zeros_like(points)
+    for k in range(1, NUM_PARTS + 1):
+        mask = ids == k
+        p = points[:, mask].astype(np.float64)
+        reference[:, mask] = (D[k, :3, :3] - np.eye(3)) @ p + D[k, :3, 3:4]
+    np.testing.assert_array_equal(flow_from_link_poses(points, parts, *poses), reference)
