@@ -11,21 +11,41 @@ GOALS = {
     "station_overhead_240x320": "<= 0.25",
     "collect_speedup_2workers": ">= 1.7",
     "data_wait_fraction": "< 0.1",
-    "control_hz_sepn_wide_240x320": ">= 100",
-    "control_hz_sepn_wide_240x320_bf16": ">= 100",
+    "control_hz_sepn_wide_240x320": ">= 30 (no bf16 units)",
+    "control_hz_sepn_wide_240x320_bf16": ">= 100 (AMX)",
     "control_hz_sepn_60x80": ">= 500",
     "control_hz_sepn_60x80_bf16": ">= 500",
 }
+for _runtime in ("openvino", "onnxruntime", "compile"):
+    GOALS[f"control_hz_sepn_wide_240x320_{_runtime}"] = ">= 30 (no bf16 units)"
+    GOALS[f"control_hz_sepn_wide_240x320_{_runtime}_bf16"] = ">= 100 (AMX)"
+    GOALS[f"control_hz_sepn_60x80_{_runtime}"] = ">= 500"
+    GOALS[f"control_hz_sepn_60x80_{_runtime}_bf16"] = ">= 500"
+    GOALS[f"pose_error_sepn_60x80_{_runtime}"] = "<= 1e-3 (vs eager fp32)"
+    GOALS[f"pose_error_sepn_60x80_{_runtime}_bf16"] = "<= 1e-3 (vs eager fp32)"
+GOALS["pose_error_sepn_60x80_bf16"] = "<= 1e-3 (vs eager fp32)"
+
+
+def goal(name: str) -> str:
+    if name.startswith("ratio_control_hz_sepn_60x80") and "pointspace" in name:
+        return ">= 5"
+    return GOALS.get(name, "")
 
 
 def markdown(results: dict) -> str:
     m = results["machine"]
     lines = [f"Machine: {m['cpu']}, {m['cores']} cores, AMX {m['amx']}, avx512_bf16 "
              f"{m['avx512_bf16']}, torch {m['torch']} ({m['torch_threads']} threads), "
-             f"CUDA {m['cuda']}; {results['date']}" + (" (quick)" if results["quick"] else ""),
-             "", "| benchmark | value | goal |", "|---|---|---|"]
+             f"CUDA {m['cuda']}; {results['date']}" + (" (quick)" if results["quick"] else "")
+             + (f"; {results['seconds']:.0f} s" if "seconds" in results else ""),
+             "", "| benchmark | value | precision | runtime | goal |", "|---|---|---|---|---|"]
+    rows = results.get("rows", {})
     for name, value in results["results"].items():
-        lines.append(f"| `{name}` | {value:g} | {GOALS.get(name, '')} |")
+        row = rows.get(name, {})
+        lines.append(f"| `{name}` | {value:g} | {row.get('precision', '')} | "
+                     f"{row.get('runtime', '')} | {goal(name)} |")
+    for name, reason in results.get("skipped", {}).items():
+        lines.append(f"| `{name}` | skipped: {reason} | | | {goal(name)} |")
     return "\n".join(lines) + "\n"
 
 
