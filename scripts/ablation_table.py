@@ -46,7 +46,8 @@ def _run_cell(checkpoint_path: Path) -> tuple[str, str]:
     iterations = checkpoint.get("train_config", {}).get("iterations")
     best = checkpoint.get("iteration")
     used = checkpoint.get("precision_used") or {}
-    log = checkpoint_path.parent / "train_log.csv"  # seconds since the run (re)started
+    run_dir = Path((checkpoint.get("exported_from") or {}).get("path") or checkpoint_path).parent
+    log = run_dir / "train_log.csv"  # seconds since the run (re)started
     wall = "not recorded"
     if log.exists():
         with open(log, newline="") as f:

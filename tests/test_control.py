@@ -102,7 +102,7 @@ def test_linear_servo_converges_and_never_at_step_zero():
             break
         r = r + state.command[:6] @ model.A / 30.0
     assert state.reason == "converged" and not state.failed
-    assert len(state.errors) > 1 and state.errors[-1] < 1e-4 * state.errors[0]
+    assert len(state.errors) > 1 and state.errors[-1] < ServoConfig().stop_below * state.errors[0]
 
 
 def _servo_linear_plant(A_model, A_world, max_rises=10, steps=300):
