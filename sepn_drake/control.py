@@ -42,9 +42,9 @@ class ServoConfig:
     decay_below: float = 0.05
     # Stop when the error falls below stop_below x the initial error, after max_steps,
     # or when the error rose max_rises times in a row.
-    # 1e-5, not 1e-4: a depth-only pose space still carries the forearm roll w0 in its
-    # last 1e-4 of the error (docs/servoing.md; chosen on the seed-7 task set).
-    stop_below: float = 1e-5
+    # 1e-5 helps the noise-trained depth-only models on a 33-task development set but
+    # doubles the clean iterations and never fires under sensor noise (docs/results.md).
+    stop_below: float = 1e-4
     max_steps: int = 200
     max_rises: int = 10
     # An initial error below this means the model cannot tell start and goal apart
