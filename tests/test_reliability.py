@@ -194,7 +194,8 @@ def test_bad_checkpoints_give_one_error_naming_the_file(tmp_path, fault, says):
 
 def test_shipped_checkpoints_hold_only_weights_and_plain_metadata():
     paths = sorted(SHIPPED.glob("*.pt"))
-    assert len(paths) == 4
+    readme = (SHIPPED / "README.md").read_text()
+    assert len(paths) >= 4 and all(f"`{p.name}`" in readme for p in paths)  # each documented
     for path in paths:
         torch.load(path, weights_only=True)  # no allowlist at all
         model, checkpoint = load_model(path)
