@@ -78,8 +78,8 @@ def centroid_grounding_loss(poses: torch.Tensor, masks: torch.Tensor,
     """Beyond the paper: ties each part's pose translation t_k to the (detached)
     mask-weighted centroid c_k of its points, mean over parts and pairs of |t_k - c_k|^2.
 
-    The paper's Discussion suggests grounding the pose space; a probe here found this
-    avoided the pose collapse of the paper's recipe (``../shared/notes/cpu-probe.md``).
+    The paper's Discussion suggests grounding the pose space; it avoided the pose collapse
+    of the paper's recipe in a short CPU run (docs/results.md).
     Pixels without depth are ignored; parts covering less than one pixel of mask are left
     out (their centroid is undefined).
     """
