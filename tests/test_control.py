@@ -238,9 +238,11 @@ def test_learned_and_point_space_models_give_residuals_and_gradients(station, si
         assert cosine > 0.9, (kind, cosine)
 
 
-def test_bf16_servo_matches_fp32_on_the_shipped_model(station, sim_config):
+@pytest.mark.parametrize("name", ["sepn_cpu_60x80.pt", "sepn_kp_noisy_cpu_60x80.pt"])
+def test_bf16_servo_matches_fp32_on_the_shipped_model(station, sim_config, name):
     """Control runs the encoder in bf16 where the CPU has bf16 units ("auto"): on the
-    shipped model its poses and Gauss-Newton steps must match fp32's."""
+    shipped depth-only models (both pose heads) its poses and Gauss-Newton steps must
+    match fp32's."""
     from sepn_drake.config import MODELS_DIR
     from sepn_drake.servo_models import LearnedPoseModel
     from sepn_drake.servoing import observe
@@ -252,7 +254,7 @@ def test_bf16_servo_matches_fp32_on_the_shipped_model(station, sim_config):
     for offset in (0.0, 0.15, -0.15):
         set_arm_positions(station, context, np.add(sim_config.arm.initial_positions, offset))
         observations.append(observe(station, context))
-    path = MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"
+    path = MODELS_DIR / "checkpoints" / name
     fp32 = LearnedPoseModel(load_model(path)[0], "fp32")
     bf16 = LearnedPoseModel(load_model(path)[0], "bf16")
     joints = np.arange(6)
