@@ -84,11 +84,10 @@ class VelocityCommandIntegrator(Diagram):
     limit). Outputs the position command q and the PD desired state [q, v_a]. A NaN or
     infinite command is refused with an error instead of being integrated.
 
-    The same update as ``LeafVelocityCommandIntegrator`` (the Python reference), built from
-    Drake's C++ systems: two ZeroOrderHolds (q and v_a, the discrete state, updated
+    Built from Drake's C++ systems: two ZeroOrderHolds (q and v_a, the discrete state, updated
     together from the pre-update values) around Gain, Adder and Saturation. At 250 Hz the
-    Python callback was most of a station step's cost; this form agrees with it to
-    rounding (``tests/test_station.py``).
+    Python callback this replaced was most of a station step's cost; this form agrees
+    with it to rounding (``tests/test_station.py`` keeps it as the reference).
     """
 
     def __init__(self, lower, upper, period: float):
@@ -141,59 +140,6 @@ class VelocityCommandIntegrator(Diagram):
         self._q.SetVectorState(self.GetMutableSubsystemContext(self._q, context), q)
         self._v.SetVectorState(self.GetMutableSubsystemContext(self._v, context),
                                np.zeros(self._n))
-
-
-class LeafVelocityCommandIntegrator(LeafSystem):
-    """The Python reference of ``VelocityCommandIntegrator`` (the station used it until
-    the C++ form replaced it; kept for the equivalence test): integrates joint-velocity
-    commands into position commands clamped to joint limits.
-
-    State (discrete, in the Context): the commanded positions and the velocity actually
-    applied (zeroed on a joint held at a limit). Outputs the position command and the PD
-    desired state [q_d, v_d]. A NaN or infinite command is refused with an error instead of
-    being integrated.
-    """
-
-    def __init__(self, lower, upper, period: float):
-        super().__init__()
-        self._lower = np.asarray(lower, float)
-        self._upper = np.asarray(upper, float)
-        self._period = period
-        n = len(self._lower)
-        self._n = n
-        self._command = self.DeclareVectorInputPort("velocity_command", n)
-        self._state = self.DeclareDiscreteState(2 * n)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._integrate)
-        self.DeclareVectorOutputPort("position_commanded", n, self._calc_position,
-                                     prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareStateOutputPort("desired_state", self._state)
-
-    def _integrate(self, context, discrete_state):
-        x = context.get_discrete_state(self._state).get_value()
-        q = x[:self._n]
-        if not self._command.HasValue(context):
-            v = np.zeros(self._n)
-        else:
-            v = self._command.Eval(context)
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"baxter.velocity_command holds a non-finite value {v.tolist()} "
-                             f"at t = {context.get_time():.4f} s; it was not integrated. "
-                             "Send finite joint velocities (rad/s).")
-        q_next = np.clip(q + self._period * v, self._lower, self._upper)
-        v_applied = (q_next - q) / self._period
-        discrete_state.get_mutable_vector(self._state).set_value(
-            np.concatenate([q_next, v_applied]))
-
-    def _calc_position(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[:self._n])
-
-    def set_positions(self, context, q) -> None:
-        q = np.asarray(q, float)
-        if q.shape != (self._n,) or not np.all(np.isfinite(q)):
-            raise ValueError(f"commanded positions must be {self._n} finite values, got {q}.")
-        q = np.clip(q, self._lower, self._upper)
-        context.get_mutable_discrete_state(self._state).set_value(
-            np.concatenate([q, np.zeros(self._n)]))
 
 
 class DepthToPointCloudImage(LeafSystem):
@@ -385,19 +331,14 @@ def _camera(config: StationConfig, scene_graph) -> RgbdSensor:
 
 
 def make_station(config: StationConfig | None = None, meshcat=None, apply_noise: bool = False,
-                 noise_seed: int = 0, integrator: str = "drake"):
+                 noise_seed: int = 0):
     """Builds the station Diagram (see the module docstring for its ports).
 
     With ``apply_noise`` and ``config.noise.enabled`` the diagram itself is the noisy
     sensor (depth noise and dropout, command latency and noise; ground-truth ports stay
     exact), as servoing in the noisy condition needs. The recorder leaves it off: it
     applies the same noise model frame by frame to what it stores.
-
-    ``integrator``: "drake" (``VelocityCommandIntegrator``, Drake's C++ systems) or
-    "python" (``LeafVelocityCommandIntegrator``, the reference it replaced).
     """
-    if integrator not in ("drake", "python"):
-        raise ValueError(f"integrator {integrator!r} is not 'drake' or 'python'")
     config = config or StationConfig()
     config.validate()
     builder = DiagramBuilder()
@@ -421,21 +362,20 @@ def make_station(config: StationConfig | None = None, meshcat=None, apply_noise:
 
     lower = plant.GetPositionLowerLimits()
     upper = plant.GetPositionUpperLimits()
-    integrator_system = builder.AddNamedSystem(
+    integrator = builder.AddNamedSystem(
         "velocity_integrator",
-        (VelocityCommandIntegrator if integrator == "drake" else LeafVelocityCommandIntegrator)(
-            lower, upper, config.arm.command_period))
-    builder.Connect(integrator_system.GetOutputPort("desired_state"),
+        VelocityCommandIntegrator(lower, upper, config.arm.command_period))
+    builder.Connect(integrator.GetOutputPort("desired_state"),
                     plant.get_desired_state_input_port(instance))
     noisy = apply_noise and config.noise.enabled
     if noisy:
         channel = builder.AddNamedSystem(
             "command_channel", NoisyCommandChannel(config.noise, config.camera.fps, noise_seed))
-        builder.Connect(channel.get_output_port(), integrator_system.get_input_port())
+        builder.Connect(channel.get_output_port(), integrator.get_input_port())
         builder.ExportInput(channel.get_input_port(), "baxter.velocity_command")
     else:
-        builder.ExportInput(integrator_system.get_input_port(), "baxter.velocity_command")
-    builder.ExportOutput(integrator_system.GetOutputPort("position_commanded"),
+        builder.ExportInput(integrator.get_input_port(), "baxter.velocity_command")
+    builder.ExportOutput(integrator.GetOutputPort("position_commanded"),
                          "baxter.position_commanded")
 
     demux = builder.AddNamedSystem("state_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
@@ -532,5 +472,4 @@ def label_lookup(station) -> np.ndarray:
 
 
 __all__ = ["make_station", "set_arm_positions", "joint_limits", "label_lookup",
-           "camera_intrinsics", "PART_NAMES", "RIGHT_ARM_JOINTS", "VelocityCommandIntegrator",
-           "LeafVelocityCommandIntegrator"]
+           "camera_intrinsics", "PART_NAMES", "RIGHT_ARM_JOINTS", "VelocityCommandIntegrator"]

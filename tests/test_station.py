@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
 from sepn_drake.camera import depth_to_xyz
@@ -145,11 +145,64 @@ def test_noisy_station_perturbs_depth_and_commands_not_ground_truth():
     assert moved.min() > 0.02
 
 
+class LeafVelocityCommandIntegrator(LeafSystem):
+    """The Python integrator the station used before ``VelocityCommandIntegrator`` (the
+    reference of the equivalence test): integrates joint-velocity commands into position
+    commands clamped to joint limits.
+
+    State (discrete, in the Context): the commanded positions and the velocity actually
+    applied (zeroed on a joint held at a limit). Outputs the position command and the PD
+    desired state [q_d, v_d]. A NaN or infinite command is refused with an error instead of
+    being integrated.
+    """
+
+    def __init__(self, lower, upper, period: float):
+        super().__init__()
+        self._lower = np.asarray(lower, float)
+        self._upper = np.asarray(upper, float)
+        self._period = period
+        n = len(self._lower)
+        self._n = n
+        self._command = self.DeclareVectorInputPort("velocity_command", n)
+        self._state = self.DeclareDiscreteState(2 * n)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._integrate)
+        self.DeclareVectorOutputPort("position_commanded", n, self._calc_position,
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareStateOutputPort("desired_state", self._state)
+
+    def _integrate(self, context, discrete_state):
+        x = context.get_discrete_state(self._state).get_value()
+        q = x[:self._n]
+        if not self._command.HasValue(context):
+            v = np.zeros(self._n)
+        else:
+            v = self._command.Eval(context)
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"baxter.velocity_command holds a non-finite value {v.tolist()} "
+                             f"at t = {context.get_time():.4f} s; it was not integrated. "
+                             "Send finite joint velocities (rad/s).")
+        q_next = np.clip(q + self._period * v, self._lower, self._upper)
+        v_applied = (q_next - q) / self._period
+        discrete_state.get_mutable_vector(self._state).set_value(
+            np.concatenate([q_next, v_applied]))
+
+    def _calc_position(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[:self._n])
+
+    def set_positions(self, context, q) -> None:
+        q = np.asarray(q, float)
+        if q.shape != (self._n,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"commanded positions must be {self._n} finite values, got {q}.")
+        q = np.clip(q, self._lower, self._upper)
+        context.get_mutable_discrete_state(self._state).set_value(
+            np.concatenate([q, np.zeros(self._n)]))
+
+
 def test_drake_integrator_matches_the_python_reference(sim_config):
     """The C++ VelocityCommandIntegrator gives the Python reference's position commands
     bit for bit along a scripted command that also drives joints into their limits; the
     PD desired velocity (and so the measured joints) agree to rounding."""
-    from sepn_drake.station import LeafVelocityCommandIntegrator, VelocityCommandIntegrator
+    from sepn_drake.station import VelocityCommandIntegrator
 
     station = make_station(sim_config)
     lower, upper = joint_limits(station)
