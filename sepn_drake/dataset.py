@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import se3
 from .camera import Intrinsics, depth_to_xyz
 from .ground_truth import flow_from_link_poses, visibility_mask
 from .noise import jittered_camera_pose, noisy_depth
@@ -54,13 +55,12 @@ def camera_jitter(noise_config, rng: np.random.Generator) -> np.ndarray:
     pixel at the noisy sensor's 5 mm / 5 mrad)."""
     if noise_config.camera_position_sigma == 0 and noise_config.camera_rotation_sigma == 0:
         return np.eye(4)
-    return np.linalg.inv(jittered_camera_pose(np.eye(4), noise_config, rng))
+    return se3.inverse(jittered_camera_pose(np.eye(4), noise_config, rng))
 
 
 def move_points(X: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(3, H, W) points moved by the 4x4 transform X; pixels without depth stay zero."""
-    moved = np.einsum("ij,jhw->ihw", X[:3, :3], points) + X[:3, 3, None, None]
-    return np.where(points[2] > 0, moved, 0.0).astype(np.float32)
+    return np.where(points[2] > 0, se3.transform_points(X, points), 0.0).astype(np.float32)
 
 
 def trajectory_split(key: str, fractions=DEFAULT_FRACTIONS, seed: int = 0) -> str:
