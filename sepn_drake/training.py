@@ -203,17 +203,10 @@ def check_dataset(dataset, config: TrainConfig, name: str) -> None:
 def describe_data(dataset) -> dict:
     """A JSON-friendly description of a dataset for checkpoints: its metadata, with arrays
     as lists and long strings (e.g. the collection config) replaced by a short hash."""
-    def plain(v):
-        if isinstance(v, np.ndarray):
-            return v.tolist()
-        if isinstance(v, str) and len(v) > 200:
-            return "sha256:" + hashlib.sha256(v.encode()).hexdigest()[:16]
-        if isinstance(v, (list, tuple)):
-            return [plain(x) for x in v]
-        if isinstance(v, dict):
-            return {k: plain(x) for k, x in v.items()}
-        return v
-    return {**plain(dict(dataset.metadata)), "pairs": len(dataset)}
+    metadata = {k: "sha256:" + hashlib.sha256(v.encode()).hexdigest()[:16]
+                if isinstance(v, str) and len(v) > 200 else v
+                for k, v in dict(dataset.metadata).items()}
+    return {**plain(metadata, "data"), "pairs": len(dataset)}
 
 
 def _intrinsics_dict(intrinsics) -> dict:
