@@ -123,28 +123,26 @@ def summary_markdown(results: list[dict]) -> str:
 
 
 def parse_overrides(items: list[str]) -> dict:
-    """["stop_below=1e-6", ...] -> {"stop_below": 1e-6}: ServoConfig fields, typed by
-    their defaults."""
-    import dataclasses
+    """["stop_below=1e-6", "controlled_joints=[0, 1]", ...] -> {"stop_below": 1e-6, ...}:
+    ServoConfig fields, each value read as YAML and checked as a config file's would be
+    (a ConfigError names the bad key)."""
+    from pydrake.common.yaml import yaml_load, yaml_load_typed
 
+    from .config import ConfigError, check_document
     from .control import ServoConfig
 
-    fields = {f.name: f for f in dataclasses.fields(ServoConfig)}
-    defaults = ServoConfig()
-    out = {}
+    lines = []
     for item in items or []:
         key, sep, value = item.partition("=")
-        if not sep or key not in fields:
-            raise ValueError(f"--servo {item!r}: expected KEY=VALUE with KEY one of "
-                             f"{', '.join(fields)}")
-        kind = type(getattr(defaults, key))
-        try:
-            out[key] = ([int(v) for v in value.split(",")] if kind is list
-                        else value.lower() in ("1", "true", "yes") if kind is bool
-                        else kind(value))
-        except ValueError as e:
-            raise ValueError(f"--servo {item!r}: {key} takes a {kind.__name__} ({e})") from e
-    return out
+        if not sep:
+            raise ConfigError(f"--servo {item!r}: expected KEY=VALUE")
+        lines.append(f"{key}: {value}")
+    if not lines:
+        return {}
+    data = "\n".join(lines)
+    check_document(yaml_load(data=data), ServoConfig, "--servo")
+    typed = yaml_load_typed(schema=ServoConfig, data=data, defaults=ServoConfig())
+    return {key: getattr(typed, key) for key in yaml_load(data=data)}
 
 
 def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
@@ -210,9 +208,15 @@ def main(argv=None) -> None:
     parser.add_argument("--replays", action="store_true", help="write Meshcat HTML replays")
     parser.add_argument("--task-names", nargs="*", help="run only these tasks")
     parser.add_argument("--servo", nargs="*", metavar="KEY=VALUE",
-                        help="ServoConfig overrides, e.g. stop_below=1e-6 monitor_window=0")
+                        help="ServoConfig overrides (YAML values), e.g. stop_below=1e-6 "
+                        "monitor_window=0")
     args = parser.parse_args(argv)
-    overrides = parse_overrides(args.servo)
+    from .config import ConfigError
+
+    try:
+        overrides = parse_overrides(args.servo)
+    except ConfigError as e:
+        parser.error(str(e))
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     results = run_sweep(args.models, methods, args.tasks, args.config, args.out,
                         args.workers, args.replays, args.task_names, overrides)
