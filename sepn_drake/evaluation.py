@@ -40,6 +40,18 @@ def _pose_vectors(poses: torch.Tensor) -> np.ndarray:
 
 
 @torch.no_grad()
+def pose_sample(model, dataset, frames: int = 300, seed: int = 0) -> dict:
+    """Test frames for the pose-space measures, read once: their batches, the model's
+    poses of them, and the generator that drew them (the Spearman pairs continue it)."""
+    rng = np.random.default_rng(seed)
+    indices = rng.choice(len(dataset), size=min(frames, len(dataset)), replace=False)
+    batches = list(_batches(dataset, indices))
+    poses = [model.poses(b["points"], b["joint_angles"] if model.config.joint_angles else None)
+             for b in batches]
+    return {"batches": batches, "poses": poses, "rng": rng}
+
+
+@torch.no_grad()
 def prediction_metrics(model, dataset, pairs: int = 800, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     indices = rng.choice(len(dataset), size=min(pairs, len(dataset)), replace=False)
@@ -113,46 +125,38 @@ def drift(model, dataset, starts: int = 20, steps: int = MAX_DRIFT_STEPS, seed: 
             "drift_starts": len(curves)}
 
 
-@torch.no_grad()
-def link_pose_accuracy(model, dataset, frames: int = 300, seed: int = 0) -> dict:
+def link_pose_accuracy(sample: dict) -> dict:
     """Mean rotation (degrees) and translation (cm) error of pose channel k against link
-    k's true camera-frame pose, per link s0..w2 (meaningful for link-pose grounded models)."""
-    rng = np.random.default_rng(seed)
-    indices = rng.choice(len(dataset), size=min(frames, len(dataset)), replace=False)
-    rotation, translation = [], []
-    for batch in _batches(dataset, indices):
-        ja = batch["joint_angles"] if model.config.joint_angles else None
-        r, t = losses.link_pose_distances(model.poses(batch["points"], ja), batch["poses"])
-        rotation.append(r)
-        translation.append(t)
+    k's true camera-frame pose, per link s0..w2 (meaningful for link-pose grounded models),
+    over a ``pose_sample``."""
+    rotation, translation = zip(*(losses.link_pose_distances(P, b["poses"])
+                                  for b, P in zip(sample["batches"], sample["poses"])))
     return {"link_rotation_error_deg": [round(v, 2) for v in torch.cat(rotation).mean(0).tolist()],
             "link_translation_error_cm": [round(v, 2) for v in
                                           torch.cat(translation).mean(0).tolist()]}
 
 
 @torch.no_grad()
-def input_shares(model, dataset, frames: int = 300, seed: int = 0) -> dict:
-    """What a +JA model's poses rest on. For frames i paired with other frames j: the pose
-    change when only the depth image is swapped for frame j's (the depth share) or only the
-    joint angles (the joint-angle share), each over the change when both are swapped;
-    arm channels only (the background channel is left out). A depth-only model has depth
-    share 1 and joint-angle share 0 by construction."""
+def input_shares(model, sample: dict) -> dict:
+    """What a +JA model's poses rest on, over a ``pose_sample``. For frames i paired with
+    other frames j: the pose change when only the depth image is swapped for frame j's (the
+    depth share) or only the joint angles (the joint-angle share), each over the change
+    when both are swapped; arm channels only (the background channel is left out). A
+    depth-only model has depth share 1 and joint-angle share 0 by construction."""
     if not model.config.joint_angles:
         return {"depth_share": 1.0, "joint_angle_share": 0.0}
-    rng = np.random.default_rng(seed)
-    indices = rng.choice(len(dataset), size=min(frames, len(dataset)), replace=False)
+
+    def arm(poses):
+        return poses[:, 1:].flatten(1).double()
+
     both = depth = joints = 0.0
-    for batch in _batches(dataset, indices):
+    for batch, poses in zip(sample["batches"], sample["poses"]):
         x, q = batch["points"], batch["joint_angles"]
         perm = torch.roll(torch.arange(len(x)), 1)  # pair each frame with another
-
-        def arm(points, angles):
-            return model.poses(points, angles)[:, 1:].flatten(1).double()
-
-        base = arm(x, q)
-        both += (arm(x[perm], q[perm]) - base).norm(dim=1).sum().item()
-        depth += (arm(x[perm], q) - base).norm(dim=1).sum().item()
-        joints += (arm(x, q[perm]) - base).norm(dim=1).sum().item()
+        base = arm(poses)
+        both += (arm(model.poses(x[perm], q[perm])) - base).norm(dim=1).sum().item()
+        depth += (arm(model.poses(x[perm], q)) - base).norm(dim=1).sum().item()
+        joints += (arm(model.poses(x, q[perm])) - base).norm(dim=1).sum().item()
     return {"depth_share": depth / both, "joint_angle_share": joints / both}
 
 
@@ -162,18 +166,14 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(spearmanr(a, b).statistic)
 
 
-@torch.no_grad()
-def pose_joint_correlation(model, dataset, frames: int = 300, pairs: int = 3000,
-                           seed: int = 0) -> dict:
-    rng = np.random.default_rng(seed)
-    indices = rng.choice(len(dataset), size=min(frames, len(dataset)), replace=False)
-    learned, true, q = [], [], []
-    for batch in _batches(dataset, indices):
-        ja = batch["joint_angles"] if model.config.joint_angles else None
-        learned.append(_pose_vectors(model.poses(batch["points"], ja)))
-        true.append(batch["poses"][:, :, :3, :].flatten(1).double().numpy())
-        q.append(batch["joint_angles"].double().numpy())
-    learned, true, q = (np.concatenate(x) for x in (learned, true, q))
+def pose_joint_correlation(sample: dict, pairs: int = 3000) -> dict:
+    """Spearman correlation of pose-space and joint-space distances over random pairs of
+    a ``pose_sample``'s frames, learned beside true poses."""
+    rng = sample["rng"]
+    learned = np.concatenate([_pose_vectors(P) for P in sample["poses"]])
+    true = np.concatenate([b["poses"][:, :, :3, :].flatten(1).double().numpy()
+                           for b in sample["batches"]])
+    q = np.concatenate([b["joint_angles"].double().numpy() for b in sample["batches"]])
     i, j = rng.integers(0, len(q), (2, pairs))
     keep = i != j
     i, j = i[keep], j[keep]
@@ -281,11 +281,12 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
                    "iteration": checkpoint.get("iteration")}
             row.update(prediction_metrics(model, dataset, pairs))
             if hasattr(model, "poses"):
-                row.update(pose_joint_correlation(model, dataset))
+                sample = pose_sample(model, dataset)
+                row.update(pose_joint_correlation(sample))
                 row.update(drift(model, dataset))
-                row.update(input_shares(model, dataset))
+                row.update(input_shares(model, sample))
                 if checkpoint["train_config"].get("link_pose_weight"):
-                    row.update(link_pose_accuracy(model, dataset))
+                    row.update(link_pose_accuracy(sample))
                 if name == "clean":
                     row.update(joint_sensitivity(model, station_config, row))
             rows.append(row)
