@@ -90,13 +90,13 @@ def pose_encoder(net, runtime: str = "eager", precision: str = "fp32", batch: in
 
 
 def _torch_encoder(net, bf16: bool, compiled: bool):
-    layout = torch.channels_last if bf16 else torch.contiguous_format
-    if bf16:
-        net.to(memory_format=torch.channels_last)
+    from .servo_models import _Precision  # the servo's own autocast and memory layout
+
+    precision = _Precision(net, "bf16" if bf16 else "fp32")
 
     def run(points, joint_angles=None):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            return net.poses(points.contiguous(memory_format=layout), joint_angles).float()
+        with precision():
+            return net.poses(precision.layout(points), joint_angles).float()
 
     if compiled:
         run = torch.compile(run, dynamic=False)
