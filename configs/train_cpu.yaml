@@ -22,6 +22,11 @@ iterations: 16000
 batch_size: 16
 learning_rate: 0.001
 weight_decay: 0.0001
+# Decoupled weight decay, and beta = 1 cm in the normalised 3D loss (the paper: 1 mm). With
+# Adam's L2 and beta = 1 mm the baselines never left zero flow: L2 cut their weakly driven
+# control paths off, and a static pixel weighed 6x a 1 cm-moving one (docs/results.md).
+optimizer: adamw
+loss_beta: 0.01
 lr_milestones: [11000, 14000]
 lr_decay: 0.3
 consistency_weight: 1000.0

@@ -57,6 +57,11 @@ class TrainConfig:
     batch_size: int = 16  # per process
     learning_rate: float = 1e-4
     weight_decay: float = 1e-4
+    # "adamw": weight decay decoupled from Adam's step; "adam": weight decay added to the
+    # gradient (L2), as PyTorch's Adam does. Under "adam" a layer whose loss gradient is
+    # far below weight_decay * w shrinks by ~learning_rate per step whatever its size: it
+    # cut the baselines' control paths off within ~200 steps (docs/results.md).
+    optimizer: str = "adamw"
     # The learning rate is multiplied by lr_decay at each of these iterations.
     lr_milestones: list[int] = dataclasses.field(default_factory=lambda: [75000])
     lr_decay: float = 0.1
@@ -115,6 +120,8 @@ class TrainConfig:
         self.model.validate()
         if self.precision not in ("auto", "fp32", "bf16"):
             raise ValueError(f"precision {self.precision!r} is not 'auto', 'fp32' or 'bf16'")
+        if self.optimizer not in ("adam", "adamw"):
+            raise ValueError(f"optimizer {self.optimizer!r} is not 'adam' or 'adamw'")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"device {self.device!r} is not 'auto', 'cpu' or 'cuda'")
         if not 0.0 <= self.depth_noise_fraction <= 1.0:
@@ -124,6 +131,9 @@ class TrainConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
 
+
+# What runs whose config predates a setting used (their checkpoints lack the key).
+LEGACY_DEFAULTS = {"optimizer": "adam"}
 
 # Settings that may differ when a run is resumed: they do not change what is computed.
 RESUMABLE_CHANGES = {"iterations", "num_workers", "threads", "log_every", "device"}
@@ -603,8 +613,8 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
     model = build_model(config.model).to(device)
     if config.channels_last:
         model = model.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate,
-                                 weight_decay=config.weight_decay)
+    optimizer = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW}[config.optimizer](
+        model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, config.lr_milestones,
                                                      config.lr_decay)
     description = {
@@ -788,7 +798,8 @@ def _check_resumable(checkpoint: dict, config: TrainConfig, train_set, path: Pat
                               "inference-only export?). Move it away to train from the start.")
     check_checkpoint(checkpoint, train_set.resolution, train_set.intrinsics, where=str(path))
     old, new = checkpoint["train_config"], dataclasses.asdict(config)
-    defaults = dataclasses.asdict(TrainConfig())  # settings added after the run began
+    # Settings added after the run began: their value then.
+    defaults = dataclasses.asdict(TrainConfig()) | LEGACY_DEFAULTS
     changed = sorted(k for k in new if k not in RESUMABLE_CHANGES
                      and old.get(k, defaults.get(k)) != new[k])
     if changed:

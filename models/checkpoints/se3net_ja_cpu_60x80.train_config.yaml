@@ -14,6 +14,7 @@ iterations: 4000
 batch_size: 16
 learning_rate: 0.001
 weight_decay: 0.0001
+optimizer: adam
 lr_milestones: [3000]
 lr_decay: 0.3
 consistency_weight: 1000.0

@@ -16,6 +16,7 @@ iterations: 16000
 batch_size: 16
 learning_rate: 0.001
 weight_decay: 0.0001
+optimizer: adam
 lr_milestones: [11000, 14000]
 lr_decay: 0.3
 consistency_weight: 1000.0
