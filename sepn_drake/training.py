@@ -511,6 +511,25 @@ def load_model(path, resolution=None, intrinsics=None, device="cpu"):
 # Logs
 
 
+def gradient_groups(model) -> dict[str, list]:
+    """The model's parameters by part (encoder, decoders, heads, and each embedding of the
+    vector inputs), for the training log's gradient norms: a part whose norm falls to ~0
+    has stopped learning (docs/results.md: how the baselines' control paths died)."""
+    groups: dict[str, list] = {}
+    for name, p in model.named_parameters():
+        parts = name.split(".")
+        nested = parts[0] in ("inputs", "pose_inputs", "transition")
+        groups.setdefault(".".join(parts[:2] if nested else parts[:1]), []).append(p)
+    return groups
+
+
+def gradient_norms(groups: dict[str, list]) -> dict[str, float]:
+    """{"grad_<part>": L2 norm of that part's gradients} after a backward pass."""
+    return {f"grad_{k}": torch.linalg.vector_norm(torch.stack(
+        [p.grad.detach().float().norm() for p in ps if p.grad is not None] or
+        [torch.zeros(())])).item() for k, ps in groups.items()}
+
+
 class CsvLog:
     """A CSV file of rows keyed by "iteration"; on resume, rows after ``keep_until`` (written
     after the checkpoint being resumed) are dropped."""
@@ -693,6 +712,8 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
     train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "loss_link",
                     "loss_mask",
                     "lr", "seconds", "data_wait_fraction"]
+    groups = gradient_groups(model)
+    train_fields += [f"grad_{k}" for k in groups]
     val_fields = (["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "loss_link",
                    "loss_mask",
                    "flow_error", "zero_flow_error", "pose_var_min", "transition_skill",
@@ -739,23 +760,27 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
                 "points or flow, or lower the learning rate.")
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        done = it + 1
+        log_now = lead and (done % config.log_every == 0 or done == config.iterations)
+        grads = gradient_norms(groups) if log_now else {}
         optimizer.step()
         scheduler.step()
-        done = it + 1
         bar.update(1)
 
-        if lead and (done % config.log_every == 0 or done == config.iterations):
+        if log_now:
             now = time.perf_counter()
             row = {"iteration": done, "lr": optimizer.param_groups[0]["lr"],
                    "seconds": round(now - t0, 3),
                    "data_wait_fraction": round(waited / max(now - t_log, 1e-9), 4),
-                   **{k: v.item() for k, v in terms.items()}}
+                   **{k: v.item() for k, v in terms.items()}, **grads}
             t_log, waited = now, 0.0
             train_log.write(row)
             bar.set_postfix(loss=f"{row['loss']:.4g}")
             if board:
                 for k, v in terms.items():
                     board.add_scalar(f"train/{k}", v.item(), done)
+                for k, v in grads.items():
+                    board.add_scalar(f"gradients/{k.removeprefix('grad_')}", v, done)
 
         if done % config.val_every == 0 or done == config.iterations:
             metrics = None

@@ -50,6 +50,22 @@ def test_iteration_batches_depend_on_iteration_only():
         IterationBatches(5, 3, seed=0, start=0, stop=1, world=2)
 
 
+def test_adam_l2_kills_a_weakly_driven_layer_adamw_does_not():
+    # Why the default is AdamW: with L2 inside Adam, a layer whose loss gradient is tiny
+    # shrinks by ~lr per step; decoupled decay leaves it (nearly) as it was.
+    kept = {}
+    for name in ("adam", "adamw"):
+        w = torch.nn.Parameter(torch.full((10,), 0.05))
+        opt = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW}[name](
+            [w], lr=1e-3, weight_decay=1e-4)
+        for _ in range(100):
+            opt.zero_grad()
+            (0.0 * w).sum().backward()  # no loss gradient: only the decay acts
+            opt.step()
+        kept[name] = w.abs().mean().item()
+    assert kept["adam"] < 0.001 and kept["adamw"] > 0.0499
+
+
 def test_train_writes_self_describing_checkpoints(tmp_path):
     config = tiny_config("sepn_ja", grounding_weight=10.0)
     result = train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path,
@@ -72,7 +88,10 @@ def test_train_writes_self_describing_checkpoints(tmp_path):
     with pytest.raises(CheckpointMismatch, match="another camera: fx 30.0"):
         load_model(tmp_path / "best.pt", intrinsics=other)
     load_model(tmp_path / "best.pt", resolution=(32, 32), intrinsics=SyntheticPairs(1).intrinsics)
-    assert float(read_csv(tmp_path / "train_log.csv")[-1]["loss_ground"]) > 0
+    last = read_csv(tmp_path / "train_log.csv")[-1]
+    assert float(last["loss_ground"]) > 0
+    # Each part's gradient norm is logged; the joint-angle embedding gets gradient.
+    assert float(last["grad_pose_inputs.joints"]) > 0 and float(last["grad_encoder"]) > 0
     # Validation logs the pose-space diagnostics.
     val = read_csv(tmp_path / "val_log.csv")
     assert [r["iteration"] for r in val] == ["3", "6"]
