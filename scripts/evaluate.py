@@ -33,7 +33,8 @@ def main() -> None:
                  args.pairs)
     except (CheckpointError, ConfigError, ShardError) as e:  # each names file and fix
         sys.exit(f"evaluate.py: error: {e}")
-    print(f"wrote {args.out}/prediction_table.md, prediction_table.csv, evaluation.json, "
+    print(f"wrote {args.out}/table_one.md, prediction_table.md, prediction_table.csv, "
+          "evaluation.json, "
           "masks.png")
 
 

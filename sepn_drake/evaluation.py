@@ -28,6 +28,20 @@ from . import losses, se3_torch
 
 MAX_DRIFT_STEPS = 30
 
+# Table I of the paper: flow error of each model on its simulated / real test data.
+PAPER_FLOW_ERROR = {"sepn": (0.044, 0.234), "sepn_ja": (0.038, 0.224),
+                    "se3net": (0.030, 0.221), "se3net_ja": (0.024, 0.212),
+                    "flow": (0.035, 0.228), "flow_ja": (0.030, 0.218)}
+
+
+def privileged_labels(train_config: dict) -> str:
+    """Which simulator labels beyond the paper's (flow, association) a run trained with."""
+    used = [name for key, name in (("link_pose_weight", "link poses"),
+                                   ("mask_label_weight", "part labels"),
+                                   ("grounding_weight", "centroids of masks"))
+            if train_config.get(key)]
+    return ", ".join(used) or "none"
+
 
 def _batches(dataset, indices, batch_size=16):
     for i in range(0, len(indices), batch_size):
@@ -278,7 +292,8 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
             label = checkpoint["model_config"]["kind"]
             loaded.setdefault(label, model)
             row = {"model": label, "checkpoint": str(path), "test_set": name,
-                   "iteration": checkpoint.get("iteration")}
+                   "iteration": checkpoint.get("iteration"),
+                   "privileged_labels": privileged_labels(checkpoint["train_config"])}
             row.update(prediction_metrics(model, dataset, pairs))
             if hasattr(model, "poses"):
                 sample = pose_sample(model, dataset)
@@ -319,4 +334,30 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
                      f"{r['zero_flow_error']:.3f} | {r['zero_flow_ratio']:.1f}x | {iou} | "
                      f"{rho} | {sens} | {shares} | {rot} | {trans} |")
     (out / "prediction_table.md").write_text("\n".join(lines) + "\n")
+    (out / "table_one.md").write_text(table_one_markdown(rows))
     return rows
+
+
+def table_one_markdown(rows: list[dict]) -> str:
+    """The paper's Table I from ``evaluate``'s rows: one line per checkpoint, each test
+    set's flow error beside the zero-flow predictor's, and the paper's numbers."""
+    sets = list(dict.fromkeys(r["test_set"] for r in rows))
+    by_checkpoint: dict[str, dict] = {}
+    for r in rows:
+        by_checkpoint.setdefault(r["checkpoint"], {})[r["test_set"]] = r
+    head = "| model | checkpoint | iterations | labels beyond the paper's |" + "".join(
+        f" {s}: flow error | zero flow | ratio |" for s in sets) + " paper sim / real |"
+    lines = [head, "|" + "---|" * (4 + 3 * len(sets) + 1)]
+    for path, per_set in by_checkpoint.items():
+        first = next(iter(per_set.values()))
+        cells = [first["model"], f"`{Path(path).name}`", str(first["iteration"]),
+                 first["privileged_labels"]]
+        for s in sets:
+            r = per_set.get(s)
+            cells += ([f"{r['flow_error']:.3f}", f"{r['zero_flow_error']:.3f}",
+                       f"{r['zero_flow_ratio']:.1f}x"] if r else ["-", "-", "-"])
+        paper = PAPER_FLOW_ERROR.get(first["model"])
+        cells.append(f"{paper[0]} / {paper[1]}" if paper else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+

@@ -47,3 +47,22 @@ def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
     assert (tmp_path / "eval" / "masks.png").stat().st_size > 0
     assert "| sepn | clean |" in (tmp_path / "eval" / "prediction_table.md").read_text()
     assert json.loads((tmp_path / "eval" / "evaluation.json").read_text())[0]["model"] == "sepn"
+    assert row["zero_flow_ratio"] == pytest.approx(row["zero_flow_error"] / row["flow_error"])
+    assert 0 <= row["mean_iou"] <= 1
+    table = (tmp_path / "eval" / "table_one.md").read_text()
+    assert f"{row['flow_error']:.3f}" in table and "0.044 / 0.234" in table
+
+
+def test_table_one_puts_test_sets_side_by_side_and_names_the_labels_used():
+    from sepn_drake.evaluation import privileged_labels, table_one_markdown
+
+    rows = [{"model": m, "checkpoint": f"runs/{m}/best.pt", "test_set": s, "iteration": 6000,
+             "privileged_labels": privileged_labels(tc), "flow_error": e,
+             "zero_flow_error": 2.0, "zero_flow_ratio": 2.0 / e}
+            for m, tc in (("flow", {}), ("sepn", {"link_pose_weight": 1.0}))
+            for s, e in (("clean", 0.4), ("noisy", 1.0))]
+    lines = table_one_markdown(rows).splitlines()
+    assert len(lines) == 4 and "clean: flow error" in lines[0] and "noisy: flow error" in lines[0]
+    assert "| flow | `best.pt` | 6000 | none | 0.400 | 2.000 | 5.0x | 1.000 | 2.000 | 2.0x |" \
+        " 0.035 / 0.228 |" == lines[2]
+    assert "| link poses |" in lines[3]
