@@ -12,3 +12,6 @@ model:
 depth_noise_fraction: 0.5
 depth_noise:                 # as diagrams/noisy.yaml's noise section
   enabled: true
+# Measured with the optimiser and beta of its time (configs/train_cpu_adam_l2.yaml).
+optimizer: adam
+loss_beta: 0.001

@@ -6,3 +6,6 @@ iterations: 10000
 learning_rate: 0.0003
 lr_milestones: [6000, 8500]
 init_from: models/checkpoints/sepn_cpu_60x80.pt
+# Measured with the optimiser and beta of its time (configs/train_cpu_adam_l2.yaml).
+optimizer: adam
+loss_beta: 0.001

@@ -9,3 +9,6 @@ depth_noise_fraction: 0.5
 depth_noise:                 # as diagrams/noisy.yaml's noise section
   enabled: true
 init_from: models/checkpoints/sepn_cpu_60x80.pt
+# Measured with the optimiser and beta of its time (configs/train_cpu_adam_l2.yaml).
+optimizer: adam
+loss_beta: 0.001

@@ -9,3 +9,6 @@ grounding_weight: 10.0
 link_pose_weight: 0.0
 consistency_trains_transition: false
 val_every: 2000
+# Measured with the optimiser and beta of its time (configs/train_cpu_adam_l2.yaml).
+optimizer: adam
+loss_beta: 0.001

@@ -5,3 +5,6 @@
 iterations: 4000
 lr_milestones: [3000]
 mask_label_weight: 1.0
+# Measured with the optimiser and beta of its time (configs/train_cpu_adam_l2.yaml).
+optimizer: adam
+loss_beta: 0.001
