@@ -73,17 +73,28 @@ class ServoConfig:
     # matrix units, else fp32), "fp32" or "bf16".
     precision: str = "auto"
     # SE3-Pose-Nets' pose path (the per-frame encoder call) on "eager" PyTorch, or on
-    # "openvino", "onnxruntime" (fp32 only) or "compile" (torch.compile): the optional
-    # runtimes of sepn_drake.runtimes (pip install 'sepn_drake[fast]' for the first two).
+    # "openvino", "onnxruntime" (fp32 only), "openvino_int8" (fp32 only; int8
+    # convolutions, needs calibration_data) or "compile" (torch.compile): the runtimes of
+    # sepn_drake.runtimes (pip install 'sepn_drake[fast]' for all but compile).
     runtime: str = "eager"
+    # Recorded shards (a scripts/collect_data.py directory) at the model's resolution,
+    # whose "val" point clouds calibrate the int8 ranges of runtime "openvino_int8"; read
+    # only for that runtime.
+    calibration_data: str = ""
 
     def validate(self) -> None:
+        from .runtimes import RUNTIMES
+
         if self.precision not in ("auto", "fp32", "bf16"):
             raise ValueError(f"servo precision {self.precision!r} is not 'auto', 'fp32' or "
                              "'bf16'.")
-        if self.runtime not in ("eager", "compile", "onnxruntime", "openvino"):
-            raise ValueError(f"servo runtime {self.runtime!r} is not 'eager', 'compile', "
-                             "'onnxruntime' or 'openvino'.")
+        if self.runtime not in RUNTIMES:
+            raise ValueError(f"servo runtime {self.runtime!r} is not one of {RUNTIMES}.")
+        if self.runtime == "openvino_int8" and not self.calibration_data:
+            raise ValueError("servo runtime 'openvino_int8' needs calibration point clouds: "
+                             "set calibration_data to a directory of recorded shards at the "
+                             "model's resolution (--servo runtime=openvino_int8 "
+                             "precision=fp32 calibration_data=data/sim).")
         if self.method not in ("gn", "backprop"):
             raise ValueError(f"servo method {self.method!r} is not 'gn' or 'backprop'.")
         if self.monitor_window < 0 or self.threads < 1:

@@ -9,8 +9,15 @@ per-frame network call.
 - ``"onnxruntime"``: exported to ONNX, run by ONNX Runtime (fp32 only).
 - ``"openvino"``: converted by OpenVINO from the PyTorch module (fp32, or bf16 where
   the CPU has bf16 units).
+- ``"openvino_int8"``: static int8. The ONNX export is quantised by ONNX Runtime's tool
+  (QDQ: every convolution's weights per output channel and its input activations,
+  symmetric int8, ranges from min/max over ``calibration`` point clouds; the fully
+  connected layers and SE(3) maths stay fp32) and run by OpenVINO, which executes the
+  quantised convolutions in int8 (AMX / VNNI). It needs calibration data: a few real
+  depth point clouds at the net's resolution (``calibration_points`` reads them from
+  recorded shards). Not accurate enough for the 1e-3 pose rule (``docs/benchmarks.md``).
 
-The last two are optional packages (``pip install sepn_drake[fast]``); ``available()``
+The last three are optional packages (``pip install sepn_drake[fast]``); ``available()``
 says which runtimes this environment has. Both pose heads ("fc", "keypoints") export.
 Every runtime is built for one input shape (batch 1 by default, the servo's), on the
 net's weights at build time: rebuild it after changing them.
@@ -23,6 +30,7 @@ hint), the vector heads and SE(3) maths in fp32 where the runtime keeps them so.
 from __future__ import annotations
 
 import importlib.util
+import logging
 import os
 import tempfile
 
@@ -30,8 +38,9 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-RUNTIMES = ("eager", "compile", "onnxruntime", "openvino")
-_MODULES = {"onnxruntime": ("onnxruntime", "onnx"), "openvino": ("openvino",)}
+RUNTIMES = ("eager", "compile", "onnxruntime", "openvino", "openvino_int8")
+_MODULES = {"onnxruntime": ("onnxruntime", "onnx"), "openvino": ("openvino",),
+            "openvino_int8": ("onnxruntime", "onnx", "openvino")}
 
 
 def available() -> tuple[str, ...]:
@@ -66,10 +75,12 @@ def _threads(threads: int | None) -> int:
 
 
 def pose_encoder(net, runtime: str = "eager", precision: str = "fp32", batch: int = 1,
-                 threads: int | None = None):
+                 threads: int | None = None, calibration=None):
     """The pose path of the SE3-Pose-Net ``net`` (eval mode) on ``runtime`` (see the module
     docstring), in ``precision`` "fp32" or "bf16"; ``threads`` for the runtimes with their
-    own thread pools (default: torch's). Returns f(points, joint_angles=None) -> poses."""
+    own thread pools (default: torch's). ``calibration``: for "openvino_int8" only (and
+    required there), real point clouds (N, 3, H, W) at the net's resolution that set the
+    int8 ranges. Returns f(points, joint_angles=None) -> poses."""
     if runtime not in RUNTIMES:
         raise ValueError(f"runtime {runtime!r} is not one of {RUNTIMES}")
     if precision not in ("fp32", "bf16"):
@@ -81,12 +92,51 @@ def pose_encoder(net, runtime: str = "eager", precision: str = "fp32", batch: in
     bf16 = precision == "bf16"
     if runtime == "onnxruntime" and bf16:
         raise ValueError("ONNX Runtime runs the pose path in fp32 only")
+    if runtime == "openvino_int8":
+        if bf16:
+            raise ValueError("openvino_int8 runs the layers it does not quantise in fp32: "
+                             "pass precision 'fp32' (in a servo: precision=fp32)")
+        calibration = _check_calibration(net, calibration)
+    elif calibration is not None:
+        raise ValueError(f"calibration is for runtime 'openvino_int8', not {runtime!r}")
     if runtime in ("eager", "compile"):
         return _torch_encoder(net, bf16, runtime == "compile")
     example = _example(net, batch)
     if runtime == "onnxruntime":
         return _onnxruntime_encoder(net, example, _threads(threads))
+    if runtime == "openvino_int8":
+        return _int8_encoder(net, example, calibration, _threads(threads))
     return _openvino_encoder(net, example, bf16, _threads(threads))
+
+
+def calibration_points(data_dir, frames: int = 32, split: str = "val") -> np.ndarray:
+    """``frames`` point clouds (N, 3, H, W) float32, evenly spaced over the ``split`` of the
+    recorded shards in ``data_dir`` (``scripts/collect_data.py``): calibration data for
+    "openvino_int8"."""
+    from .dataset import FramePairDataset
+
+    data = FramePairDataset(data_dir, split=split)
+    picks = np.linspace(0, len(data) - 1, min(frames, len(data))).astype(int)
+    return np.stack([data[int(i)]["points"].numpy() for i in picks]).astype(np.float32)
+
+
+def _check_calibration(net, calibration) -> np.ndarray:
+    c = net.config
+    if calibration is None:
+        raise ValueError(
+            "runtime 'openvino_int8' needs calibration data to set its int8 ranges: pass "
+            f"calibration=<real depth point clouds, an array (N, 3, {c.height}, {c.width})>, "
+            "e.g. sepn_drake.runtimes.calibration_points('data/sim') from recorded shards; "
+            "in a servo config, calibration_data: <directory of recorded shards> (--servo "
+            "runtime=openvino_int8 precision=fp32 calibration_data=data/sim)")
+    calibration = np.asarray(calibration, np.float32)
+    if calibration.ndim != 4 or calibration.shape[1:] != (3, c.height, c.width) \
+            or not len(calibration):
+        raise ValueError(f"calibration must be point clouds (N >= 1, 3, {c.height}, "
+                         f"{c.width}), got shape {calibration.shape}")
+    if not np.isfinite(calibration).all():
+        raise ValueError("calibration point clouds hold NaN or infinity")
+    return calibration
 
 
 def _torch_encoder(net, bf16: bool, compiled: bool):
@@ -115,16 +165,20 @@ def _inputs(example):
     return names, args
 
 
+def _export_onnx(net, args, names, path: str) -> None:
+    with torch.no_grad():
+        torch.onnx.export(PosePath(net).eval(), args, path, input_names=names,
+                          output_names=["poses"], dynamo=True, optimize=True,
+                          external_data=False, verbose=False)
+
+
 def _onnxruntime_encoder(net, example, threads: int):
     import onnxruntime as ort
 
     names, args = _inputs(example)
     with tempfile.TemporaryDirectory(prefix="sepn_onnx_") as tmp:
         path = os.path.join(tmp, "pose_path.onnx")
-        with torch.no_grad():
-            torch.onnx.export(PosePath(net), args, path, input_names=names,
-                              output_names=["poses"], dynamo=True, optimize=True,
-                              external_data=False, verbose=False)
+        _export_onnx(net, args, names, path)
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
@@ -141,6 +195,62 @@ def _onnxruntime_encoder(net, example, threads: int):
     return encode
 
 
+def _quantise_onnx(path: str, out: str, names, calibration: np.ndarray, batch: int,
+                   num_joints: int) -> None:
+    """ONNX Runtime's static QDQ quantisation of the convolutions of the model at ``path``,
+    calibrated on ``calibration`` (fed ``batch`` frames at a time, wrapping around). The
+    joint angles reach no quantised layer (only the fp32 pose head), so they are fed as
+    zeros. Symmetric int8 activations and weights: the form OpenVINO runs in int8 (it ran
+    asymmetric int8 activations 12x slower at 240x320, 76 against 6 ms)."""
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        CalibrationMethod,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
+
+    class Frames(CalibrationDataReader):
+        def __init__(self):
+            starts = range(0, len(calibration), batch)
+            self._feeds = iter([self._feed(s) for s in starts])
+
+        @staticmethod
+        def _feed(start):
+            index = np.arange(start, start + batch) % len(calibration)
+            feed = {"points": calibration[index]}
+            if "joint_angles" in names:
+                feed["joint_angles"] = np.zeros((batch, num_joints), np.float32)
+            return feed
+
+        def get_next(self):
+            return next(self._feeds, None)
+
+    previous = logging.root.manager.disable
+    logging.disable(logging.WARNING)  # its advice to pre-process (whose shape pass fails here)
+    try:
+        quantize_static(path, out, Frames(), quant_format=QuantFormat.QDQ,
+                        op_types_to_quantize=["Conv"], per_channel=True,
+                        activation_type=QuantType.QInt8, weight_type=QuantType.QInt8,
+                        calibrate_method=CalibrationMethod.MinMax,
+                        extra_options={"ActivationSymmetric": True, "WeightSymmetric": True})
+    finally:
+        logging.disable(previous)
+
+
+def _int8_encoder(net, example, calibration: np.ndarray, threads: int):
+    import openvino as ov
+
+    names, args = _inputs(example)
+    with tempfile.TemporaryDirectory(prefix="sepn_int8_") as tmp:
+        path, quantised = os.path.join(tmp, "pose_path.onnx"), os.path.join(tmp, "int8.onnx")
+        _export_onnx(net, args, names, path)
+        _quantise_onnx(path, quantised, names, calibration, len(args[0]),
+                       net.config.num_joints)
+        model = ov.Core().read_model(quantised)
+        return _openvino_run(model, False, threads)
+
+
 def _openvino_encoder(net, example, bf16: bool, threads: int):
     import openvino as ov
 
@@ -148,6 +258,14 @@ def _openvino_encoder(net, example, bf16: bool, threads: int):
     with torch.no_grad():
         model = ov.convert_model(PosePath(net), example_input=args,
                                  input=[(n, list(a.shape)) for n, a in zip(names, args)])
+    return _openvino_run(model, bf16, threads)
+
+
+def _openvino_run(model, bf16: bool, threads: int):
+    """f(points, joint_angles=None) -> poses for the OpenVINO ``model`` (inputs in the order
+    points, joint angles), compiled for the CPU at batch latency on ``threads``."""
+    import openvino as ov
+
     config = {"INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32",
               "INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY",
               "NUM_STREAMS": 1}
@@ -164,4 +282,5 @@ def _openvino_encoder(net, example, bf16: bool, threads: int):
         request.infer()
         return torch.from_numpy(request.get_output_tensor(0).data.copy())
 
+    encode.compiled_model = compiled  # what OpenVINO runs (its layers' precisions)
     return encode

@@ -130,9 +130,10 @@ class LearnedPoseModel:
     """
 
     def __init__(self, net, precision: str = "auto", horizon: float = 1.0,
-                 runtime: str = "eager"):
+                 runtime: str = "eager", calibration=None):
         """``horizon``: servo periods between the frames of the model's training pairs
-        (its transition predicts that far ahead)."""
+        (its transition predicts that far ahead). ``calibration``: point clouds
+        (N, 3, H, W) for runtime "openvino_int8" (``runtimes.pose_encoder``)."""
         from . import se3_torch
 
         self._se3 = se3_torch
@@ -144,7 +145,8 @@ class LearnedPoseModel:
         if runtime != "eager":
             from .runtimes import pose_encoder
 
-            self._encode = pose_encoder(self.net, runtime, self.precision.name)
+            self._encode = pose_encoder(self.net, runtime, self.precision.name,
+                                        calibration=calibration)
         self.uses_joint_angles = net.config.joint_angles
         self.inputs = ("point_cloud", "joint_angles") if self.uses_joint_angles \
             else ("point_cloud",)

@@ -44,11 +44,14 @@ def servo_config_for(model_name: str, method: str, **overrides) -> ServoConfig:
 
 
 def make_servo_model(model_name: str, station, station_config, dt: float,
-                     precision: str = "auto", runtime: str = "eager"):
+                     precision: str = "auto", runtime: str = "eager",
+                     calibration_data: str = ""):
     """'oracle', or a checkpoint file: SE3-Pose-Nets servo in pose space, SE3-Nets and flow
     nets in point space. A checkpoint trained for another resolution or camera is refused.
     ``precision``: the learned model's convolutions ("auto", "fp32" or "bf16");
-    ``runtime``: an SE3-Pose-Net's pose-path runtime (``ServoConfig.runtime``)."""
+    ``runtime``: an SE3-Pose-Net's pose-path runtime (``ServoConfig.runtime``);
+    ``calibration_data``: recorded shards whose point clouds calibrate "openvino_int8"
+    (``ServoConfig.calibration_data``), read only for that runtime."""
     if model_name == "oracle":
         return OraclePoseModel(station.GetSubsystemByName("plant"), dt)
     from .servo_models import LearnedPoseModel, PointSpaceModel
@@ -72,7 +75,16 @@ def make_servo_model(model_name: str, station, station_config, dt: float,
         if not data_dt:
             raise CheckpointError(f"checkpoint {path} does not say how far apart its training "
                                   "frames were (data.dt): retrain it with scripts/train.py.")
-        return LearnedPoseModel(net, precision, horizon=data_dt / dt, runtime=runtime)
+        calibration = None
+        if runtime == "openvino_int8":
+            from .runtimes import calibration_points
+
+            if not calibration_data:
+                raise ValueError("runtime 'openvino_int8' needs calibration_data: a directory "
+                                 "of recorded shards at the model's resolution")
+            calibration = calibration_points(calibration_data)
+        return LearnedPoseModel(net, precision, horizon=data_dt / dt, runtime=runtime,
+                                calibration=calibration)
     return PointSpaceModel(net, precision)
 
 
@@ -83,7 +95,8 @@ def build_servo_diagram(station_config, model_name: str, servo_config: ServoConf
     station = builder.AddNamedSystem("station", make_station(
         station_config, meshcat=meshcat, apply_noise=True, noise_seed=noise_seed))
     model = make_servo_model(model_name, station, station_config, 1.0 / servo_config.rate_hz,
-                             servo_config.precision, servo_config.runtime)
+                             servo_config.precision, servo_config.runtime,
+                             servo_config.calibration_data)
     servo = builder.AddNamedSystem("servo", PoseSpaceServo(
         model, servo_config, (station_config.camera.height, station_config.camera.width)))
     builder.Connect(station.GetOutputPort("camera.point_cloud_image"),

@@ -76,3 +76,50 @@ def test_servo_model_on_a_runtime_gives_eager_residuals(runtime):
     U = np.vstack([np.zeros(7), 1e-3 * np.eye(7)])
     eager, other = (m.residuals(observation, target, list(range(7)))(U) for m in models)
     np.testing.assert_allclose(other, eager, atol=1e-4, rtol=0)
+
+
+def _calibration(net, frames=8):
+    return torch.cat([_inputs(net, seed=s)[0] for s in range(10, 10 + frames)]).numpy()
+
+
+@pytest.mark.parametrize("kind,pose_head", [("sepn", "fc"), ("sepn_ja", "keypoints")])
+def test_int8_runtime_runs_int8_convolutions_close_to_eager_fp32(kind, pose_head):
+    if "openvino_int8" not in available():
+        pytest.skip("openvino_int8 needs onnxruntime and openvino (pip install "
+                    "'sepn_drake[fast]')")
+    net = _net(kind, pose_head)
+    points, q = _inputs(net)  # not among the calibration clouds
+    with torch.no_grad():
+        reference = net.poses(points, q)
+    encode = pose_encoder(net, "openvino_int8", "fp32", calibration=_calibration(net))
+    poses = encode(points, q)
+    assert poses.shape == reference.shape and poses.dtype == torch.float32
+    # Quantised (fp32 runtimes agree to ~1e-6), and close: ~1e-3 measured on these small
+    # untrained nets (the trained 60x80 checkpoint's poses move by ~4e-2: docs/benchmarks.md).
+    error = float((poses - reference).abs().max())
+    assert 1e-5 < error < 1e-2, error
+    convolutions = {op.get_rt_info()["runtimePrecision"].astype(str)
+                    for op in encode.compiled_model.get_runtime_model().get_ops()
+                    if op.get_rt_info()["layerType"].astype(str) == "Convolution"}
+    assert convolutions == {"i8"}  # OpenVINO did not fall back to fp32 convolutions
+
+
+def test_int8_runtime_says_what_calibration_to_pass():
+    net = _net("sepn", "fc")
+    with pytest.raises(ValueError, match=r"calibration=.*\(N, 3, 32, 48\).*calibration_points"):
+        pose_encoder(net, "openvino_int8", "fp32")
+    with pytest.raises(ValueError, match=r"\(N >= 1, 3, 32, 48\), got shape \(2, 3, 60, 80\)"):
+        pose_encoder(net, "openvino_int8", "fp32", calibration=torch.zeros(2, 3, 60, 80))
+    with pytest.raises(ValueError, match="precision 'fp32'"):
+        pose_encoder(net, "openvino_int8", "bf16", calibration=_calibration(net, 1))
+    with pytest.raises(ValueError, match="calibration is for runtime 'openvino_int8'"):
+        pose_encoder(net, "eager", calibration=_calibration(net, 1))
+
+
+def test_servo_config_asks_int8_for_calibration_data():
+    from sepn_drake.control import ServoConfig
+
+    with pytest.raises(ValueError, match="calibration_data=data/sim"):
+        ServoConfig(runtime="openvino_int8").validate()
+    ServoConfig(runtime="openvino_int8", calibration_data="data/sim").validate()
+    ServoConfig().validate()  # the default (eager) needs no data
