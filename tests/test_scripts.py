@@ -65,7 +65,7 @@ def test_benchmark_rows_say_their_precision_and_skip_emulated_bf16(monkeypatch):
     for name in bf16:
         assert table[name].skip and "bf16" in table[name].skip, name
     for name, row in table.items():
-        assert row.precision in ("-", "fp32", "bf16", "auto"), name
+        assert row.precision in ("-", "fp32", "bf16", "int8", "auto"), name
         if row.precision == "fp32" and row.runtime == "eager":
             assert row.skip is None, name
     monkeypatch.setattr(models, "bf16_is_fast", lambda: True)

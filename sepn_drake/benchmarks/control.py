@@ -30,6 +30,26 @@ def _observations(config_path, height, width):
     return start, observe(station, context)
 
 
+def station_clouds(config_path, height: int, width: int, count: int, seed: int = 0):
+    """``count`` point clouds (count, 3, H, W) the station renders with the arm at random
+    positions (uniform within +-0.5 rad of its initial ones, in its limits): real depth
+    images for calibrating "openvino_int8" where no recorded data is at hand."""
+    config = load_station_config(config_path)
+    config.camera.height, config.camera.width = height, width
+    station = make_station(config)
+    context = station.CreateDefaultContext()
+    plant = station.GetSubsystemByName("plant")
+    lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    q0 = np.asarray(config.arm.initial_positions, float)
+    rng = np.random.default_rng(seed)
+    clouds = []
+    for _ in range(count):
+        q = np.clip(q0 + rng.uniform(-0.5, 0.5, len(q0)), lower, upper)
+        set_arm_positions(station, context, q)
+        clouds.append(observe(station, context)["point_cloud"])
+    return np.stack(clouds).astype(np.float32)
+
+
 def _stepper(observations, kind, channels, height, width, precision, runtime):
     """One servo step at a time for an (untrained: speed does not depend on the weights)
     model; restarts the servo state when it stops."""
@@ -37,7 +57,10 @@ def _stepper(observations, kind, channels, height, width, precision, runtime):
     torch.manual_seed(0)
     net = build_model(ModelConfig(kind=kind, channels=channels, height=height, width=width))
     if kind.startswith("sepn"):
-        model = LearnedPoseModel(net, precision, runtime=runtime)
+        calibration = None  # the speed of int8 does not depend on its ranges either
+        if runtime == "openvino_int8":
+            calibration = np.stack([start["point_cloud"], goal["point_cloud"]])
+        model = LearnedPoseModel(net, precision, runtime=runtime, calibration=calibration)
     elif runtime == "eager":
         model = PointSpaceModel(net, precision)
     else:

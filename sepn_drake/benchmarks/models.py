@@ -79,10 +79,11 @@ def train_step_ms(kind: str = "sepn", channels: str = "narrow", height: int = 60
 
 def encode_ms(channels: str = "narrow", height: int = 60, width: int = 80,
               precision: str = "fp32", channels_last: bool = False, steps: int = 30,
-              warmup: int = 5, threads: int = 0, runtime: str = "eager") -> float:
+              warmup: int = 5, threads: int = 0, runtime: str = "eager",
+              calibration=None) -> float:
     """Median ms of the SE3-Pose-Net pose path (encoder + pose head) on one frame, on
     ``runtime`` (``sepn_drake.runtimes``; "eager" is PyTorch, in bf16 with
-    ``channels_last`` as given)."""
+    ``channels_last`` as given); ``calibration``: point clouds for "openvino_int8"."""
     if threads:
         torch.set_num_threads(threads)
     model = _model("sepn", channels, height, width, channels_last and runtime == "eager")
@@ -91,7 +92,8 @@ def encode_ms(channels: str = "narrow", height: int = 60, width: int = 80,
     if runtime != "eager":
         from ..runtimes import pose_encoder
 
-        run = pose_encoder(model, runtime, precision, threads=threads or None)
+        run = pose_encoder(model, runtime, precision, threads=threads or None,
+                           calibration=calibration)
         return _median_ms(lambda: run(points), steps, warmup)
 
     @torch.no_grad()
@@ -123,11 +125,12 @@ def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: in
     return statistics.mean(float(r["data_wait_fraction"]) for r in rows)
 
 
-def pose_error(checkpoint, config_path, runtime: str, precision: str) -> float:
+def pose_error(checkpoint, config_path, runtime: str, precision: str,
+               calibration=None) -> float:
     """Largest |pose entry| difference between the pose path on ``runtime`` in
     ``precision`` and eager fp32 PyTorch, for the trained ``checkpoint`` on a station
     frame (the start and a moved arm) at the checkpoint's resolution: the runtimes'
-    accuracy rule is 1e-3."""
+    accuracy rule is 1e-3. ``calibration``: point clouds for "openvino_int8"."""
     import copy
 
     import numpy as np
@@ -144,5 +147,5 @@ def pose_error(checkpoint, config_path, runtime: str, precision: str) -> float:
               for o in _observations(config_path, c.height, c.width)]
     with torch.no_grad():
         reference = [net.poses(x, q) for x, q in frames]
-    run = pose_encoder(copy.deepcopy(net), runtime, precision)
+    run = pose_encoder(copy.deepcopy(net), runtime, precision, calibration=calibration)
     return max(float((run(x, q) - r).abs().max()) for (x, q), r in zip(frames, reference))

@@ -16,7 +16,7 @@ GOALS = {
     "control_hz_sepn_60x80": ">= 500",
     "control_hz_sepn_60x80_bf16": ">= 500",
 }
-for _runtime in ("openvino", "onnxruntime", "compile"):
+for _runtime in ("openvino", "onnxruntime", "compile", "openvino_int8"):
     GOALS[f"control_hz_sepn_wide_240x320_{_runtime}"] = ">= 30 (no bf16 units)"
     GOALS[f"control_hz_sepn_wide_240x320_{_runtime}_bf16"] = ">= 100 (AMX)"
     GOALS[f"control_hz_sepn_60x80_{_runtime}"] = ">= 500"
@@ -24,6 +24,8 @@ for _runtime in ("openvino", "onnxruntime", "compile"):
     GOALS[f"pose_error_sepn_60x80_{_runtime}"] = "<= 1e-3 (vs eager fp32)"
     GOALS[f"pose_error_sepn_60x80_{_runtime}_bf16"] = "<= 1e-3 (vs eager fp32)"
 GOALS["pose_error_sepn_60x80_bf16"] = "<= 1e-3 (vs eager fp32)"
+# int8 has its fast units (VNNI, AMX) on CPUs of either kind.
+GOALS["control_hz_sepn_wide_240x320_openvino_int8"] = ">= 100 (AMX), >= 30 (no bf16 units)"
 
 
 def goal(name: str) -> str:

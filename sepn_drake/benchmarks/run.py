@@ -57,6 +57,37 @@ def _runtime_skip(runtime: str) -> str | None:
     return f"{runtime} is not installed (pip install 'sepn_drake[fast]')"
 
 
+def _precisions(runtime: str) -> tuple[tuple[str, str], ...]:
+    """(precision label, row-name suffix) of the rows measured on ``runtime``: fp32 and bf16,
+    fp32 only on ONNX Runtime, int8 on "openvino_int8" (its convolutions; the rest fp32)."""
+    if runtime == "onnxruntime":
+        return (("fp32", ""),)
+    if runtime == "openvino_int8":
+        return (("int8", ""),)
+    return (("fp32", ""), ("bf16", "_bf16"))
+
+
+def _model_precision(label: str) -> str:
+    """The precision to build a row's model in: int8 rows quantise an fp32 model."""
+    return "fp32" if label == "int8" else label
+
+
+@functools.cache
+def _calibration(runtime: str, height: int, width: int, data_dir: str | None = None):
+    """Calibration point clouds for "openvino_int8" (None for the other runtimes): the
+    recorded val split of ``data_dir`` (what the servo calibrates on) where given, else 16
+    station renders at random arm positions (never the pose-error rows' test frames)."""
+    if runtime != "openvino_int8":
+        return None
+    if data_dir:
+        from ..runtimes import calibration_points
+
+        return calibration_points(data_dir)
+    from .control import station_clouds
+
+    return station_clouds(SIM, height, width, 16)
+
+
 def benchmarks(quick: bool, data_dir: str | None = None,
                names: list[str] | None = None) -> dict[str, Row]:
     """name -> Row. ``names``: the rows that will run (the interleaved control groups
@@ -97,21 +128,23 @@ def benchmarks(quick: bool, data_dir: str | None = None,
     # eager fp32 on the trained 60x80 checkpoint (the rule: within 1e-3).
     checkpoint = REPO_ROOT / "models" / "checkpoints" / "sepn_cpu_60x80.pt"
     for runtime in RUNTIMES[1:]:
-        for precision in ("fp32", "bf16"):
-            if runtime == "onnxruntime" and precision == "bf16":
-                continue  # fp32 only
-            p = f"_{runtime}" + ("_bf16" if precision == "bf16" else "")
+        for precision, p in _precisions(runtime):
+            p = f"_{runtime}{p}"
             skip = _runtime_skip(runtime) or (bf16_skip if precision == "bf16" else None)
             table[f"encode_ms_sepn_60x80{p}"] = Row(
                 lambda pr=precision, rt=runtime: models.encode_ms(
-                    "narrow", 60, 80, pr, False, 10 * steps, 5, threads=1, runtime=rt),
+                    "narrow", 60, 80, _model_precision(pr), False, 10 * steps, 5, threads=1,
+                    runtime=rt, calibration=_calibration(rt, 60, 80)),
                 precision, runtime, skip)
             table[f"encode_ms_sepn_wide_240x320{p}"] = Row(
                 lambda pr=precision, rt=runtime: models.encode_ms(
-                    "wide", 240, 320, pr, False, 3 * steps, 3, threads=1, runtime=rt),
+                    "wide", 240, 320, _model_precision(pr), False, 3 * steps, 3, threads=1,
+                    runtime=rt, calibration=_calibration(rt, 240, 320)),
                 precision, runtime, skip)
             table[f"pose_error_sepn_60x80{p}"] = Row(
-                lambda pr=precision, rt=runtime: models.pose_error(checkpoint, SIM, rt, pr),
+                lambda pr=precision, rt=runtime: models.pose_error(
+                    checkpoint, SIM, rt, _model_precision(pr),
+                    _calibration(rt, 60, 80, data_dir)),
                 precision, runtime,
                 skip or (None if checkpoint.exists() else f"{checkpoint} is missing"))
     table["pose_error_sepn_60x80_bf16"] = Row(
@@ -124,12 +157,9 @@ def benchmarks(quick: bool, data_dir: str | None = None,
     # Control rates: each resolution's variants measured interleaved in one process (so
     # the ratios hold on a drifting machine), 1 thread as the servo runs.
     variants = {"60x80": {}, "240x320": {}}
-    for runtime in ("eager", "openvino", "onnxruntime", "compile"):
-        for precision in ("fp32", "bf16"):
-            if runtime == "onnxruntime" and precision == "bf16":
-                continue
-            p = ("" if runtime == "eager" else f"_{runtime}") + \
-                ("" if precision == "fp32" else "_bf16")
+    for runtime in ("eager", "openvino", "onnxruntime", "compile", "openvino_int8"):
+        for precision, p in _precisions(runtime):
+            p = ("" if runtime == "eager" else f"_{runtime}") + p
             skip = (_runtime_skip(runtime) if runtime != "eager" else None) or \
                 (bf16_skip if precision == "bf16" else None)
             rows = {f"control_hz_sepn_60x80{p}": ("60x80", "sepn", "narrow"),
@@ -145,7 +175,8 @@ def benchmarks(quick: bool, data_dir: str | None = None,
                 table[name] = Row(lambda g=group, nm=name: _rates(g)[nm], precision, runtime,
                                   skip)
                 if not skip:
-                    variants[group][name] = (kind, channels, precision, runtime)
+                    variants[group][name] = (kind, channels, _model_precision(precision),
+                                             runtime)
 
     @functools.cache
     def _rates(group):
@@ -204,7 +235,7 @@ def main(argv=None) -> None:
     # The pose path on another runtime (fp32, as accurate as eager) against the flow net in
     # eager PyTorch: a runtime for the encoder is what this project adds on the pose side.
     pairs += [(f"control_hz_sepn_60x80_{rt}", "control_hz_pointspace_flow_60x80")
-              for rt in ("openvino", "compile")]
+              for rt in ("openvino", "compile", "openvino_int8")]
     for a, b in pairs:
         if a in r and b in r:
             name = f"ratio_{a}_over_{b.removeprefix('control_hz_')}"
