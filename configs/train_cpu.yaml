@@ -1,6 +1,6 @@
 # The CPU default (60x80, narrow): the recipe of the shipped models, with link-pose
 # grounding beyond the paper. About 40 minutes here at ~7 iterations/s (1 thread, bf16).
-# Loaded into sepn_drake.training.TrainConfig; scripts/train.py --model sets model.kind.
+# Loaded into sepn_drake.learning.training.TrainConfig; scripts/train.py --model sets model.kind.
 #
 # Why: with the paper's losses alone (configs/train_cpu_paper_losses.yaml, gamma = 1000 and a
 # centroid grounding) the learned pose space could not see the wrist (sensitivity

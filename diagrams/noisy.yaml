@@ -5,7 +5,7 @@
 # same file drives servoing in the noisy condition. Units: metres, radians, seconds.
 recording:
   seed: 1000                  # shard i is seeded by (seed, i); differs from sim.yaml
-noise:                        # sepn_drake.noise
+noise:                        # sepn_drake.sim.noise
   enabled: true
   depth_sigma_base: 0.0012    # sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 m (published Kinect fit)
   depth_sigma_quadratic: 0.0019

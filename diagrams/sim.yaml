@@ -39,7 +39,7 @@ room:
 sampling:                     # configurations the data is drawn from (uniform, clipped)
   center: [0.75, -0.3, 0.0, 1.3, 0.0, 0.5, 0.0]
   half_range: [0.35, 0.35, 0.5, 0.45, 0.8, 0.6, 1.2]
-motions:                      # sepn_drake.motions: whole-arm IK moves and babbling
+motions:                      # sepn_drake.data.motions: whole-arm IK moves and babbling
   whole_arm_fraction: 0.5     # half the motions go to IK end-effector targets
   single_joint_fraction: 0.3  # of the babbling motions, this many drive one joint
   joint_weights: [1.0, 1.0, 1.0, 1.0, 1.5, 1.5, 1.5]  # how often s0..w2 are babbled
@@ -51,13 +51,13 @@ motions:                      # sepn_drake.motions: whole-arm IK moves and babbl
   whole_arm_min_duration: 1.0 # s
   velocity_limit_fraction: 0.9
   target_margin_px: 2.0       # end-effector targets project this far inside the image
-recording:                    # sepn_drake.recording: 30 Hz (camera.fps) HDF5 shards
+recording:                    # sepn_drake.data.recording: 30 Hz (camera.fps) HDF5 shards
   seed: 0                     # shard i is seeded by (seed, i)
   trajectory_frames: 600      # 20 s from one random reset pose
   trajectories_per_shard: 4   # 2400 frames a shard
   depth_scale: 0.0001         # depth stored as uint16 in 0.1 mm
   compression_level: 4        # gzip
-noise:                        # sepn_drake.noise: off here; see noisy.yaml
+noise:                        # sepn_drake.sim.noise: off here; see noisy.yaml
   enabled: false
   depth_sigma_base: 0.0012
   depth_sigma_quadratic: 0.0019

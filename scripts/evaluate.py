@@ -9,9 +9,9 @@ import argparse
 import sys
 
 from sepn_drake.config import DIAGRAMS_DIR, ConfigError, load_station_config
-from sepn_drake.evaluation import evaluate
-from sepn_drake.recording import ShardError
-from sepn_drake.training import CheckpointError
+from sepn_drake.data.recording import ShardError
+from sepn_drake.learning.evaluation import evaluate
+from sepn_drake.learning.training import CheckpointError
 
 
 def main() -> None:

@@ -8,9 +8,9 @@
 import sys
 
 from sepn_drake.config import ConfigError
-from sepn_drake.sweep import main
-from sepn_drake.tasks import TaskError
-from sepn_drake.training import CheckpointError
+from sepn_drake.control.sweep import main
+from sepn_drake.control.tasks import TaskError
+from sepn_drake.learning.training import CheckpointError
 
 if __name__ == "__main__":
     try:

@@ -6,7 +6,7 @@
         --config configs/train_paper.yaml --iterations 1000
     torchrun --nproc_per_node 2 scripts/train.py --model sepn --data data/sim --out runs/sepn
 
-Every setting lives in the config file (``sepn_drake.training.TrainConfig``; default
+Every setting lives in the config file (``sepn_drake.learning.training.TrainConfig``; default
 configs/train_cpu.yaml); --model and --iterations override its model.kind and iterations.
 Running again into the same --out resumes from its last.pt.
 """
@@ -16,8 +16,8 @@ import sys
 from pathlib import Path
 
 from sepn_drake.config import ConfigError
-from sepn_drake.models import KINDS
-from sepn_drake.training import (
+from sepn_drake.learning.models import KINDS
+from sepn_drake.learning.training import (
     CheckpointError,
     TrainingDiverged,
     load_train_config,
@@ -39,7 +39,7 @@ def main(argv=None) -> int:
                         help="leave out unreadable shards with a warning instead of stopping")
     args = parser.parse_args(argv)
 
-    from sepn_drake.dataset import FramePairDataset, ShardError
+    from sepn_drake.data.dataset import FramePairDataset, ShardError
 
     try:
         config = load_train_config(args.config)

@@ -8,7 +8,7 @@ lives here and in ``diagrams/*.yaml``; nothing is a command-line flag.
 import dataclasses
 from pathlib import Path
 
-from .baxter_model import BaxterModelConfig
+from .sim.baxter_model import BaxterModelConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DIAGRAMS_DIR = REPO_ROOT / "diagrams"
@@ -82,7 +82,7 @@ class SamplingConfig:
 
 @dataclasses.dataclass
 class MotionConfig:
-    """The motions the data is recorded from (``sepn_drake.motions``).
+    """The motions the data is recorded from (``sepn_drake.data.motions``).
 
     Each trajectory starts at rest in a configuration drawn from ``sampling`` and runs
     motions back to back; every motion keeps the arm inside the sampling box (in view).
@@ -118,7 +118,7 @@ class MotionConfig:
 
 @dataclasses.dataclass
 class RecordingConfig:
-    """How recordings are cut into trajectories and HDF5 shards (``sepn_drake.recording``).
+    """How recordings are cut into trajectories and HDF5 shards (``sepn_drake.data.recording``).
 
     Frames are recorded at ``camera.fps``. A shard holds ``trajectories_per_shard``
     trajectories of ``trajectory_frames`` frames each; shard i's data depends only on
@@ -136,7 +136,7 @@ class RecordingConfig:
 
 @dataclasses.dataclass
 class NoiseConfig:
-    """The noisy-sensor condition (``sepn_drake.noise``); ``enabled: false`` is a clean sensor.
+    """The noisy-sensor condition (``sepn_drake.sim.noise``); ``enabled: false`` is a clean sensor.
 
     Ground truth (link poses, part labels, joint angles) stays exact; the depth, the
     camera pose and the commands that reach the arm are perturbed.

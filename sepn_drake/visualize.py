@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .baxter_model import PART_NAMES
+from .sim.baxter_model import PART_NAMES
 
 PART_COLORS = np.array([[0.15, 0.15, 0.18], [0.89, 0.10, 0.11], [0.22, 0.49, 0.72],
                         [0.30, 0.69, 0.29], [0.60, 0.31, 0.64], [1.00, 0.50, 0.00],

@@ -6,7 +6,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from sepn_drake.config import DIAGRAMS_DIR, load_station_config  # noqa: E402
-from sepn_drake.station import make_station  # noqa: E402
+from sepn_drake.sim.station import make_station  # noqa: E402
 
 
 @pytest.fixture(scope="session")

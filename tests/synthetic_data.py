@@ -11,8 +11,8 @@ from pathlib import Path
 
 import torch
 
-from sepn_drake.camera import Intrinsics
-from sepn_drake.se3_torch import pose_to_matrix, to_homogeneous
+from sepn_drake.sim.camera import Intrinsics
+from sepn_drake.sim.se3_torch import pose_to_matrix, to_homogeneous
 
 BLOCKS = ((slice(3, 13), slice(3, 13)), (slice(15, 28), slice(5, 18)),
           (slice(6, 24), slice(20, 29)))
@@ -93,8 +93,8 @@ def write_shard(out_dir, index: int, config, trajectories: int = 2, frames: int 
 
     import numpy as np
 
-    from sepn_drake.camera import look_at, scaled_intrinsics
-    from sepn_drake.recording import ShardWriter, shard_metadata, shard_name
+    from sepn_drake.data.recording import ShardWriter, shard_metadata, shard_name
+    from sepn_drake.sim.camera import look_at, scaled_intrinsics
 
     config = copy.deepcopy(config)
     c = config.camera

@@ -6,7 +6,7 @@ import shutil
 import numpy as np
 import pytest
 
-from sepn_drake.baxter_model import (
+from sepn_drake.sim.baxter_model import (
     RIGHT_ARM_JOINTS,
     BaxterModelConfig,
     ModelBuildError,

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from sepn_drake.camera import scaled_intrinsics
-from sepn_drake.ground_truth import NUM_PARTS
-from sepn_drake.sampling import sample_configurations
-from sepn_drake.station import PART_NAMES, joint_limits, set_arm_positions
+from sepn_drake.data.sampling import sample_configurations
+from sepn_drake.sim.camera import scaled_intrinsics
+from sepn_drake.sim.ground_truth import NUM_PARTS
+from sepn_drake.sim.station import PART_NAMES, joint_limits, set_arm_positions
 
 MIN_LINK_PIXELS = 5  # a link counts as visible with at least this many pixels
 

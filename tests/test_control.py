@@ -9,7 +9,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
-from sepn_drake.control import (
+from sepn_drake.control.controller import (
     PoseSpaceServo,
     ServoConfig,
     ServoLogic,
@@ -58,8 +58,8 @@ def test_backprop_step_is_the_error_gradient():
 
 
 def test_finite_difference_jacobian_matches_autograd_on_the_transition_net():
-    from sepn_drake import se3_torch
-    from sepn_drake.models import PoseTransition
+    from sepn_drake.learning.models import PoseTransition
+    from sepn_drake.sim import se3_torch
 
     torch.manual_seed(0)
     net = PoseTransition(num_parts=8, num_joints=7)  # runs in float32, like the servo
@@ -210,10 +210,10 @@ def test_bad_depth_frame_holds_zero_velocity_and_raises_the_flag(bad):
 
 def test_learned_and_point_space_models_give_residuals_and_gradients(station, sim_config):
     """Untrained nets through the servo-model adapters: shapes, and autograd = FD."""
-    from sepn_drake.models import ModelConfig, build_model
-    from sepn_drake.servo_models import LearnedPoseModel, PointSpaceModel
-    from sepn_drake.servoing import observe
-    from sepn_drake.station import set_arm_positions
+    from sepn_drake.control.closed_loop import observe
+    from sepn_drake.control.servo_models import LearnedPoseModel, PointSpaceModel
+    from sepn_drake.learning.models import ModelConfig, build_model
+    from sepn_drake.sim.station import set_arm_positions
 
     torch.manual_seed(0)
     context = station.CreateDefaultContext()
@@ -244,10 +244,10 @@ def test_bf16_servo_matches_fp32_on_the_shipped_model(station, sim_config, name)
     shipped depth-only models (both pose heads) its poses and Gauss-Newton steps must
     match fp32's."""
     from sepn_drake.config import MODELS_DIR
-    from sepn_drake.servo_models import LearnedPoseModel
-    from sepn_drake.servoing import observe
-    from sepn_drake.station import set_arm_positions
-    from sepn_drake.training import load_model
+    from sepn_drake.control.closed_loop import observe
+    from sepn_drake.control.servo_models import LearnedPoseModel
+    from sepn_drake.learning.training import load_model
+    from sepn_drake.sim.station import set_arm_positions
 
     context = station.CreateDefaultContext()
     observations = []

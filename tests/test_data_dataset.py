@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from sepn_drake.dataset import SPLITS, FramePairDataset, trajectory_split
-from sepn_drake.ground_truth import flow_from_link_poses, visibility_mask
-from sepn_drake.recording import ShardError, collect
-from sepn_drake.station import set_arm_positions
+from sepn_drake.data.dataset import SPLITS, FramePairDataset, trajectory_split
+from sepn_drake.data.recording import ShardError, collect
+from sepn_drake.sim.ground_truth import flow_from_link_poses, visibility_mask
+from sepn_drake.sim.station import set_arm_positions
 
 KEYS = {"points": ((3, 60, 80), torch.float32), "next_points": ((3, 60, 80), torch.float32),
         "control": ((7,), torch.float32), "joint_angles": ((7,), torch.float32),

@@ -5,8 +5,8 @@ import copy
 import numpy as np
 import pytest
 
-from sepn_drake.camera import scaled_intrinsics
-from sepn_drake.motions import MotionGenerator, frame_commands
+from sepn_drake.data.motions import MotionGenerator, frame_commands
+from sepn_drake.sim.camera import scaled_intrinsics
 
 
 @pytest.fixture(scope="module")

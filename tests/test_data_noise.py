@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sepn_drake.config import DIAGRAMS_DIR, NoiseConfig, load_station_config
-from sepn_drake.noise import (
+from sepn_drake.sim.noise import (
     CommandChannel,
     depth_edges,
     depth_sigma,
@@ -89,8 +89,8 @@ def test_noisy_recording_keeps_ground_truth_exact(station):
     poses are exactly the station's at the stored joint angles and camera pose."""
     from pydrake.math import RigidTransform
 
-    from sepn_drake.recording import Recorder
-    from sepn_drake.station import set_arm_positions
+    from sepn_drake.data.recording import Recorder
+    from sepn_drake.sim.station import set_arm_positions
 
     config = load_station_config(DIAGRAMS_DIR / "noisy.yaml")
     assert config.noise.enabled and config.noise.command_latency_frames == 1

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from sepn_drake.config import REPO_ROOT, dump_yaml
-from sepn_drake.dataset import FramePairDataset
-from sepn_drake.recording import (
+from sepn_drake.data.dataset import FramePairDataset
+from sepn_drake.data.recording import (
     FRAME_DATASETS,
     Recorder,
     ShardError,

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from sepn_drake.evaluation import evaluate, matched_iou
-from sepn_drake.recording import collect
+from sepn_drake.data.recording import collect
+from sepn_drake.learning.evaluation import evaluate, matched_iou
 
 
 def test_matched_iou_is_invariant_to_channel_order():
@@ -22,9 +22,9 @@ def test_matched_iou_is_invariant_to_channel_order():
 
 
 def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
-    from sepn_drake.dataset import FramePairDataset
-    from sepn_drake.models import ModelConfig
-    from sepn_drake.training import TrainConfig, train
+    from sepn_drake.data.dataset import FramePairDataset
+    from sepn_drake.learning.models import ModelConfig
+    from sepn_drake.learning.training import TrainConfig, train
 
     config = copy.deepcopy(sim_config)
     config.recording.trajectory_frames = 40
@@ -54,7 +54,7 @@ def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
 
 
 def test_table_one_puts_test_sets_side_by_side_and_names_the_labels_used():
-    from sepn_drake.evaluation import privileged_labels, table_one_markdown
+    from sepn_drake.learning.evaluation import privileged_labels, table_one_markdown
 
     rows = [{"model": m, "checkpoint": f"runs/{m}/best.pt", "test_set": s, "iteration": 6000,
              "privileged_labels": privileged_labels(tc), "flow_error": e,

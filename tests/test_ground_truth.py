@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from sepn_drake.camera import project
-from sepn_drake.ground_truth import flow_from_link_poses, visibility_mask
-from sepn_drake.sampling import sample_configurations
-from sepn_drake.station import camera_intrinsics, joint_limits, set_arm_positions
+from sepn_drake.data.sampling import sample_configurations
+from sepn_drake.sim.camera import project
+from sepn_drake.sim.ground_truth import flow_from_link_poses, visibility_mask
+from sepn_drake.sim.station import camera_intrinsics, joint_limits, set_arm_positions
 
 
 def _frame(station, context, q):
@@ -91,7 +91,7 @@ def test_flow_equals_the_per_part_mask_reference():
     """The sorted-pixel flow gives the earlier per-part-mask computation bit for bit."""
     from scipy.spatial.transform import Rotation
 
-    from sepn_drake.ground_truth import NUM_PARTS, flow_from_link_poses, part_motions
+    from sepn_drake.sim.ground_truth import NUM_PARTS, flow_from_link_poses, part_motions
 
     rng = np.random.default_rng(3)
     H, W = 48, 64

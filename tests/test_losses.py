@@ -3,8 +3,8 @@ import math
 import pytest
 import torch
 
-from sepn_drake import losses, se3_torch
-from sepn_drake.losses import (
+from sepn_drake.learning import losses, se3_torch
+from sepn_drake.learning.losses import (
     flow_error,
     flow_error_terms,
     has_depth,
@@ -93,7 +93,7 @@ def test_flow_error_ignores_pixels_without_depth():
 
 
 def test_centroid_grounding_loss():
-    from sepn_drake.losses import centroid_grounding_loss
+    from sepn_drake.learning.losses import centroid_grounding_loss
 
     points = torch.zeros(1, 3, 2, 2)
     points[0, 2] = 1.0  # all at depth 1

@@ -1,8 +1,7 @@
 import pytest
 import torch
 
-from sepn_drake import se3_torch
-from sepn_drake.models import (
+from sepn_drake.learning.models import (
     KINDS,
     MaskSharpener,
     ModelConfig,
@@ -10,6 +9,7 @@ from sepn_drake.models import (
     set_iteration,
     transform_layer,
 )
+from sepn_drake.sim import se3_torch
 
 
 def _batch(B, H, W, seed=0):
@@ -184,8 +184,8 @@ def test_each_family_can_fit_rigid_motion(kind):
     # transform layer and losses lets the flow error fall well below zero flow's.
     from synthetic_data import SyntheticPairs
 
-    from sepn_drake.losses import flow_error, has_depth
-    from sepn_drake.training import TrainConfig, compute_losses
+    from sepn_drake.learning.losses import flow_error, has_depth
+    from sepn_drake.learning.training import TrainConfig, compute_losses
 
     torch.set_num_threads(1)  # two threads on the shared two cores are far slower
     data = SyntheticPairs(8)

@@ -15,9 +15,10 @@ import torch
 from synthetic_data import SyntheticPairs, write_shard
 
 from sepn_drake.config import REPO_ROOT, ConfigError, StationConfig, dump_yaml, load_yaml
-from sepn_drake.dataset import FramePairDataset
-from sepn_drake.models import ModelConfig
-from sepn_drake.recording import (
+from sepn_drake.control.closed_loop import uses_joint_angles
+from sepn_drake.control.tasks import ServoTask, TaskError, check_task, load_tasks
+from sepn_drake.data.dataset import FramePairDataset
+from sepn_drake.data.recording import (
     ShardError,
     ShardLocks,
     ViewError,
@@ -25,9 +26,8 @@ from sepn_drake.recording import (
     shard_name,
     verify,
 )
-from sepn_drake.servoing import uses_joint_angles
-from sepn_drake.tasks import ServoTask, TaskError, check_task, load_tasks
-from sepn_drake.training import (
+from sepn_drake.learning.models import ModelConfig
+from sepn_drake.learning.training import (
     CHECKPOINT_FORMAT,
     CheckpointError,
     TrainConfig,

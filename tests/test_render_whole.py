@@ -12,7 +12,7 @@ import copy
 import numpy as np
 import pytest
 
-from sepn_drake.station import make_station, set_arm_positions
+from sepn_drake.sim.station import make_station, set_arm_positions
 
 VIEWS = {  # position, target: front of the robot and its right side
     "front": ([3.2, -0.4, 0.3], [0.2, -0.2, -0.1]),

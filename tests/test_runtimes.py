@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from sepn_drake.models import ModelConfig, build_model
-from sepn_drake.runtimes import RUNTIMES, available, pose_encoder
+from sepn_drake.control.runtimes import RUNTIMES, available, pose_encoder
+from sepn_drake.learning.models import ModelConfig, build_model
 
 
 def _net(kind, pose_head, size=(32, 48)):
@@ -64,7 +64,7 @@ def test_servo_model_on_a_runtime_gives_eager_residuals(runtime):
 
     import numpy as np
 
-    from sepn_drake.servo_models import LearnedPoseModel
+    from sepn_drake.control.servo_models import LearnedPoseModel
 
     if runtime not in available():
         pytest.skip(f"{runtime} is not installed (pip install 'sepn_drake[fast]')")

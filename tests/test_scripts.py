@@ -47,15 +47,15 @@ def test_benchmark_quick_writes_json(tmp_path):
     assert results["results"]["render_fps_60x80"] > 0
     assert "station_overhead_60x80" in results["results"]
     assert results["machine"]["cores"] >= 1
-    from sepn_drake.models import cpu_info
+    from sepn_drake.learning.models import cpu_info
 
     assert results["machine"]["cpu"] == cpu_info()[0]  # every JSON names the CPU
     assert results["rows"]["render_fps_60x80"]["precision"] == "-"
 
 
 def test_benchmark_rows_say_their_precision_and_skip_emulated_bf16(monkeypatch):
-    from sepn_drake import models
     from sepn_drake.benchmarks.run import benchmarks
+    from sepn_drake.learning import models
 
     monkeypatch.setattr(models, "bf16_is_fast", lambda: False)  # an AMD EPYC, say
     table = benchmarks(quick=True)

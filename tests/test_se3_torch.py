@@ -4,7 +4,7 @@ import torch
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 
-from sepn_drake import se3, se3_torch
+from sepn_drake.sim import se3, se3_torch
 
 
 def _unit(v):

@@ -5,11 +5,11 @@ import copy
 import pytest
 from synthetic_data import SyntheticPairs
 
-from sepn_drake.models import ModelConfig
-from sepn_drake.servoing import run_task
-from sepn_drake.station import camera_intrinsics
-from sepn_drake.tasks import load_tasks
-from sepn_drake.training import CheckpointMismatch, TrainConfig, train
+from sepn_drake.control.closed_loop import run_task
+from sepn_drake.control.tasks import load_tasks
+from sepn_drake.learning.models import ModelConfig
+from sepn_drake.learning.training import CheckpointMismatch, TrainConfig, train
+from sepn_drake.sim.station import camera_intrinsics
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,7 @@ def test_checkpoint_servos_in_the_loop(checkpoints, sim_config, kind):
 
 def test_controlled_joints_follow_what_the_checkpoint_holds(checkpoints, sim_config):
     """All seven joints for a +JA model, top six without, whatever the file is called."""
-    from sepn_drake.servoing import servo_config_for
+    from sepn_drake.control.closed_loop import servo_config_for
 
     assert "_ja" not in checkpoints["sepn_ja"].name  # best.pt
     assert servo_config_for(str(checkpoints["sepn_ja"]), "gn").controlled_joints == \
@@ -76,7 +76,7 @@ def test_unknown_model_is_named(sim_config):
 
 
 def test_exported_checkpoint_is_smaller_and_servos(checkpoints, sim_config, tmp_path):
-    from sepn_drake.training import export_checkpoint, load_checkpoint
+    from sepn_drake.learning.training import export_checkpoint, load_checkpoint
 
     exported = export_checkpoint(checkpoints["sepn"], tmp_path / "shipped.pt")
     assert exported.stat().st_size < checkpoints["sepn"].stat().st_size

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from sepn_drake.servoing import run_task
-from sepn_drake.station import make_station
-from sepn_drake.tasks import ServoTask, TaskError, check_task, load_tasks
+from sepn_drake.control.closed_loop import run_task
+from sepn_drake.control.tasks import ServoTask, TaskError, check_task, load_tasks
+from sepn_drake.sim.station import make_station
 
 
 def test_tasks_file_has_11_tasks_of_about_30_degrees(station):
@@ -44,7 +44,7 @@ def test_tasks_load_from_any_file(tmp_path):
 
 
 def test_sweep_labels_tell_same_named_checkpoints_apart():
-    from sepn_drake.sweep import model_labels
+    from sepn_drake.control.sweep import model_labels
 
     assert model_labels(["oracle", "models/sepn.pt"]) == ["oracle", "sepn"]
     assert model_labels(["runs/a/best.pt", "runs/b/best.pt", "oracle"]) == \

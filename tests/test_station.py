@@ -6,9 +6,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
-from sepn_drake.camera import depth_to_xyz
 from sepn_drake.config import ConfigError, load_station_config
-from sepn_drake.station import joint_limits, make_station, set_arm_positions
+from sepn_drake.sim.camera import depth_to_xyz
+from sepn_drake.sim.station import joint_limits, make_station, set_arm_positions
 
 PORTS_OUT = ["baxter.position_commanded", "baxter.position_measured",
              "baxter.velocity_measured", "baxter.link_poses_in_camera", "camera.depth_image",
@@ -97,7 +97,7 @@ def test_point_cloud_and_link_poses_agree_with_the_plant(station, sim_config):
     depth = station.GetOutputPort("camera.depth_image").Eval(context).data[:, :, 0]
     xyz = station.GetOutputPort("camera.point_cloud_image").Eval(context)
     assert xyz.shape == (3, sim_config.camera.height, sim_config.camera.width)
-    from sepn_drake.station import camera_intrinsics
+    from sepn_drake.sim.station import camera_intrinsics
 
     np.testing.assert_array_equal(xyz, depth_to_xyz(depth, camera_intrinsics(sim_config)))
     poses = station.GetOutputPort("baxter.link_poses_in_camera").Eval(context)
@@ -202,7 +202,7 @@ def test_drake_integrator_matches_the_python_reference(sim_config):
     """The C++ VelocityCommandIntegrator gives the Python reference's position commands
     bit for bit along a scripted command that also drives joints into their limits; the
     PD desired velocity (and so the measured joints) agree to rounding."""
-    from sepn_drake.station import VelocityCommandIntegrator
+    from sepn_drake.sim.station import VelocityCommandIntegrator
 
     station = make_station(sim_config)
     lower, upper = joint_limits(station)

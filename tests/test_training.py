@@ -9,8 +9,8 @@ import pytest
 import torch
 from synthetic_data import SyntheticPairs
 
-from sepn_drake.models import ModelConfig, build_model
-from sepn_drake.training import (
+from sepn_drake.learning.models import ModelConfig, build_model
+from sepn_drake.learning.training import (
     CheckpointMismatch,
     IterationBatches,
     TrainConfig,

@@ -1,0 +1,1 @@
+"""Benchmarks across the stages: station, data collection, models, control, accelerator."""

@@ -12,11 +12,11 @@ import numpy as np
 import torch
 
 from ..config import load_station_config
-from ..control import ServoConfig, ServoLogic, ServoState
-from ..models import ModelConfig, build_model
-from ..servo_models import LearnedPoseModel, PointSpaceModel
-from ..servoing import observe
-from ..station import make_station, set_arm_positions
+from ..control.closed_loop import observe
+from ..control.controller import ServoConfig, ServoLogic, ServoState
+from ..control.servo_models import LearnedPoseModel, PointSpaceModel
+from ..learning.models import ModelConfig, build_model
+from ..sim.station import make_station, set_arm_positions
 
 
 def _observations(config_path, height, width):
@@ -110,7 +110,7 @@ def control_hz(config_path, kind: str, channels: str, height: int, width: int,
                precision: str = "fp32", steps: int = 50, runtime: str = "eager",
                threads: int = 1) -> float:
     """Servo steps per second for one model of ``kind``; ``precision`` "fp32" or "bf16"
-    (autocast + channels-last); ``runtime`` the pose path's (``sepn_drake.runtimes``;
+    (autocast + channels-last); ``runtime`` the pose path's (``sepn_drake.control.runtimes``;
     SE3-Pose-Nets only)."""
     return control_rates(config_path, {"x": (kind, channels, precision, runtime)}, height,
                          width, steps, 1, threads)["x"]

@@ -10,9 +10,9 @@ import time
 
 import torch
 
-from ..control import finite_difference_jacobian, gauss_newton_step
-from ..models import ModelConfig, build_model
-from ..training import TrainConfig, compute_losses
+from ..control.controller import finite_difference_jacobian, gauss_newton_step
+from ..learning.models import ModelConfig, build_model
+from ..learning.training import TrainConfig, compute_losses
 from .models import _batch
 
 
@@ -33,7 +33,7 @@ def _timed_ms(fn, device, steps, warmup):
 
 
 def _measure(precision, device, height, width, channels, steps, warmup) -> dict:
-    from .. import se3_torch
+    from ..sim import se3_torch
 
     result = {}
     model = build_model(ModelConfig(kind="sepn", channels=channels, height=height,

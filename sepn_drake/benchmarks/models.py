@@ -15,8 +15,8 @@ from pathlib import Path
 
 import torch
 
-from ..models import ModelConfig, build_model
-from ..training import TrainConfig, compute_losses, load_train_config, train
+from ..learning.models import ModelConfig, build_model
+from ..learning.training import TrainConfig, compute_losses, load_train_config, train
 
 
 def _batch(batch_size: int, height: int, width: int, channels_last: bool) -> dict:
@@ -82,7 +82,7 @@ def encode_ms(channels: str = "narrow", height: int = 60, width: int = 80,
               warmup: int = 5, threads: int = 0, runtime: str = "eager",
               calibration=None) -> float:
     """Median ms of the SE3-Pose-Net pose path (encoder + pose head) on one frame, on
-    ``runtime`` (``sepn_drake.runtimes``; "eager" is PyTorch, in bf16 with
+    ``runtime`` (``sepn_drake.control.runtimes``; "eager" is PyTorch, in bf16 with
     ``channels_last`` as given); ``calibration``: point clouds for "openvino_int8"."""
     if threads:
         torch.set_num_threads(threads)
@@ -90,7 +90,7 @@ def encode_ms(channels: str = "narrow", height: int = 60, width: int = 80,
     model.eval()
     points = _batch(1, height, width, channels_last and runtime == "eager")["points"]
     if runtime != "eager":
-        from ..runtimes import pose_encoder
+        from ..control.runtimes import pose_encoder
 
         run = pose_encoder(model, runtime, precision, threads=threads or None,
                            calibration=calibration)
@@ -108,7 +108,7 @@ def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: in
     """Share of training-step time spent waiting for the next batch, training ``kind`` on
     the recorded data in ``data_dir`` with the config at ``config_path`` (first log row,
     the warm-up, left out)."""
-    from ..dataset import FramePairDataset
+    from ..data.dataset import FramePairDataset
 
     config = load_train_config(config_path)
     config.model.kind = kind
@@ -135,8 +135,8 @@ def pose_error(checkpoint, config_path, runtime: str, precision: str,
 
     import numpy as np
 
-    from ..runtimes import pose_encoder
-    from ..training import load_model
+    from ..control.runtimes import pose_encoder
+    from ..learning.training import load_model
     from .control import _observations
 
     net, _ = load_model(checkpoint)

@@ -17,7 +17,7 @@ SIM = str(DIAGRAMS_DIR / "sim.yaml")
 def machine_info() -> dict:
     import torch
 
-    from ..models import bf16_is_fast, cpu_info
+    from ..learning.models import bf16_is_fast, cpu_info
 
     model, flags = cpu_info()
 
@@ -40,7 +40,7 @@ class Row:
 
 
 def _bf16_skip() -> str | None:
-    from ..models import bf16_is_fast
+    from ..learning.models import bf16_is_fast
 
     if bf16_is_fast():
         return None
@@ -50,7 +50,7 @@ def _bf16_skip() -> str | None:
 
 
 def _runtime_skip(runtime: str) -> str | None:
-    from ..runtimes import available
+    from ..control.runtimes import available
 
     if runtime in available():
         return None
@@ -80,7 +80,7 @@ def _calibration(runtime: str, height: int, width: int, data_dir: str | None = N
     if runtime != "openvino_int8":
         return None
     if data_dir:
-        from ..runtimes import calibration_points
+        from ..control.runtimes import calibration_points
 
         return calibration_points(data_dir)
     from .control import station_clouds
@@ -92,7 +92,7 @@ def benchmarks(quick: bool, data_dir: str | None = None,
                names: list[str] | None = None) -> dict[str, Row]:
     """name -> Row. ``names``: the rows that will run (the interleaved control groups
     measure only those), default all."""
-    from ..runtimes import RUNTIMES
+    from ..control.runtimes import RUNTIMES
     from . import collect, control, models, station
 
     bf16_skip = _bf16_skip()
@@ -124,7 +124,7 @@ def benchmarks(quick: bool, data_dir: str | None = None,
         table[f"encode_ms_sepn_wide_240x320{p}"] = Row(
             lambda pr=precision, cl=last: models.encode_ms(
                 "wide", 240, 320, pr, cl, 3 * steps, 3, threads=1), precision, "eager", skip)
-    # The pose path on the other runtimes (sepn_drake.runtimes), and its accuracy against
+    # The pose path on the other runtimes (sepn_drake.control.runtimes), and its accuracy against
     # eager fp32 on the trained 60x80 checkpoint (the rule: within 1e-3).
     checkpoint = REPO_ROOT / "models" / "checkpoints" / "sepn_cpu_60x80.pt"
     for runtime in RUNTIMES[1:]:

@@ -5,9 +5,9 @@ import time
 import numpy as np
 
 from ..config import load_station_config
-from ..ground_truth import flow_from_link_poses, visibility_mask
-from ..sampling import sample_configurations
-from ..station import camera_intrinsics, joint_limits, make_station, set_arm_positions
+from ..data.sampling import sample_configurations
+from ..sim.ground_truth import flow_from_link_poses, visibility_mask
+from ..sim.station import camera_intrinsics, joint_limits, make_station, set_arm_positions
 
 
 def _config(config_path, height, width):

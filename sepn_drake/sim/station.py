@@ -42,9 +42,9 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
+from ..config import StationConfig
 from .baxter_model import PART_NAMES, RIGHT_ARM_JOINTS, baxter_urdf
 from .camera import depth_to_xyz, look_at, scaled_intrinsics
-from .config import StationConfig
 from .ground_truth import part_ids_from_labels
 from .se3 import from_rigid_transform, inverse
 
@@ -184,7 +184,7 @@ class LabelToPartImage(LeafSystem):
 
 
 class NoisyDepthImage(LeafSystem):
-    """Depth -> depth as a structured-light sensor reads it (``sepn_drake.noise``).
+    """Depth -> depth as a structured-light sensor reads it (``sepn_drake.sim.noise``).
 
     The noise of a frame is drawn from a generator seeded by (seed, frame number at the
     camera rate): a pure function of time, so a re-evaluation gives the same image and no

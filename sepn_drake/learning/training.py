@@ -42,9 +42,10 @@ from torch.torch_version import TorchVersion
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
-from . import losses, models, se3_torch
-from .config import NoiseConfig, dump_yaml, load_yaml
-from .files import write_atomically
+from ..config import REPO_ROOT, NoiseConfig, dump_yaml, load_yaml
+from ..files import write_atomically
+from ..sim import se3_torch
+from . import losses, models
 from .models import ModelConfig, build_model, set_iteration
 
 CHECKPOINT_FORMAT = "sepn_drake checkpoint 1"
@@ -140,7 +141,7 @@ RESUMABLE_CHANGES = {"iterations", "num_workers", "threads", "log_every", "devic
 
 
 # The CPU default; every other training config holds only what it changes from it.
-BASE_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_cpu.yaml"
+BASE_CONFIG = REPO_ROOT / "configs" / "train_cpu.yaml"
 
 
 def load_train_config(path) -> TrainConfig:

@@ -22,9 +22,9 @@ import dataclasses
 
 import numpy as np
 
-from .camera import project
+from ..sim.camera import project
+from ..sim.se3 import inverse
 from .sampling import sample_configurations
-from .se3 import inverse
 
 END_EFFECTOR_BODY = "right_gripper"
 

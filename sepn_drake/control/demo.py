@@ -9,11 +9,11 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from .config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, dump_yaml, load_station_config
-from .ground_truth import flow_from_link_poses, visibility_mask
-from .station import camera_intrinsics, make_station, set_arm_positions
+from ..config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, dump_yaml, load_station_config
+from ..sim.ground_truth import flow_from_link_poses, visibility_mask
+from ..sim.station import camera_intrinsics, make_station, set_arm_positions
+from ..visualize import save_diagram_drawing, save_frame_figure
 from .tasks import TaskError
-from .visualize import save_diagram_drawing, save_frame_figure
 
 # Trained by this project's pipeline at the CPU default (see models/checkpoints/README.md):
 # the SE3-Pose-Net with joint angles, the shipped model that servos every task
@@ -114,7 +114,7 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
                    tasks_path, meshcat_replay=True) -> dict:
     """Servos one task in the station and writes result.json, a convergence plot, the
     diagram drawing and a Meshcat replay."""
-    from .servoing import run_task
+    from .closed_loop import run_task
     from .sweep import model_label, plot_convergence
     from .tasks import load_tasks
 
@@ -183,7 +183,7 @@ def main(argv=None) -> None:
             print(f"{key}: {value}")
         print(f"wrote {args.out}/frames.png, diagram.*, replay.html, summary.json")
         return
-    from .training import CheckpointError  # torch: not needed by --station-only
+    from ..learning.training import CheckpointError  # torch: not needed by --station-only
 
     try:
         record = run_servo_demo(args.config, args.out, args.model, args.method, args.task,

@@ -200,7 +200,7 @@ def _decimate(mesh, target: int):
 def _write_obj(mesh, path: Path) -> None:
     mesh.fix_normals()
     normals = mesh.vertex_normals
-    lines = ["# written by sepn_drake.baxter_model"]
+    lines = ["# written by sepn_drake.sim.baxter_model"]
     lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices]
     lines += [f"vn {x:.5f} {y:.5f} {z:.5f}" for x, y, z in normals]
     lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in mesh.faces + 1]
@@ -351,7 +351,7 @@ def baxter_urdf(config: BaxterModelConfig | None = None, *,
         if not build_if_missing:
             raise ModelBuildError(
                 f"Baxter model cache {model_dir} does not exist. Build it with "
-                "`python -m sepn_drake.baxter_model` (or call baxter_urdf() with "
+                "`python -m sepn_drake.sim.baxter_model` (or call baxter_urdf() with "
                 "build_if_missing=True).")
         root.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{model_dir.name}.tmp-", dir=root))

@@ -25,7 +25,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from . import se3_torch
+from ..sim import se3_torch
 
 KINDS = ("sepn", "sepn_ja", "se3net", "se3net_ja", "flow", "flow_ja")
 CHANNELS = {"narrow": (8, 16, 32, 64, 128), "wide": (32, 64, 128, 256, 256)}

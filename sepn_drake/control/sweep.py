@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import DIAGRAMS_DIR, dump_yaml, load_station_config
+from ..config import DIAGRAMS_DIR, dump_yaml, load_station_config
 from .tasks import load_tasks
 
 SUMMARY_FIELDS = ["model", "method", "task", "success", "iterations", "stop_reason",
@@ -43,7 +43,7 @@ def model_labels(models: list[str]) -> list[str]:
 
 
 def _run_one(job: dict) -> dict:
-    from .servoing import run_task
+    from .closed_loop import run_task
 
     config = load_station_config(job["config"])
     task = next(t for t in load_tasks(job["tasks"]) if t.name == job["task"])
@@ -128,8 +128,8 @@ def parse_overrides(items: list[str]) -> dict:
     (a ConfigError names the bad key)."""
     from pydrake.common.yaml import yaml_load, yaml_load_typed
 
-    from .config import ConfigError, check_document
-    from .control import ServoConfig
+    from ..config import ConfigError, check_document
+    from .controller import ServoConfig
 
     lines = []
     for item in items or []:
@@ -211,7 +211,7 @@ def main(argv=None) -> None:
                         help="ServoConfig overrides (YAML values), e.g. stop_below=1e-6 "
                         "monitor_window=0")
     args = parser.parse_args(argv)
-    from .config import ConfigError
+    from ..config import ConfigError
 
     try:
         overrides = parse_overrides(args.servo)

@@ -18,7 +18,7 @@ key                    shape, dtype     value
 =====================  ===============  ==================================================
 
 Flow and visibility are computed at load time from the stored link poses with
-``sepn_drake.ground_truth`` (the station's own implementation). Splits are by
+``sepn_drake.sim.ground_truth`` (the station's own implementation). Splits are by
 trajectory: a trajectory's hash decides its split, so no trajectory is in two splits and
 adding shards never moves a trajectory to another split.
 
@@ -38,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import se3
-from .camera import Intrinsics, depth_to_xyz
-from .ground_truth import flow_from_link_poses, visibility_mask
-from .noise import jittered_camera_pose, noisy_depth
+from ..sim import se3
+from ..sim.camera import Intrinsics, depth_to_xyz
+from ..sim.ground_truth import flow_from_link_poses, visibility_mask
+from ..sim.noise import jittered_camera_pose, noisy_depth
 from .recording import ShardError, check_consistent, list_shards, read_metadata
 
 SPLITS = ("train", "val", "test")

@@ -66,7 +66,7 @@ class ServoConfig:
     monitor_min_skill: float = 0.0
     monitor_min_motion: float = 0.1
     monitor_above: float = 0.05
-    # Torch threads while a learned model runs in the closed loop (servoing.run_task):
+    # Torch threads while a learned model runs in the closed loop (closed_loop.run_task):
     # fixed, so that a task's result does not depend on how many cores or workers ran it.
     threads: int = 1
     # Learned models' convolutions: "auto" (bf16 + channels-last where the CPU has bf16
@@ -75,7 +75,7 @@ class ServoConfig:
     # SE3-Pose-Nets' pose path (the per-frame encoder call) on "eager" PyTorch, or on
     # "openvino", "onnxruntime" (fp32 only), "openvino_int8" (fp32 only; int8
     # convolutions, needs calibration_data) or "compile" (torch.compile): the runtimes of
-    # sepn_drake.runtimes (pip install 'sepn_drake[fast]' for all but compile).
+    # sepn_drake.control.runtimes (pip install 'sepn_drake[fast]' for all but compile).
     runtime: str = "eager"
     # Recorded shards (a scripts/collect_data.py directory) at the model's resolution,
     # whose "val" point clouds calibrate the int8 ranges of runtime "openvino_int8"; read
@@ -273,7 +273,7 @@ def check_point_cloud(points: np.ndarray) -> None:
 class PoseSpaceServo(LeafSystem):
     """Pose-space servo: one Gauss-Newton or backprop step per period, state in the Context.
 
-    The servo model (``sepn_drake.servo_models``) turns observations into residuals; it
+    The servo model (``sepn_drake.control.servo_models``) turns observations into residuals; it
     names the inputs it reads in ``model.inputs``. Input ports: ``point_cloud`` ((3, H, W)
     array), ``joint_angles`` (7), ``camera_pose`` (RigidTransform X_WC; the oracle),
     ``part_image`` and ``link_poses`` (ground-truth data association for the point-space

@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import losses, se3_torch
+from ..sim import se3_torch
+from . import losses
 
 MAX_DRIFT_STEPS = 30
 
@@ -207,8 +208,8 @@ def joint_sensitivity(model, station_config, spreads: dict, configurations: int 
                       delta_deg: float = 3.0, seed: int = 0) -> dict:
     """Median over configurations of (learned pose change / learned spread) over (true
     pose change / true spread) for +-delta on one joint alone, rendered by the station."""
-    from .sampling import sample_configurations
-    from .station import joint_limits, make_station, set_arm_positions
+    from ..data.sampling import sample_configurations
+    from ..sim.station import joint_limits, make_station, set_arm_positions
 
     station = make_station(station_config)
     context = station.CreateDefaultContext()
@@ -246,7 +247,7 @@ def mask_figure(models: dict, dataset, path: Path, index: int = 0) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .visualize import part_image_rgb
+    from ..visualize import part_image_rgb
 
     item = dataset[index]
     batch = {k: v[None] for k, v in item.items()}
@@ -278,7 +279,7 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
              pairs: int = 800) -> list[dict]:
     """Runs every measure for every checkpoint on every test set; writes CSV, markdown,
     JSON and the mask figure to ``out_dir``."""
-    from .dataset import FramePairDataset
+    from ..data.dataset import FramePairDataset
     from .training import load_model
 
     out = Path(out_dir)

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .baxter_model import PART_NAMES
-from .config import DIAGRAMS_DIR, load_yaml
+from ..config import DIAGRAMS_DIR, load_yaml
+from ..sim.baxter_model import PART_NAMES
 
 MIN_LINK_PIXELS = 5
 
@@ -43,7 +43,7 @@ def load_tasks(path: str | Path = DIAGRAMS_DIR / "tasks.yaml") -> list[ServoTask
 
 
 def link_pixel_counts(station, context, q) -> np.ndarray:
-    from .station import set_arm_positions
+    from ..sim.station import set_arm_positions
 
     set_arm_positions(station, context, q)
     parts = station.GetOutputPort("camera.part_image").Eval(context)
@@ -53,7 +53,7 @@ def link_pixel_counts(station, context, q) -> np.ndarray:
 def check_task(station, task: ServoTask) -> None:
     """Both ends finite, inside the joint limits and with every link in view, or a
     TaskError."""
-    from .station import RIGHT_ARM_JOINTS, joint_limits
+    from ..sim.station import RIGHT_ARM_JOINTS, joint_limits
 
     lower, upper = joint_limits(station)
     context = station.CreateDefaultContext()
@@ -82,7 +82,7 @@ def generate_tasks(station, sampling_config, n: int = 11, seed: int = 2018,
                    min_deg: float = 20.0, max_deg: float = 40.0) -> TaskSet:
     """Tasks whose goals differ from their starts by 20-40 degrees on every joint, both ends
     inside the data distribution's box and every link in view."""
-    from .station import joint_limits
+    from ..sim.station import joint_limits
 
     rng = np.random.default_rng(seed)
     lower, upper = joint_limits(station)
@@ -113,8 +113,8 @@ def main() -> None:
     """Writes diagrams/tasks.yaml (deterministic for a seed)."""
     import argparse
 
-    from .config import dump_yaml, load_station_config
-    from .station import make_station
+    from ..config import dump_yaml, load_station_config
+    from ..sim.station import make_station
 
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"))
@@ -125,7 +125,8 @@ def main() -> None:
     config = load_station_config(args.config)
     task_set = generate_tasks(make_station(config), config.sampling, args.n, args.seed)
     header = ("# The servoing tasks: start and goal right-arm joint positions (rad, s0..w2).\n"
-              "# Made by `python -m sepn_drake.tasks` (seed below); every joint differs by\n"
+              "# Made by `python -m sepn_drake.control.tasks` (seed below); "
+              "every joint differs by\n"
               "# 20-40 degrees, both ends inside the data distribution and in view.\n")
     Path(args.out).write_text(header + dump_yaml(task_set))
     print(f"wrote {args.out}: {len(task_set.tasks)} tasks, mean initial error "

@@ -15,7 +15,7 @@ also offers ``r.gradient(scale)`` for the backprop method.
 import numpy as np
 import torch
 
-from .ground_truth import flow_from_link_poses
+from ..sim.ground_truth import flow_from_link_poses
 
 NUM_JOINTS = 7
 
@@ -35,7 +35,7 @@ class _Precision:
     1e-3 finite difference of its flow drowns in bf16 rounding)."""
 
     def __init__(self, net, precision: str):
-        from .models import resolve_precision
+        from ..learning.models import resolve_precision
 
         auto = precision == "auto"
         precision = resolve_precision(precision)
@@ -87,7 +87,7 @@ class OraclePoseModel:
     reads = "true link poses (joint angles + kinematics)"
 
     def __init__(self, plant, dt: float):
-        from .station import arm_instance, arm_link_bodies
+        from ..sim.station import arm_instance, arm_link_bodies
 
         self._plant = plant
         self._context = plant.CreateDefaultContext()
@@ -125,7 +125,7 @@ class LearnedPoseModel:
     """An SE3-Pose-Net: poses from the encoder's pose path, prediction by its transition.
 
     The residual is D(P_t, u) P_t - P_goal over the K poses' 3x4 matrices. ``runtime``
-    runs the pose path on another inference runtime (``sepn_drake.runtimes``; "eager" is
+    runs the pose path on another inference runtime (``sepn_drake.control.runtimes``; "eager" is
     PyTorch itself); the transition stays in PyTorch.
     """
 
@@ -134,7 +134,7 @@ class LearnedPoseModel:
         """``horizon``: servo periods between the frames of the model's training pairs
         (its transition predicts that far ahead). ``calibration``: point clouds
         (N, 3, H, W) for runtime "openvino_int8" (``runtimes.pose_encoder``)."""
-        from . import se3_torch
+        from ..sim import se3_torch
 
         self._se3 = se3_torch
         self.horizon = horizon

@@ -6,7 +6,7 @@ Shapes: flow and points (B, 3, H, W) in metres; masks of pixels (B, H, W) bool; 
 
 import torch
 
-from . import se3_torch
+from ..sim import se3_torch
 
 
 def moving(flow: torch.Tensor, threshold: float) -> torch.Tensor:

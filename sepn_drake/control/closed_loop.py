@@ -10,9 +10,9 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from .control import PoseSpaceServo, ServoConfig
+from ..sim.station import jitter_camera, make_station, set_arm_positions
+from .controller import PoseSpaceServo, ServoConfig
 from .servo_models import OraclePoseModel
-from .station import jitter_camera, make_station, set_arm_positions
 from .tasks import ServoTask, check_task
 
 SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the original's rule)
@@ -31,7 +31,7 @@ def uses_joint_angles(model_name: str) -> bool:
     the checkpoint says, not its file name)."""
     if model_name == "oracle":
         return True
-    from .training import load_checkpoint
+    from ..learning.training import load_checkpoint
 
     return load_checkpoint(_checkpoint_file(model_name))["model_config"]["kind"].endswith("_ja")
 
@@ -54,9 +54,9 @@ def make_servo_model(model_name: str, station, station_config, dt: float,
     (``ServoConfig.calibration_data``), read only for that runtime."""
     if model_name == "oracle":
         return OraclePoseModel(station.GetSubsystemByName("plant"), dt)
+    from ..learning.training import CheckpointError, CheckpointMismatch, load_model
+    from ..sim.station import camera_intrinsics
     from .servo_models import LearnedPoseModel, PointSpaceModel
-    from .station import camera_intrinsics
-    from .training import CheckpointError, CheckpointMismatch, load_model
 
     path = _checkpoint_file(model_name)
     c = station_config.camera

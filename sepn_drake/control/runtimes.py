@@ -113,7 +113,7 @@ def calibration_points(data_dir, frames: int = 32, split: str = "val") -> np.nda
     """``frames`` point clouds (N, 3, H, W) float32, evenly spaced over the ``split`` of the
     recorded shards in ``data_dir`` (``scripts/collect_data.py``): calibration data for
     "openvino_int8"."""
-    from .dataset import FramePairDataset
+    from ..data.dataset import FramePairDataset
 
     data = FramePairDataset(data_dir, split=split)
     picks = np.linspace(0, len(data) - 1, min(frames, len(data))).astype(int)
@@ -126,7 +126,7 @@ def _check_calibration(net, calibration) -> np.ndarray:
         raise ValueError(
             "runtime 'openvino_int8' needs calibration data to set its int8 ranges: pass "
             f"calibration=<real depth point clouds, an array (N, 3, {c.height}, {c.width})>, "
-            "e.g. sepn_drake.runtimes.calibration_points('data/sim') from recorded shards; "
+            "e.g. sepn_drake.control.runtimes.calibration_points('data/sim') from recorded shards; "
             "in a servo config, calibration_data: <directory of recorded shards> (--servo "
             "runtime=openvino_int8 precision=fp32 calibration_data=data/sim)")
     calibration = np.asarray(calibration, np.float32)

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .config import StationConfig, dump_yaml
-from .files import fsync_dir
+from .. import __version__
+from ..config import StationConfig, dump_yaml
+from ..files import fsync_dir
 
 FORMAT_VERSION = 1
 SHARD_GLOB = "shard-*.h5"
@@ -88,9 +88,9 @@ class Recorder:
         from pydrake.math import RigidTransform
         from pydrake.systems.analysis import Simulator
 
-        from .camera import scaled_intrinsics
+        from ..sim.camera import scaled_intrinsics
+        from ..sim.station import make_station
         from .motions import MotionGenerator
-        from .station import make_station
 
         config.validate()
         self.config = config
@@ -118,9 +118,9 @@ class Recorder:
     def record_trajectory(self, seed: np.random.SeedSequence, frames: int,
                           progress: Callable[[int], None] | None = None) -> dict:
         """Records ``frames`` frames from a random reset pose; returns arrays and attrs."""
+        from ..sim.noise import CommandChannel, jittered_camera_pose, noisy_depth
+        from ..sim.station import set_arm_positions
         from .motions import frame_commands
-        from .noise import CommandChannel, jittered_camera_pose, noisy_depth
-        from .station import set_arm_positions
 
         motion_seed, noise_seed = seed.spawn(2)
         rng = np.random.default_rng(motion_seed)
@@ -219,7 +219,7 @@ def shard_metadata(config: StationConfig, intrinsics, X_WC: np.ndarray,
                    index: int | None = None) -> dict:
     """Root attributes of a shard recorded with ``config`` by a camera with ``intrinsics``
     at ``X_WC``."""
-    from .baxter_model import PART_NAMES, RIGHT_ARM_JOINTS
+    from ..sim.baxter_model import PART_NAMES, RIGHT_ARM_JOINTS
 
     c = config
     meta = {
@@ -514,10 +514,10 @@ def check_view(config: StationConfig, station) -> None:
     """ViewError unless the camera sees the arm at the centre of the reset poses
     (``sampling.center``): at least ``MIN_ARM_SHARE`` of the image and every link. A camera
     pointing away would otherwise record shards with no arm in them."""
-    from .baxter_model import PART_NAMES
-    from .config import CameraConfig
-    from .station import joint_limits
-    from .tasks import MIN_LINK_PIXELS, link_pixel_counts
+    from ..config import CameraConfig
+    from ..control.tasks import MIN_LINK_PIXELS, link_pixel_counts
+    from ..sim.baxter_model import PART_NAMES
+    from ..sim.station import joint_limits
 
     lower, upper = joint_limits(station)
     q = np.clip(config.sampling.center, lower, upper)
@@ -663,7 +663,7 @@ def collect(config: StationConfig, out_dir: str | Path, frames: int, workers: in
             for k in todo:
                 stats.append(recorder.record_shard(k, out_dir, bar.update))
         else:
-            from .station import make_station
+            from ..sim.station import make_station
 
             check_view(config, make_station(config))
             stats = _collect_parallel(config, out_dir, todo, workers, bar)
@@ -723,7 +723,7 @@ def _collect_parallel(config, out_dir: Path, todo: list[int], workers: int, bar)
 def cli_main(argv=None, doc: str | None = None) -> int:
     import argparse
 
-    from .config import DIAGRAMS_DIR, load_station_config
+    from ..config import DIAGRAMS_DIR, load_station_config
 
     parser = argparse.ArgumentParser(description=doc,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)

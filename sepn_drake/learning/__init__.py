@@ -1,0 +1,1 @@
+"""Learning: the networks, their losses, the training loop and checkpoints, evaluation."""

@@ -1,0 +1,1 @@
+"""Simulation: the Baxter model, the Drake station, camera, sensor noise, ground truth, SE(3)."""
