@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from sepn_drake.learning import losses, se3_torch
+from sepn_drake.learning import losses
 from sepn_drake.learning.losses import (
     flow_error,
     flow_error_terms,
@@ -11,6 +11,7 @@ from sepn_drake.learning.losses import (
     normalized_3d_loss,
     pose_consistency_loss,
 )
+from sepn_drake.sim import se3_torch
 
 
 def test_3d_loss_by_hand():
