@@ -117,7 +117,7 @@ def test_int8_runtime_says_what_calibration_to_pass():
 
 
 def test_servo_config_asks_int8_for_calibration_data():
-    from sepn_drake.control import ServoConfig
+    from sepn_drake.control.controller import ServoConfig
 
     with pytest.raises(ValueError, match="calibration_data=data/sim"):
         ServoConfig(runtime="openvino_int8").validate()
