@@ -1,6 +1,7 @@
-# An SE3-Pose-Net whose masks are also tied to the true part labels (losses.mask_label_loss,
-# privileged simulator labels, training only), over configs/train_cpu.yaml: the
-# segmentation row "with labels" of docs/results.md. Short: labels segment quickly.
-iterations: 3000
-lr_milestones: [2000, 2600]
+# The SE3-Pose-Net segmentation run with part labels, over configs/train_cpu.yaml: Table I's
+# depth-only SE3-Pose-Net, fine-tuned with its masks also tied to the true part labels
+# (losses.mask_label_loss; privileged simulator labels, training only).
+init_from: models/checkpoints/table1/sepn_6k.pt
+iterations: 1500
+lr_milestones: [1000]
 mask_label_weight: 1.0
