@@ -13,8 +13,12 @@ from sepn_drake.learning.evaluation import evaluate, matched_iou
 def test_matched_iou_is_invariant_to_channel_order():
     rng = np.random.default_rng(0)
     confusion = np.diag(rng.integers(50, 100, 8)) + rng.integers(0, 5, (8, 8))
-    shuffled = confusion[rng.permutation(8)]
+    order = rng.permutation(8)
+    shuffled = confusion[order]
     assert matched_iou(confusion)["mean_iou"] == pytest.approx(matched_iou(shuffled)["mean_iou"])
+    # The matching pairs each shuffled channel with the part it came from.
+    assert sorted(matched_iou(shuffled)["matching"]) == sorted(
+        [[i, int(order[i])] for i in range(8)])
     assert matched_iou(confusion)["mean_iou"] > 0.6
     merged = np.zeros((8, 8), int)
     merged[0, :] = 100  # one channel owns everything: only one part can match it

@@ -104,7 +104,8 @@ def matched_iou(confusion: np.ndarray) -> dict:
     per_part = np.zeros(confusion.shape[1])
     per_part[cols] = iou[rows, cols]
     return {"mean_iou": float(per_part.mean()), "arm_mean_iou": float(per_part[1:].mean()),
-            "part_iou": per_part.round(3).tolist()}
+            "part_iou": per_part.round(3).tolist(),
+            "matching": [[int(r), int(c)] for r, c in zip(rows, cols)]}
 
 
 @torch.no_grad()
@@ -241,7 +242,11 @@ def joint_sensitivity(model, station_config, spreads: dict, configurations: int 
 
 
 def mask_figure(models: dict, dataset, path: Path, index: int = 0) -> None:
-    """Paper Fig. 4: depth, true parts and each model's masks for one test frame."""
+    """Paper Fig. 4: depth, true parts and each model's masks for one test frame.
+
+    ``models``: name -> (model, matching), where matching pairs mask channels with the
+    true parts they were matched to on the test set (``matched_iou``); each channel is
+    drawn in its part's colour (unmatched channels as background)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -253,10 +258,13 @@ def mask_figure(models: dict, dataset, path: Path, index: int = 0) -> None:
     batch = {k: v[None] for k, v in item.items()}
     with_masks = {}
     with torch.no_grad():
-        for name, model in models.items():
+        for name, (model, matching) in models.items():
             out = model(batch)
             if "masks" in out:
-                with_masks[name] = out["masks"][0].argmax(0).numpy()
+                part_of = np.zeros(out["masks"].shape[1], np.int64)
+                for channel, part in matching:
+                    part_of[channel] = part
+                with_masks[name] = part_of[out["masks"][0].argmax(0).numpy()]
     cols = 2 + len(with_masks)
     fig, axes = plt.subplots(1, cols, figsize=(3 * cols, 2.8))
     depth = item["points"][2].numpy()
@@ -291,11 +299,12 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
             model, checkpoint = load_model(path, resolution=dataset.resolution,
                                            intrinsics=dataset.intrinsics)
             label = checkpoint["model_config"]["kind"]
-            loaded.setdefault(label, model)
             row = {"model": label, "checkpoint": str(path), "test_set": name,
                    "iteration": checkpoint.get("iteration"),
                    "privileged_labels": privileged_labels(checkpoint["train_config"])}
             row.update(prediction_metrics(model, dataset, pairs))
+            if name == "clean" and "matching" in row:
+                loaded[Path(path).stem] = (model, row["matching"])
             if hasattr(model, "poses"):
                 sample = pose_sample(model, dataset)
                 row.update(pose_joint_correlation(sample))
