@@ -118,7 +118,7 @@ class MotionConfig:
 
 @dataclasses.dataclass
 class RecordingConfig:
-    """How recordings are cut into trajectories and HDF5 shards (``sepn_drake.data.recording``).
+    """How recordings are cut into trajectories and HDF5 shards (``sepn_drake.data.recorder``).
 
     Frames are recorded at ``camera.fps``. A shard holds ``trajectories_per_shard``
     trajectories of ``trajectory_frames`` frames each; shard i's data depends only on

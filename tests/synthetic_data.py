@@ -85,7 +85,7 @@ class SyntheticPairs(torch.utils.data.Dataset):
 
 def write_shard(out_dir, index: int, config, trajectories: int = 2, frames: int = 6,
                 arm: bool = True):
-    """Shard ``index`` as the recorder writes it (``recording.ShardWriter``, a real HDF5
+    """Shard ``index`` as the recorder writes it (``shards.ShardWriter``, a real HDF5
     file) with ``config``'s metadata, but without Drake: a wall 2 m away and, with ``arm``,
     the blocks of ``SyntheticPairs`` as links 1-3, moving sideways a pixel a frame."""
     import copy
@@ -93,7 +93,7 @@ def write_shard(out_dir, index: int, config, trajectories: int = 2, frames: int 
 
     import numpy as np
 
-    from sepn_drake.data.recording import ShardWriter, shard_metadata, shard_name
+    from sepn_drake.data.shards import ShardWriter, shard_metadata, shard_name
     from sepn_drake.sim.camera import look_at, scaled_intrinsics
 
     config = copy.deepcopy(config)

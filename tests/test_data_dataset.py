@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import torch
 
+from sepn_drake.data.collection import collect
 from sepn_drake.data.dataset import SPLITS, FramePairDataset, trajectory_split
-from sepn_drake.data.recording import ShardError, collect
+from sepn_drake.data.shards import ShardError
 from sepn_drake.sim.ground_truth import flow_from_link_poses, visibility_mask
 from sepn_drake.sim.station import set_arm_positions
 

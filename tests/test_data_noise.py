@@ -4,15 +4,17 @@ import copy
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
 from sepn_drake.config import DIAGRAMS_DIR, NoiseConfig, load_station_config
 from sepn_drake.sim.noise import (
-    CommandChannel,
+    NoisyCommandChannel,
     depth_edges,
     depth_sigma,
     jittered_camera_pose,
     noisy_depth,
 )
+from sepn_drake.sim.station import command_in_frame
 
 
 def _config(**changes):
@@ -68,20 +70,34 @@ def test_camera_jitter_statistics():
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
 
 
-def test_command_latency_and_velocity_noise():
-    channel = CommandChannel(_config(command_latency_frames=1), 7, np.random.default_rng(4))
+def test_command_latency_and_velocity_noise(station):
+    """A command reaches the arm a frame late (what the recorder logs as applied is what
+    the channel outputs during that frame), with noise of the configured size; a clean
+    station passes the command through."""
+    channel = NoisyCommandChannel(_config(command_latency_frames=1), 30.0, seed=4, n=7)
+    simulator = Simulator(channel)
+    context = simulator.get_mutable_context()
     u = [np.full(7, k + 1.0) for k in range(3)]
-    np.testing.assert_array_equal(channel.send(u[0]), np.zeros(7))
-    np.testing.assert_array_equal(channel.send(u[1]), u[0])
-    np.testing.assert_array_equal(channel.send(u[2]), u[1])
+    for k, expected in enumerate([np.zeros(7), u[0], u[1]]):
+        if k:
+            simulator.AdvanceTo(k / 30)
+        channel.get_input_port().FixValue(context, u[k])
+        np.testing.assert_array_equal(channel.command_in_frame(context, k), expected)
+    simulator.AdvanceTo(2.5 / 30)
+    np.testing.assert_array_equal(channel.get_output_port().Eval(context), u[1])
 
-    noisy = CommandChannel(_config(command_latency_frames=0, velocity_noise_sigma=0.05), 7,
-                           np.random.default_rng(5))
-    errors = np.stack([noisy.send(np.ones(7)) - 1.0 for _ in range(2000)])
+    noisy = NoisyCommandChannel(_config(command_latency_frames=0, velocity_noise_sigma=0.05),
+                                30.0, seed=5, n=7)
+    context = noisy.CreateDefaultContext()
+    noisy.get_input_port().FixValue(context, np.ones(7))
+    errors = np.stack([noisy.command_in_frame(context, k) - 1.0 for k in range(2000)])
     assert errors.std() == pytest.approx(0.05, rel=0.05)
-    clean = CommandChannel(_config(enabled=False, command_latency_frames=3,
-                                   velocity_noise_sigma=0.05), 7, np.random.default_rng(6))
-    np.testing.assert_array_equal(clean.send(np.ones(7)), np.ones(7))
+    noisy.set_seed(context, 6)  # another seed, other draws
+    assert not np.array_equal(noisy.command_in_frame(context, 0) - 1.0, errors[0])
+
+    station_context = station.CreateDefaultContext()
+    station.GetInputPort("baxter.velocity_command").FixValue(station_context, np.ones(7))
+    np.testing.assert_array_equal(command_in_frame(station, station_context, 3), np.ones(7))
 
 
 def test_noisy_recording_keeps_ground_truth_exact(station):
@@ -89,7 +105,7 @@ def test_noisy_recording_keeps_ground_truth_exact(station):
     poses are exactly the station's at the stored joint angles and camera pose."""
     from pydrake.math import RigidTransform
 
-    from sepn_drake.data.recording import Recorder
+    from sepn_drake.data.recorder import Recorder
     from sepn_drake.sim.station import set_arm_positions
 
     config = load_station_config(DIAGRAMS_DIR / "noisy.yaml")

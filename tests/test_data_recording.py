@@ -14,14 +14,13 @@ import numpy as np
 import pytest
 
 from sepn_drake.config import REPO_ROOT, dump_yaml
+from sepn_drake.data.collection import collect, parse_shard_spec
 from sepn_drake.data.dataset import FramePairDataset
-from sepn_drake.data.recording import (
+from sepn_drake.data.recorder import Recorder
+from sepn_drake.data.shards import (
     FRAME_DATASETS,
-    Recorder,
     ShardError,
-    collect,
     num_shards,
-    parse_shard_spec,
     read_metadata,
     shard_name,
     verify,

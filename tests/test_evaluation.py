@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from sepn_drake.data.recording import collect
+from sepn_drake.data.collection import collect
 from sepn_drake.learning.evaluation import evaluate, matched_iou
 
 

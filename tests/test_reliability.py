@@ -17,15 +17,9 @@ from synthetic_data import SyntheticPairs, write_shard
 from sepn_drake.config import REPO_ROOT, ConfigError, StationConfig, dump_yaml, load_yaml
 from sepn_drake.control.closed_loop import uses_joint_angles
 from sepn_drake.control.tasks import ServoTask, TaskError, check_task, load_tasks
+from sepn_drake.data.collection import ShardLocks, ViewError, collect
 from sepn_drake.data.dataset import FramePairDataset
-from sepn_drake.data.recording import (
-    ShardError,
-    ShardLocks,
-    ViewError,
-    collect,
-    shard_name,
-    verify,
-)
+from sepn_drake.data.shards import ShardError, shard_name, verify
 from sepn_drake.learning.models import ModelConfig
 from sepn_drake.learning.training import (
     CHECKPOINT_FORMAT,

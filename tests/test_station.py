@@ -1,5 +1,7 @@
 """The station diagram: ports, velocity-command tracking, limits, bad input."""
 
+import copy
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -115,7 +117,9 @@ def test_noisy_station_perturbs_depth_and_commands_not_ground_truth():
 
     config = load_station_config(DIAGRAMS_DIR / "noisy.yaml")
     assert config.noise.enabled and config.noise.command_latency_frames >= 1
-    clean, noisy = make_station(config), make_station(config, apply_noise=True, noise_seed=1)
+    clean_config = copy.deepcopy(config)
+    clean_config.noise.enabled = False
+    clean, noisy = make_station(clean_config), make_station(config, noise_seed=1)
     outputs = {}
     for name, station in (("clean", clean), ("noisy", noisy)):
         context = station.CreateDefaultContext()

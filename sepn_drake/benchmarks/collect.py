@@ -7,7 +7,7 @@ import tempfile
 from pathlib import Path
 
 from ..config import DIAGRAMS_DIR, load_station_config
-from ..data.recording import collect
+from ..data.collection import collect
 
 
 def collect_stats(workers: int = 1, config_path: str | Path = DIAGRAMS_DIR / "sim.yaml",

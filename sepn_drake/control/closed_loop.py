@@ -93,7 +93,7 @@ def build_servo_diagram(station_config, model_name: str, servo_config: ServoConf
     """Station (noisy when ``station_config.noise.enabled``) + servo, in one Diagram."""
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_station(
-        station_config, meshcat=meshcat, apply_noise=True, noise_seed=noise_seed))
+        station_config, meshcat=meshcat, noise_seed=noise_seed))
     model = make_servo_model(model_name, station, station_config, 1.0 / servo_config.rate_hz,
                              servo_config.precision, servo_config.runtime,
                              servo_config.calibration_data)

@@ -7,8 +7,7 @@ import numpy as np
 
 from ..config import DIAGRAMS_DIR, load_yaml
 from ..sim.baxter_model import PART_NAMES
-
-MIN_LINK_PIXELS = 5
+from ..sim.station import MIN_LINK_PIXELS, link_pixel_counts
 
 
 @dataclasses.dataclass
@@ -40,14 +39,6 @@ def load_tasks(path: str | Path = DIAGRAMS_DIR / "tasks.yaml") -> list[ServoTask
             if len(getattr(task, key)) != 7:
                 raise TaskError(f"{path}: {task.name}.{key} must have 7 joint positions.")
     return task_set.tasks
-
-
-def link_pixel_counts(station, context, q) -> np.ndarray:
-    from ..sim.station import set_arm_positions
-
-    set_arm_positions(station, context, q)
-    parts = station.GetOutputPort("camera.part_image").Eval(context)
-    return np.bincount(parts.ravel(), minlength=len(PART_NAMES) + 1)[1:]
 
 
 def check_task(station, task: ServoTask) -> None:

@@ -42,7 +42,7 @@ from ..sim import se3
 from ..sim.camera import Intrinsics, depth_to_xyz
 from ..sim.ground_truth import flow_from_link_poses, visibility_mask
 from ..sim.noise import jittered_camera_pose, noisy_depth
-from .recording import ShardError, check_consistent, list_shards, read_metadata
+from .shards import ShardError, check_consistent, list_shards, read_metadata
 
 SPLITS = ("train", "val", "test")
 DEFAULT_FRACTIONS = (0.7, 0.15, 0.15)

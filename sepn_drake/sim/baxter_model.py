@@ -33,6 +33,7 @@ MODEL_FORMAT_VERSION = 5
 RIGHT_ARM_JOINTS = ("right_s0", "right_s1", "right_e0", "right_e1",
                     "right_w0", "right_w1", "right_w2")
 PART_NAMES = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
+NUM_JOINTS = len(RIGHT_ARM_JOINTS)
 
 # Baxter's "tucked" left arm keeps it behind the torso, out of the right arm's images.
 DEFAULT_NOMINAL_POSITIONS = {

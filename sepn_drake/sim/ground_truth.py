@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .baxter_model import PART_NAMES
 from .camera import Intrinsics, project
 from .se3 import relative_motion
 
-NUM_PARTS = 7  # right-arm links; part id 0 is the background
+NUM_PARTS = len(PART_NAMES)  # right-arm links; part id 0 is the background
 
 
 def part_ids_from_labels(label: np.ndarray, label_to_part: np.ndarray) -> np.ndarray:

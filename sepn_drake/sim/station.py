@@ -31,6 +31,7 @@ from pydrake.geometry import (
     DepthRange,
     DepthRenderCamera,
     MakeRenderEngineVtk,
+    MeshcatVisualizer,
     RenderCameraCore,
     RenderEngineVtkParams,
 )
@@ -39,17 +40,26 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Demultiplexer
-from pydrake.systems.sensors import CameraInfo, RgbdSensor
+from pydrake.systems.primitives import (
+    Adder,
+    Demultiplexer,
+    Gain,
+    MatrixGain,
+    Multiplexer,
+    Saturation,
+    ZeroOrderHold,
+)
+from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageLabel16I, RgbdSensor
 
 from ..config import StationConfig
-from .baxter_model import PART_NAMES, RIGHT_ARM_JOINTS, baxter_urdf
+from .baxter_model import NUM_JOINTS, PART_NAMES, RIGHT_ARM_JOINTS, baxter_urdf
 from .camera import depth_to_xyz, look_at, scaled_intrinsics
 from .ground_truth import part_ids_from_labels
+from .noise import NoisyCommandChannel, NoisyDepthImage, jittered_camera_pose
 from .se3 import from_rigid_transform, inverse
 
 RENDERER = "vtk_egl"
-NUM_JOINTS = len(RIGHT_ARM_JOINTS)
+MIN_LINK_PIXELS = 5  # a link counts as in view with at least this many pixels
 
 
 class _FiniteCommandCheck(LeafSystem):
@@ -84,23 +94,13 @@ class VelocityCommandIntegrator(Diagram):
     limit). Outputs the position command q and the PD desired state [q, v_a]. A NaN or
     infinite command is refused with an error instead of being integrated.
 
-    Built from Drake's C++ systems: two ZeroOrderHolds (q and v_a, the discrete state, updated
-    together from the pre-update values) around Gain, Adder and Saturation. At 250 Hz the
-    Python callback this replaced was most of a station step's cost; this form agrees
-    with it to rounding (``tests/test_station.py`` keeps it as the reference).
+    Built from Drake's C++ systems (a Python callback at 250 Hz would cost most of a
+    station step): two ZeroOrderHolds (q and v_a, the discrete state, updated together from
+    the pre-update values) around Gain, Adder and Saturation.
     """
 
     def __init__(self, lower, upper, period: float):
         super().__init__()
-        from pydrake.systems.primitives import (
-            Adder,
-            Gain,
-            MatrixGain,
-            Multiplexer,
-            Saturation,
-            ZeroOrderHold,
-        )
-
         lower, upper = np.asarray(lower, float), np.asarray(upper, float)
         n = len(lower)
         self._n, self._lower, self._upper = n, lower, upper
@@ -148,8 +148,6 @@ class DepthToPointCloudImage(LeafSystem):
     def __init__(self, intrinsics):
         super().__init__()
         self._K = intrinsics
-        from pydrake.systems.sensors import ImageDepth32F
-
         self._depth = self.DeclareAbstractInputPort(
             "depth_image", AbstractValue.Make(ImageDepth32F(intrinsics.width, intrinsics.height)))
         self.DeclareAbstractOutputPort(
@@ -168,8 +166,6 @@ class LabelToPartImage(LeafSystem):
 
     def __init__(self, intrinsics, label_to_part: np.ndarray):
         super().__init__()
-        from pydrake.systems.sensors import ImageLabel16I
-
         self._lookup = np.asarray(label_to_part, np.uint8)
         self._label = self.DeclareAbstractInputPort(
             "label_image", AbstractValue.Make(ImageLabel16I(intrinsics.width, intrinsics.height)))
@@ -183,73 +179,8 @@ class LabelToPartImage(LeafSystem):
                                               self._lookup))
 
 
-class NoisyDepthImage(LeafSystem):
-    """Depth -> depth as a structured-light sensor reads it (``sepn_drake.sim.noise``).
-
-    The noise of a frame is drawn from a generator seeded by (seed, frame number at the
-    camera rate): a pure function of time, so a re-evaluation gives the same image and no
-    generator state needs to live outside the Context.
-    """
-
-    def __init__(self, intrinsics, noise_config, fps: float, seed: int):
-        super().__init__()
-        from pydrake.systems.sensors import ImageDepth32F
-
-        self._noise, self._fps, self._seed = noise_config, fps, seed
-        blank = ImageDepth32F(intrinsics.width, intrinsics.height)
-        self._depth = self.DeclareAbstractInputPort("depth_image", AbstractValue.Make(blank))
-        self.DeclareAbstractOutputPort("depth_image", lambda: AbstractValue.Make(blank),
-                                       self._calc)
-
-    def _calc(self, context, output):
-        from .noise import noisy_depth
-
-        frame = int(round(context.get_time() * self._fps))
-        rng = np.random.default_rng([self._seed, frame])
-        image = output.get_mutable_value()
-        image.mutable_data[:, :, 0] = noisy_depth(self._depth.Eval(context).data[:, :, 0],
-                                                  self._noise, rng)
-
-
-class NoisyCommandChannel(LeafSystem):
-    """Velocity commands reach the arm ``command_latency_frames`` camera frames late, with
-    Gaussian noise: the queue of commands in flight is discrete state (in the Context)."""
-
-    def __init__(self, noise_config, fps: float, seed: int, n: int = NUM_JOINTS):
-        super().__init__()
-        self._n, self._sigma, self._seed, self._fps = n, noise_config.velocity_noise_sigma, \
-            seed, fps
-        self._latency = noise_config.command_latency_frames
-        self._command = self.DeclareVectorInputPort("velocity_command", n)
-        # After the update of frame k the queue holds u_{k-L} .. u_k; u_{k-L} reaches the arm.
-        self._queue = self.DeclareDiscreteState((self._latency + 1) * n)
-        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / fps, 0.0, self._shift)
-        self.DeclareVectorOutputPort("velocity_command", n, self._calc)
-
-    def _shift(self, context, discrete_state):
-        queue = context.get_discrete_state(self._queue).get_value().reshape(-1, self._n)
-        u = self._command.Eval(context)
-        if not np.all(np.isfinite(u)):
-            raise ValueError(f"baxter.velocity_command holds a non-finite value {u.tolist()}; "
-                             "send finite joint velocities (rad/s).")
-        queue = np.vstack([queue[1:], u[None]])
-        discrete_state.get_mutable_vector(self._queue).set_value(queue.ravel())
-
-    def _calc(self, context, output):
-        if self._latency:
-            u = context.get_discrete_state(self._queue).get_value()[:self._n]
-        else:
-            u = self._command.Eval(context)
-        if self._sigma > 0:
-            frame = int(np.floor(context.get_time() * self._fps + 1e-9))
-            u = u + np.random.default_rng([self._seed, frame]).normal(0, self._sigma, self._n)
-        output.SetFromVector(u)
-
-
 def jitter_camera(station, station_context, noise_config, rng) -> None:
     """Moves the camera by the noise model's per-trajectory pose jitter (in the Context)."""
-    from .noise import jittered_camera_pose
-
     camera = station.GetSubsystemByName("camera")
     camera_context = station.GetMutableSubsystemContext(camera, station_context)
     X = jittered_camera_pose(camera.default_X_PB().GetAsMatrix4(), noise_config, rng)
@@ -325,23 +256,13 @@ def _camera(config: StationConfig, scene_graph) -> RgbdSensor:
                             ClippingRange(0.05, 20.0), RigidTransform())
     depth_camera = DepthRenderCamera(core, DepthRange(c.depth_range[0], c.depth_range[1]))
     X_WC = RigidTransform(look_at(c.position, c.target, c.up))
-    sensor = RgbdSensor(parent_id=scene_graph.world_frame_id(), X_PB=X_WC,
-                        depth_camera=depth_camera, show_window=False)
-    return sensor
+    return RgbdSensor(parent_id=scene_graph.world_frame_id(), X_PB=X_WC,
+                      depth_camera=depth_camera, show_window=False)
 
 
-def make_station(config: StationConfig | None = None, meshcat=None, apply_noise: bool = False,
-                 noise_seed: int = 0):
-    """Builds the station Diagram (see the module docstring for its ports).
-
-    With ``apply_noise`` and ``config.noise.enabled`` the diagram itself is the noisy
-    sensor (depth noise and dropout, command latency and noise; ground-truth ports stay
-    exact), as servoing in the noisy condition needs. The recorder leaves it off: it
-    applies the same noise model frame by frame to what it stores.
-    """
-    config = config or StationConfig()
-    config.validate()
-    builder = DiagramBuilder()
+def _add_arm(builder, config: StationConfig):
+    """The plant with Baxter (only the right arm moves, PD-actuated, gravity compensated)
+    and the room; returns (plant, scene_graph, arm instance)."""
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=config.arm.time_step,
                              discrete_contact_approximation="sap"), builder)
@@ -359,37 +280,43 @@ def make_station(config: StationConfig | None = None, meshcat=None, apply_noise:
                                                         d=config.arm.kd[j]))
     _add_room(plant, config)
     plant.Finalize()
+    return plant, scene_graph, instance
 
-    lower = plant.GetPositionLowerLimits()
-    upper = plant.GetPositionUpperLimits()
+
+def _add_command_path(builder, config: StationConfig, plant, instance, noise_seed: int):
+    """Velocity command (through the noisy channel when noise is on) -> integrator -> PD
+    desired state; exports the command input and the position command."""
     integrator = builder.AddNamedSystem(
         "velocity_integrator",
-        VelocityCommandIntegrator(lower, upper, config.arm.command_period))
+        VelocityCommandIntegrator(plant.GetPositionLowerLimits(),
+                                  plant.GetPositionUpperLimits(), config.arm.command_period))
     builder.Connect(integrator.GetOutputPort("desired_state"),
                     plant.get_desired_state_input_port(instance))
-    noisy = apply_noise and config.noise.enabled
-    if noisy:
-        channel = builder.AddNamedSystem(
-            "command_channel", NoisyCommandChannel(config.noise, config.camera.fps, noise_seed))
-        builder.Connect(channel.get_output_port(), integrator.get_input_port())
-        builder.ExportInput(channel.get_input_port(), "baxter.velocity_command")
-    else:
-        builder.ExportInput(integrator.get_input_port(), "baxter.velocity_command")
+    command_input = integrator.get_input_port()
+    if config.noise.enabled:
+        channel = builder.AddNamedSystem("command_channel", NoisyCommandChannel(
+            config.noise, config.camera.fps, noise_seed, NUM_JOINTS))
+        builder.Connect(channel.get_output_port(), command_input)
+        command_input = channel.get_input_port()
+    builder.ExportInput(command_input, "baxter.velocity_command")
     builder.ExportOutput(integrator.GetOutputPort("position_commanded"),
                          "baxter.position_commanded")
-
     demux = builder.AddNamedSystem("state_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
     builder.Connect(plant.get_state_output_port(instance), demux.get_input_port())
     builder.ExportOutput(demux.get_output_port(0), "baxter.position_measured")
     builder.ExportOutput(demux.get_output_port(1), "baxter.velocity_measured")
 
+
+def _add_camera_path(builder, config: StationConfig, plant, scene_graph, instance,
+                     noise_seed: int) -> None:
+    """The depth camera (with depth noise when noise is on), its XYZ and part images, and
+    the links' poses in the camera frame."""
     scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL")))
-    sensor = _camera(config, scene_graph)
-    builder.AddNamedSystem("camera", sensor)
+    sensor = builder.AddNamedSystem("camera", _camera(config, scene_graph))
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
     K = scaled_intrinsics(config.camera)
     depth_port = sensor.depth_image_32F_output_port()
-    if noisy:
+    if config.noise.enabled:
         noisy_depth = builder.AddNamedSystem(
             "depth_noise", NoisyDepthImage(K, config.noise, config.camera.fps, noise_seed))
         builder.Connect(depth_port, noisy_depth.get_input_port())
@@ -414,18 +341,27 @@ def make_station(config: StationConfig | None = None, meshcat=None, apply_noise:
                     link_poses.GetInputPort("camera_pose"))
     builder.ExportOutput(link_poses.get_output_port(), "baxter.link_poses_in_camera")
 
+
+def make_station(config: StationConfig | None = None, meshcat=None, noise_seed: int = 0):
+    """Builds the station Diagram (see the module docstring for its ports).
+
+    With ``config.noise.enabled`` the diagram is the noisy sensor (depth noise and
+    dropout, command latency and noise; ground-truth ports stay exact), seeded by
+    ``noise_seed`` (``set_noise_seeds`` changes it in a Context).
+    """
+    config = config or StationConfig()
+    config.validate()
+    builder = DiagramBuilder()
+    plant, scene_graph, instance = _add_arm(builder, config)
+    _add_command_path(builder, config, plant, instance, noise_seed)
+    _add_camera_path(builder, config, plant, scene_graph, instance, noise_seed)
     builder.ExportOutput(plant.get_body_poses_output_port(), "plant.body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
-
     if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer
-
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
-
     diagram = builder.Build()
     diagram.set_name("baxter_station")
-    q0 = np.asarray(config.arm.initial_positions, float)
-    plant.SetDefaultPositions(instance, q0)
+    plant.SetDefaultPositions(instance, np.asarray(config.arm.initial_positions, float))
     return diagram
 
 
@@ -443,7 +379,8 @@ def joint_limits(station) -> tuple[np.ndarray, np.ndarray]:
 
 
 def set_arm_positions(station, station_context, q) -> None:
-    """Puts the arm at q (rad) at rest, with the position command equal to q.
+    """Puts the arm at q (rad) at rest, with the position command equal to q and no
+    command in flight.
 
     ``station_context`` is the station's own context (the root context when the station
     is the root system; otherwise ``station.GetMyMutableContextFromRoot(root)``).
@@ -461,15 +398,36 @@ def set_arm_positions(station, station_context, q) -> None:
     plant.SetVelocities(plant_context, arm_instance(plant), np.zeros(NUM_JOINTS))
     integrator = station.GetSubsystemByName("velocity_integrator")
     integrator.set_positions(station.GetMutableSubsystemContext(integrator, station_context), q)
+    if station.HasSubsystemNamed("command_channel"):
+        channel = station.GetSubsystemByName("command_channel")
+        channel.clear(station.GetMutableSubsystemContext(channel, station_context))
+
+
+def set_noise_seeds(station, station_context, depth_seed: int, command_seed: int) -> None:
+    """Seeds the noisy sensor's depth noise and command noise (nothing in a clean station)."""
+    for name, seed in (("depth_noise", depth_seed), ("command_channel", command_seed)):
+        if station.HasSubsystemNamed(name):
+            system = station.GetSubsystemByName(name)
+            system.set_seed(station.GetMutableSubsystemContext(system, station_context), seed)
+
+
+def command_in_frame(station, station_context, frame: int) -> np.ndarray:
+    """The velocity command that reaches the arm during camera frame ``frame``, read at
+    the frame's start with the frame's command on ``baxter.velocity_command``: that
+    command itself on a clean station, late and noisy through the noisy one."""
+    if station.HasSubsystemNamed("command_channel"):
+        channel = station.GetSubsystemByName("command_channel")
+        return channel.command_in_frame(station.GetSubsystemContext(channel, station_context),
+                                        frame)
+    return station.GetInputPort("baxter.velocity_command").Eval(station_context)
+
+
+def link_pixel_counts(station, station_context, q) -> np.ndarray:
+    """Pixels of each link s0..w2 the camera sees with the arm at q."""
+    set_arm_positions(station, station_context, q)
+    parts = station.GetOutputPort("camera.part_image").Eval(station_context)
+    return np.bincount(parts.ravel(), minlength=len(PART_NAMES) + 1)[1:]
 
 
 def camera_intrinsics(config: StationConfig):
     return scaled_intrinsics(config.camera)
-
-
-def label_lookup(station) -> np.ndarray:
-    return label_to_part_lookup(station_plant(station))
-
-
-__all__ = ["make_station", "set_arm_positions", "joint_limits", "label_lookup",
-           "camera_intrinsics", "PART_NAMES", "RIGHT_ARM_JOINTS", "VelocityCommandIntegrator"]

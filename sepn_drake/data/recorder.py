@@ -1,0 +1,172 @@
+"""The recorder: the station driven by recorded motions, frame by frame, into shards.
+
+Shard i is seeded by ``(recording.seed, i)`` only, so the same command gives identical data
+whatever the number of workers, processes or machines that record it. The station is the
+one that servoing uses: with ``noise.enabled`` its own noise systems perturb the depth and
+the commands, and the recorder only seeds them and jitters the camera per trajectory.
+"""
+
+import errno
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+
+from ..config import StationConfig
+from ..files import fsync_dir
+from ..sim.baxter_model import NUM_JOINTS
+from ..sim.camera import scaled_intrinsics
+from ..sim.station import (
+    command_in_frame,
+    jitter_camera,
+    make_station,
+    set_arm_positions,
+    set_noise_seeds,
+)
+from .motions import MotionGenerator, frame_commands
+from .shards import ShardError, ShardWriter, frames_per_shard, shard_metadata, shard_name
+
+
+def shard_seed(config: StationConfig, index: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence([int(config.recording.seed), int(index)])
+
+
+def single_threaded_rendering() -> None:
+    """Asks Mesa's llvmpipe (the CPU renderer behind EGL) to rasterise in the calling thread.
+
+    Its worker threads cost more than they give on these small images (one recorder runs
+    about 20% faster without them), and parallel recorders then do not fight over the
+    cores. Takes effect only before the first renderer of the process is made; an
+    ``LP_NUM_THREADS`` already in the environment wins.
+    """
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+
+
+class Recorder:
+    """One station and simulator; records trajectories and writes shards."""
+
+    def __init__(self, config: StationConfig):
+        config.validate()
+        self.config = config
+        self.station = make_station(config)
+        self.simulator = Simulator(self.station)
+        self.context = self.simulator.get_mutable_context()
+        self.plant = self.station.GetSubsystemByName("plant")
+        self.camera = self.station.GetSubsystemByName("camera")
+        self.camera_context = self.camera.GetMyMutableContextFromRoot(self.context)
+        self.X_WC = np.asarray(self.camera.GetX_PB(self.camera_context).GetAsMatrix4())
+        self.intrinsics = scaled_intrinsics(config.camera)
+        self.dt = 1.0 / config.camera.fps
+        self.motions = MotionGenerator(config, self.plant, self.plant.GetVelocityUpperLimits(),
+                                       self.X_WC, self.intrinsics)
+        port = self.station.GetOutputPort
+        self._ports = {name: port(name) for name in (
+            "baxter.position_measured", "baxter.velocity_measured", "baxter.position_commanded",
+            "baxter.link_poses_in_camera", "camera.depth_image", "camera.part_image")}
+        self._command = self.station.GetInputPort("baxter.velocity_command")
+
+    def _eval(self, name):
+        return self._ports[name].Eval(self.context)
+
+    def _reset(self, noise_seed: np.random.SeedSequence) -> np.ndarray:
+        """Time 0 and the camera at its pose; with noise on, the camera jittered and the
+        station's depth and command noise seeded for this trajectory. Returns X_WC."""
+        self.context.SetTime(0.0)
+        self.camera.SetX_PB(self.camera_context, RigidTransform(self.X_WC))
+        if not self.config.noise.enabled:
+            return self.X_WC
+        jitter, depth, command = noise_seed.spawn(3)
+        jitter_camera(self.station, self.context, self.config.noise,
+                      np.random.default_rng(jitter))
+        set_noise_seeds(self.station, self.context, int(depth.generate_state(1)[0]),
+                        int(command.generate_state(1)[0]))
+        return np.asarray(self.camera.GetX_PB(self.camera_context).GetAsMatrix4())
+
+    def _read_frame(self, out: dict, k: int) -> np.ndarray:
+        """Stores frame k of what the station shows now; returns the position command."""
+        scale = self.config.recording.depth_scale
+        out["time"][k] = self.context.get_time()
+        out["position"][k] = self._eval("baxter.position_measured")
+        out["velocity"][k] = self._eval("baxter.velocity_measured")
+        q_cmd = self._eval("baxter.position_commanded").copy()
+        out["position_commanded"][k] = q_cmd
+        out["link_poses"][k] = self._eval("baxter.link_poses_in_camera")
+        depth = np.array(self._eval("camera.depth_image").data[:, :, 0], np.float32)
+        ok = np.isfinite(depth) & (depth > 0) & (depth < np.iinfo(np.uint16).max * scale)
+        out["depth"][k] = np.where(ok, np.rint(depth / scale), 0).astype(np.uint16)
+        out["parts"][k] = self._eval("camera.part_image")
+        return q_cmd
+
+    def record_trajectory(self, seed: np.random.SeedSequence, frames: int,
+                          progress: Callable[[int], None] | None = None) -> dict:
+        """Records ``frames`` frames from a random reset pose; returns arrays and attrs."""
+        motion_seed, noise_seed = seed.spawn(2)
+        rng = np.random.default_rng(motion_seed)
+        X_WC = self._reset(noise_seed)
+        q0 = self.motions.sample_start(rng)
+        set_arm_positions(self.station, self.context, q0)
+        self._command.FixValue(self.context, np.zeros(NUM_JOINTS))
+        self.simulator.Initialize()
+
+        H, W = self.intrinsics.height, self.intrinsics.width
+        out = {"depth": np.zeros((frames, H, W), np.uint16),
+               "parts": np.zeros((frames, H, W), np.uint8),
+               "link_poses": np.zeros((frames, NUM_JOINTS, 4, 4)),
+               "time": np.zeros(frames)}
+        for name in ("position", "velocity", "position_commanded", "command",
+                     "command_applied"):
+            out[name] = np.zeros((frames, NUM_JOINTS))
+        motions, commands = [], np.zeros((0, NUM_JOINTS))
+        for k in range(frames):
+            if k > 0:
+                self.simulator.AdvanceTo(k * self.dt)
+            q_cmd = self._read_frame(out, k)
+            if len(commands) == 0:
+                motion = self.motions.next_motion(q_cmd, rng)
+                commands = frame_commands(motion, self.dt)
+                motions.append({"kind": motion.kind, "start_frame": k,
+                                "frames": len(commands),
+                                "joints": [int(j) for j in motion.joints]})
+            u, commands = commands[0], commands[1:]
+            self._command.FixValue(self.context, u)
+            out["command"][k] = u
+            out["command_applied"][k] = command_in_frame(self.station, self.context, k)
+            if progress is not None:
+                progress(1)
+        attrs = {"camera_pose": X_WC, "start_positions": q0, "motions": json.dumps(motions)}
+        return {"data": out, "attrs": attrs}
+
+    def record_shard(self, index: int, out_dir: str | Path,
+                     progress: Callable[[int], None] | None = None) -> dict:
+        """Records shard ``index`` into ``out_dir`` atomically; returns timing stats."""
+        out_dir = Path(out_dir)
+        final = out_dir / shard_name(index)
+        tmp = out_dir / f"{final.name}.partial-{os.getpid()}"
+        rec = self.config.recording
+        seeds = shard_seed(self.config, index).spawn(rec.trajectories_per_shard)
+        t_start, cpu_start = time.time(), time.process_time()
+        try:
+            meta = shard_metadata(self.config, self.intrinsics, self.X_WC, index)
+            with ShardWriter(tmp, meta, rec.compression_level) as writer:
+                for j, seed in enumerate(seeds):
+                    writer.add_trajectory(j, self.record_trajectory(
+                        seed, rec.trajectory_frames, progress))
+            os.replace(tmp, final)
+            fsync_dir(out_dir)
+        except BaseException as e:
+            tmp.unlink(missing_ok=True)
+            if isinstance(e, OSError):
+                full = e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+                raise ShardError(
+                    f"Writing {final} failed ({e}); its partial file was removed and finished "
+                    "shards are kept. "
+                    + ("The disk is full: free space and rerun" if full else "Rerun")
+                    + " the same command to resume.") from e
+            raise
+        return {"index": index, "frames": frames_per_shard(self.config), "start": t_start,
+                "end": time.time(), "cpu": time.process_time() - cpu_start}
