@@ -10,10 +10,17 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from pydrake.systems.sensors import CameraConfig as DrakeCameraConfig
+
+RENDERER = "vtk_egl"
+CLIPPING = (0.05, 20.0)  # near and far clipping planes (m) of the renders
 
 
 @dataclasses.dataclass(frozen=True)
 class Intrinsics:
+    """A pinhole camera's image size and intrinsics (pixels), as plain values: they go into
+    shard metadata, checkpoints and data-loader workers."""
+
     width: int
     height: int
     fx: float
@@ -21,25 +28,35 @@ class Intrinsics:
     cx: float
     cy: float
 
-    def matrix(self) -> np.ndarray:
-        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
-
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
 
 
-def scaled_intrinsics(camera_config) -> Intrinsics:
-    """The reference camera's intrinsics resized to the configured resolution.
+def drake_camera_config(camera_config) -> DrakeCameraConfig:
+    """The configured depth camera as Drake's ``CameraConfig``: the reference camera's
+    intrinsics resized to width x height, its depth range, rate and renderer.
 
     A resize by s maps pixel edges, not centres: c' = (c + 0.5) s - 0.5.
     """
     c = camera_config
     sx = c.width / c.reference_width
     sy = c.height / c.reference_height
-    return Intrinsics(width=c.width, height=c.height,
-                      fx=c.reference_focal * sx, fy=c.reference_focal * sy,
-                      cx=(c.reference_center[0] + 0.5) * sx - 0.5,
-                      cy=(c.reference_center[1] + 0.5) * sy - 0.5)
+    return DrakeCameraConfig(
+        width=c.width, height=c.height,
+        focal=DrakeCameraConfig.FocalLength(x=c.reference_focal * sx, y=c.reference_focal * sy),
+        center_x=(c.reference_center[0] + 0.5) * sx - 0.5,
+        center_y=(c.reference_center[1] + 0.5) * sy - 0.5,
+        clipping_near=CLIPPING[0], clipping_far=CLIPPING[1],
+        z_near=c.depth_range[0], z_far=c.depth_range[1],
+        fps=c.fps, renderer_name=RENDERER, rgb=False, depth=True, label=True)
+
+
+def scaled_intrinsics(camera_config) -> Intrinsics:
+    """The intrinsics of ``drake_camera_config(camera_config)``."""
+    drake = drake_camera_config(camera_config)
+    cx, cy = drake.principal_point()
+    return Intrinsics(width=drake.width, height=drake.height, fx=drake.focal_x(),
+                      fy=drake.focal_y(), cx=float(cx), cy=float(cy))
 
 
 def look_at(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:

@@ -25,16 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import (
-    Box,
-    ClippingRange,
-    DepthRange,
-    DepthRenderCamera,
-    MakeRenderEngineVtk,
-    MeshcatVisualizer,
-    RenderCameraCore,
-    RenderEngineVtkParams,
-)
+from pydrake.geometry import Box, MakeRenderEngineVtk, MeshcatVisualizer, RenderEngineVtkParams
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
@@ -49,16 +40,15 @@ from pydrake.systems.primitives import (
     Saturation,
     ZeroOrderHold,
 )
-from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageLabel16I, RgbdSensor
+from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I, RgbdSensor
 
 from ..config import StationConfig
 from .baxter_model import NUM_JOINTS, PART_NAMES, RIGHT_ARM_JOINTS, baxter_urdf
-from .camera import depth_to_xyz, look_at, scaled_intrinsics
+from .camera import RENDERER, depth_to_xyz, drake_camera_config, look_at, scaled_intrinsics
 from .ground_truth import part_ids_from_labels
 from .noise import NoisyCommandChannel, NoisyDepthImage, jittered_camera_pose
 from .se3 import from_rigid_transform, inverse
 
-RENDERER = "vtk_egl"
 MIN_LINK_PIXELS = 5  # a link counts as in view with at least this many pixels
 
 
@@ -251,13 +241,10 @@ def _add_room(plant, config: StationConfig) -> None:
 
 def _camera(config: StationConfig, scene_graph) -> RgbdSensor:
     c = config.camera
-    K = scaled_intrinsics(c)
-    core = RenderCameraCore(RENDERER, CameraInfo(K.width, K.height, K.fx, K.fy, K.cx, K.cy),
-                            ClippingRange(0.05, 20.0), RigidTransform())
-    depth_camera = DepthRenderCamera(core, DepthRange(c.depth_range[0], c.depth_range[1]))
+    color_camera, depth_camera = drake_camera_config(c).MakeCameras()
     X_WC = RigidTransform(look_at(c.position, c.target, c.up))
     return RgbdSensor(parent_id=scene_graph.world_frame_id(), X_PB=X_WC,
-                      depth_camera=depth_camera, show_window=False)
+                      color_camera=color_camera, depth_camera=depth_camera)
 
 
 def _add_arm(builder, config: StationConfig):
