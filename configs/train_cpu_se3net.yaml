@@ -1,10 +1,10 @@
 # The SE3-Net baselines' recipe, over configs/train_cpu.yaml (beyond the paper): the
 # mask-label cross-entropy (losses.mask_label_loss), the SE3-Net's analog of the
-# SE3-Pose-Nets' link-pose grounding (its masks are its only structured output). With
-# train_cpu.yaml alone, SE3-Nets never left the zero-flow solution (docs/results.md).
+# SE3-Pose-Nets' link-pose grounding (its masks are its only structured output); without
+# it SE3-Nets do not leave the zero-flow solution (docs/results.md).
 iterations: 4000
 lr_milestones: [3000]
 mask_label_weight: 1.0
-# Measured with the optimiser and beta of its time (configs/train_cpu_adam_l2.yaml).
+# The optimiser and beta its results were measured with (configs/train_cpu_adam_l2.yaml).
 optimizer: adam
 loss_beta: 0.001

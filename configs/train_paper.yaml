@@ -1,6 +1,7 @@
 # The paper's recipe at its scale, over configs/train_cpu.yaml: 240x320, wide encoder,
-# 100k iterations, Adam lr 1e-4 (x0.1 after 75k), batch 16, gamma = 10, no grounding
-# beyond the paper (Byravan et al. 2018, Sec. III-IV). For GPUs.
+# 100k iterations, lr 1e-4 (x0.1 after 75k), batch 16, gamma = 10, no grounding beyond the
+# paper (Byravan et al. 2018, Sec. III-IV); the optimiser is the base's AdamW (the paper's
+# is Adam). For GPUs.
 model:
   channels: wide
   height: 240

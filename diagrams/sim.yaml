@@ -1,5 +1,6 @@
-# The clean simulated station (CPU default: 60x80 depth camera, side view of the right arm).
-# Loaded with sepn_drake.config.load_station_config(); every key is a field of
+# The clean simulated station (CPU default: 60x80 depth camera, side view of the right arm),
+# the base of every other station config, which holds only what it changes. Loaded with
+# sepn_drake.config.load_station_config(); every key is a field of
 # sepn_drake.config.StationConfig (unknown keys are errors). Units: metres, radians, seconds.
 model:
   decimate: true              # false renders Rethink's full ~340k-triangle meshes (~7x slower)
@@ -57,15 +58,15 @@ recording:                    # sepn_drake.data.recording: 30 Hz (camera.fps) HD
   trajectories_per_shard: 4   # 2400 frames a shard
   depth_scale: 0.0001         # depth stored as uint16 in 0.1 mm
   compression_level: 4        # gzip
-noise:                        # sepn_drake.sim.noise: off here; see noisy.yaml
+noise:                        # sepn_drake.sim.noise: off here; noisy.yaml turns it on
   enabled: false
-  depth_sigma_base: 0.0012
+  depth_sigma_base: 0.0012    # sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 m (published Kinect fit)
   depth_sigma_quadratic: 0.0019
   depth_sigma_offset: 0.4
-  edge_threshold: 0.03
-  edge_dropout: 0.5
-  random_dropout: 0.01
-  camera_position_sigma: 0.005
-  camera_rotation_sigma: 0.005
-  command_latency_frames: 0
-  velocity_noise_sigma: 0.0
+  edge_threshold: 0.03        # m of depth span in a 3x3 window that makes a depth edge
+  edge_dropout: 0.5           # probability an edge pixel reads no depth
+  random_dropout: 0.01        # probability any pixel reads no depth
+  camera_position_sigma: 0.005  # m, camera-pose jitter drawn once per trajectory or task
+  camera_rotation_sigma: 0.005  # rad
+  command_latency_frames: 0   # frames a command takes to reach the arm
+  velocity_noise_sigma: 0.0   # rad/s Gaussian noise on every command that reaches the arm
