@@ -617,203 +617,265 @@ def resolve_precision(config: TrainConfig) -> TrainConfig:
     return dataclasses.replace(config, precision=precision, channels_last=precision == "bf16")
 
 
-def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainResult:
-    requested, config = config, resolve_precision(config)
-    torch.set_flush_denormal(True)  # the probe's 4x slowdown from denormals
-    if config.threads:
-        torch.set_num_threads(config.threads)
-    device = _device(config)
-    lead = rank == 0
-    out_dir.mkdir(parents=True, exist_ok=True)
-    last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
+class _Run:
+    """One training run in progress: model, optimiser and scheduler, where it starts, the
+    best validation loss so far, and the description its checkpoints carry."""
 
-    torch.manual_seed(config.seed + rank)
-    np.random.seed(config.seed + rank)
-    random.seed(config.seed + rank)
-    model = build_model(config.model).to(device)
-    if config.channels_last:
-        model = model.to(memory_format=torch.channels_last)
-    optimizer = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW}[config.optimizer](
-        model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, config.lr_milestones,
-                                                     config.lr_decay)
-    description = {
-        "format": CHECKPOINT_FORMAT,
-        "model_config": dataclasses.asdict(config.model),
-        "train_config": dataclasses.asdict(requested),
-        "precision_used": {"precision": config.precision, "channels_last": config.channels_last,
-                           "cpu": models.cpu_info()[0]},
-        "resolution": list(train_set.resolution),
-        "intrinsics": _intrinsics_dict(train_set.intrinsics),
-        "data": describe_data(train_set),
-        "torch_version": str(torch.__version__),  # not a TorchVersion: plain types only
-    }
+    def __init__(self, config: TrainConfig, requested: TrainConfig, train_set, out_dir: Path,
+                 rank: int, world: int):
+        self.config, self.requested, self.out_dir = config, requested, out_dir
+        self.rank, self.world, self.lead = rank, world, rank == 0
+        self.device = _device(config)
+        self.last_path, self.best_path = out_dir / "last.pt", out_dir / "best.pt"
+        torch.manual_seed(config.seed + rank)
+        np.random.seed(config.seed + rank)
+        random.seed(config.seed + rank)
+        self.model = build_model(config.model).to(self.device)
+        if config.channels_last:
+            self.model = self.model.to(memory_format=torch.channels_last)
+        optimizer = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW}[config.optimizer]
+        self.optimizer = optimizer(self.model.parameters(), lr=config.learning_rate,
+                                   weight_decay=config.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.MultiStepLR(
+            self.optimizer, config.lr_milestones, config.lr_decay)
+        self.description = {
+            "format": CHECKPOINT_FORMAT,
+            "model_config": dataclasses.asdict(config.model),
+            "train_config": dataclasses.asdict(requested),
+            "precision_used": {"precision": config.precision,
+                               "channels_last": config.channels_last,
+                               "cpu": models.cpu_info()[0]},
+            "resolution": list(train_set.resolution),
+            "intrinsics": _intrinsics_dict(train_set.intrinsics),
+            "data": describe_data(train_set),
+            "torch_version": str(torch.__version__),  # not a TorchVersion: plain types only
+        }
+        # A fine-tuning run (init_from) continues its source's mask-sharpening schedule.
+        self.start, self.best_val, self.best_it, self.schedule_offset = 0, math.inf, 0, 0
+        self.rng_states = None
+        self.last_saved = None
 
-    # A fine-tuning run (init_from) continues its source's mask-sharpening schedule.
-    start, best_val, best_it, rng_states, schedule_offset = 0, math.inf, 0, None, 0
-    if lead:  # a kill -9 during a checkpoint write leaves its temporary file
-        for stale in out_dir.glob("*.pt.tmp"):
-            stale.unlink(missing_ok=True)
-    if last_path.exists():
+    def resume(self, train_set) -> None:
+        """Continues from ``last.pt`` where the run has one, else starts from the weights
+        of ``init_from`` where given."""
+        if self.lead:  # a kill -9 during a checkpoint write leaves its temporary file
+            for stale in self.out_dir.glob("*.pt.tmp"):
+                stale.unlink(missing_ok=True)
+        if self.last_path.exists():
+            self._resume_last(train_set)
+        elif self.config.init_from:
+            self._start_from(self.config.init_from)
+        self.last_saved = self.start if self.start > 0 else None
+
+    def _resume_last(self, train_set) -> None:
         # On the CPU, where RNG states live; in full: it is this run's own file.
-        checkpoint = load_checkpoint(last_path, trusted=True)
-        _check_resumable(checkpoint, requested, train_set, last_path)
-        model.load_state_dict(checkpoint["model"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
-        scheduler.load_state_dict(checkpoint["scheduler"])
-        start, best_val = checkpoint["iteration"], checkpoint["best_val_loss"]
-        best_it = checkpoint["best_iteration"]
-        rng_states = checkpoint["rng"]
-        schedule_offset = checkpoint.get("schedule_offset", 0)
-        if len(rng_states) != world:
-            raise CheckpointMismatch(f"{last_path} was written by {len(rng_states)} "
-                                     f"process(es); resume it with as many, not {world}")
-        if lead:
-            print(f"resuming {out_dir} from iteration {start}")
-    elif config.init_from:
-        source = load_checkpoint(config.init_from)
+        checkpoint = load_checkpoint(self.last_path, trusted=True)
+        _check_resumable(checkpoint, self.requested, train_set, self.last_path)
+        self.model.load_state_dict(checkpoint["model"])
+        self.optimizer.load_state_dict(checkpoint["optimizer"])
+        self.scheduler.load_state_dict(checkpoint["scheduler"])
+        self.start, self.best_val = checkpoint["iteration"], checkpoint["best_val_loss"]
+        self.best_it = checkpoint["best_iteration"]
+        self.rng_states = checkpoint["rng"]
+        self.schedule_offset = checkpoint.get("schedule_offset", 0)
+        if len(self.rng_states) != self.world:
+            raise CheckpointMismatch(f"{self.last_path} was written by {len(self.rng_states)} "
+                                     f"process(es); resume it with as many, not {self.world}")
+        if self.lead:
+            print(f"resuming {self.out_dir} from iteration {self.start}")
+
+    def _start_from(self, path: str) -> None:
+        source = load_checkpoint(path)
         if ({**dataclasses.asdict(ModelConfig()), **source["model_config"]}
-                != dataclasses.asdict(config.model)):
+                != dataclasses.asdict(self.config.model)):
             raise CheckpointMismatch(
-                f"init_from {config.init_from} holds a {source['model_config']} model; this "
-                f"run trains {dataclasses.asdict(config.model)}: they must be equal")
-        model.load_state_dict(source["model"])
-        schedule_offset = int(source.get("iteration") or 0) + source.get("schedule_offset", 0)
-        if lead:
-            print(f"starting from the weights of {config.init_from} "
-                  f"(iteration {source.get('iteration')})")
-    if start >= config.iterations:
-        if lead:
-            print(f"{out_dir} has already reached {start} iterations")
-        return TrainResult(model, start, best_val, best_it, last_path, best_path)
+                f"init_from {path} holds a {source['model_config']} model; this "
+                f"run trains {dataclasses.asdict(self.config.model)}: they must be equal")
+        self.model.load_state_dict(source["model"])
+        self.schedule_offset = int(source.get("iteration") or 0) + source.get("schedule_offset", 0)
+        if self.lead:
+            print(f"starting from the weights of {path} (iteration {source.get('iteration')})")
 
-    if lead:
-        (out_dir / "config.yaml").write_text(dump_yaml(requested))
-        print(f"precision: {config.precision}"
-              f"{' + channels-last' if config.channels_last else ''} ({models.cpu_info()[0]})")
-    net = model
-    if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None)
+    def checkpoint(self, iteration: int, metrics=None, rng=None) -> dict:
+        return {**self.description, "iteration": iteration, "best_val_loss": self.best_val,
+                "best_iteration": self.best_it, "val_metrics": metrics,
+                "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict(), "rng": rng,
+                "schedule_offset": self.schedule_offset}
 
-    sampler = IterationBatches(len(train_set), config.batch_size, config.seed, start,
-                               config.iterations, rank, world)
+    def result(self, iteration: int) -> TrainResult:
+        return TrainResult(self.model, iteration, self.best_val, self.best_it, self.last_path,
+                           self.best_path)
+
+
+LOSS_FIELDS = ["loss", "loss_3d", "loss_pose", "loss_ground", "loss_link", "loss_mask"]
+
+
+class _Logs:
+    """Rank 0's train and validation logs: CSV, plus TensorBoard where it is installed. On
+    resume, rows after the resumed checkpoint are dropped."""
+
+    def __init__(self, out_dir: Path, config: TrainConfig, groups: dict, start: int):
+        train_fields = (["iteration", *LOSS_FIELDS, "lr", "seconds", "data_wait_fraction"]
+                        + [f"grad_{k}" for k in groups])
+        val_fields = (["iteration", *LOSS_FIELDS, "flow_error", "zero_flow_error",
+                       "pose_var_min", "transition_skill", "masks_used"]
+                      + [f"pose_var_{k}" for k in range(config.model.num_parts)]
+                      + ["link_trans_cm"] + [f"link_rot_deg_{j}" for j in range(1, 8)])
+        keep = start if start > 0 else None
+        self.train = CsvLog(out_dir / "train_log.csv", train_fields, keep)
+        self.val = CsvLog(out_dir / "val_log.csv", val_fields, keep)
+        self.board = _tensorboard(out_dir)
+
+    def train_row(self, row: dict, terms: dict, grads: dict) -> None:
+        self.train.write(row)
+        if self.board:
+            for k, v in terms.items():
+                self.board.add_scalar(f"train/{k}", v.item(), row["iteration"])
+            for k, v in grads.items():
+                self.board.add_scalar(f"gradients/{k.removeprefix('grad_')}", v,
+                                      row["iteration"])
+
+    def val_row(self, iteration: int, metrics: dict) -> None:
+        self.val.write({"iteration": iteration, **metrics})
+        if self.board:
+            for k, v in metrics.items():
+                self.board.add_scalar(f"val/{k}", v, iteration)
+
+    def close(self) -> None:
+        if self.board:
+            self.board.close()
+
+
+def _loaders(run: _Run, train_set, val_set):
+    """The training batches from ``run.start`` on (an iterator) and the validation loader
+    (``val_batches`` batches spread over the validation split)."""
+    config = run.config
+    sampler = IterationBatches(len(train_set), config.batch_size, config.seed, run.start,
+                               config.iterations, run.rank, run.world)
     loader = DataLoader(train_set, batch_sampler=sampler, num_workers=config.num_workers,
-                        pin_memory=device.type == "cuda",
+                        pin_memory=run.device.type == "cuda",
                         generator=torch.Generator().manual_seed(config.seed))
     n_val = len(val_set)
     val_indices = np.unique(np.linspace(0, n_val - 1, min(n_val, config.val_batches
                                                           * config.batch_size)).astype(int))
     val_loader = DataLoader(torch.utils.data.Subset(val_set, val_indices.tolist()),
                             batch_size=config.batch_size, num_workers=config.num_workers)
-    batches = iter(loader)
-    if rng_states is not None:  # after the loader has started, so nothing disturbs them
-        _set_rng_state(rng_states[rank])
+    return iter(loader), val_loader
 
-    train_fields = ["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "loss_link",
-                    "loss_mask",
-                    "lr", "seconds", "data_wait_fraction"]
-    groups = gradient_groups(model)
-    train_fields += [f"grad_{k}" for k in groups]
-    val_fields = (["iteration", "loss", "loss_3d", "loss_pose", "loss_ground", "loss_link",
-                   "loss_mask",
-                   "flow_error", "zero_flow_error", "pose_var_min", "transition_skill",
-                   "masks_used"]
-                  + [f"pose_var_{k}" for k in range(config.model.num_parts)]
-                  + ["link_trans_cm"] + [f"link_rot_deg_{j}" for j in range(1, 8)])
-    keep = start if start > 0 else None
-    train_log = CsvLog(out_dir / "train_log.csv", train_fields, keep) if lead else None
-    val_log = CsvLog(out_dir / "val_log.csv", val_fields, keep) if lead else None
-    board = _tensorboard(out_dir) if lead else None
-    bar = tqdm(total=config.iterations, initial=start, disable=not (progress and lead),
+
+def _step(run: _Run, net, batch: dict, it: int, groups: dict | None) -> tuple[dict, dict]:
+    """One optimiser step on ``batch``; returns the loss terms, and the per-part gradient
+    norms when ``groups`` is given (a log row's iteration)."""
+    set_iteration(run.model, it + run.schedule_offset)
+    with _autocast(run.config, run.device):
+        out = net(batch)
+    terms = compute_losses(out, batch, run.config)
+    loss = terms["loss"]
+    finite = torch.isfinite(loss.detach()).float().reshape(1)  # on the device, for NCCL
+    if run.world > 1:
+        dist.all_reduce(finite, op=dist.ReduceOp.MIN)
+    if finite.item() < 1:
+        kept = (f"the last good checkpoint, {run.last_path} (iteration {run.last_saved}), is "
+                "kept" if run.last_saved is not None else "no checkpoint had been written yet")
+        raise TrainingDiverged(
+            f"the training loss is {loss.item()} at iteration {it} (loss_3d "
+            f"{terms['loss_3d'].item()}); stopping: {kept}. Check the data for NaN/inf "
+            "points or flow, or lower the learning rate.")
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    grads = gradient_norms(groups) if groups is not None else {}
+    run.optimizer.step()
+    run.scheduler.step()
+    return terms, grads
+
+
+def _validate(run: _Run, val_loader, logs: _Logs | None, done: int) -> None:
+    """Rank 0 validates, logs and keeps the best checkpoint; every rank learns the best."""
+    if run.lead:
+        metrics = validate(run.model, val_loader, run.config, run.device)
+        logs.val_row(done, metrics)
+        if metrics["loss"] < run.best_val:
+            run.best_val, run.best_it = metrics["loss"], done
+            _save(run.best_path, run.checkpoint(done, metrics))
+    if run.world > 1:  # every rank learns the best loss, for its next checkpoint
+        shared = [run.best_val, run.best_it]
+        dist.broadcast_object_list(shared, src=0)
+        run.best_val, run.best_it = shared
+
+
+def _save_last(run: _Run, done: int) -> None:
+    """``last.pt`` with every rank's random states (a collective: every rank takes part)."""
+    rng = [None] * run.world
+    if run.world > 1:
+        dist.all_gather_object(rng, _rng_state())
+    else:
+        rng = [_rng_state()]
+    if run.lead:
+        _save(run.last_path, run.checkpoint(done, rng=rng))
+    run.last_saved = done
+
+
+def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainResult:
+    requested, config = config, resolve_precision(config)
+    torch.set_flush_denormal(True)  # denormals slow the convolutions several times
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    run = _Run(config, requested, train_set, out_dir, rank, world)
+    run.resume(train_set)
+    if run.start >= config.iterations:
+        if run.lead:
+            print(f"{out_dir} has already reached {run.start} iterations")
+        return run.result(run.start)
+    if run.lead:
+        (out_dir / "config.yaml").write_text(dump_yaml(requested))
+        print(f"precision: {config.precision}"
+              f"{' + channels-last' if config.channels_last else ''} ({models.cpu_info()[0]})")
+    net = run.model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(
+            run.model, device_ids=[run.device.index] if run.device.type == "cuda" else None)
+    batches, val_loader = _loaders(run, train_set, val_set)
+    if run.rng_states is not None:  # after the loader has started, so nothing disturbs them
+        _set_rng_state(run.rng_states[rank])
+    groups = gradient_groups(run.model)
+    logs = _Logs(out_dir, config, groups, run.start) if run.lead else None
+    bar = tqdm(total=config.iterations, initial=run.start, disable=not (progress and run.lead),
                dynamic_ncols=True)
-    last_saved = start if start > 0 else None
     t0 = t_log = time.perf_counter()
     waited = 0.0  # seconds spent waiting for data since the last log row
-
-    def checkpoint(iteration, metrics=None, rng=None) -> dict:
-        return {**description, "iteration": iteration, "best_val_loss": best_val,
-                "best_iteration": best_it, "val_metrics": metrics,
-                "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(), "rng": rng,
-                "schedule_offset": schedule_offset}
-
     net.train()
-    for it in range(start, config.iterations):
-        t_wait = time.perf_counter()
-        batch = _to_device(next(batches), device, config.channels_last)
-        waited += time.perf_counter() - t_wait
-        set_iteration(model, it + schedule_offset)
-        with _autocast(config, device):
-            out = net(batch)
-        terms = compute_losses(out, batch, config)
-        loss = terms["loss"]
-        finite = torch.isfinite(loss.detach()).float().reshape(1)  # on the device, for NCCL
-        if world > 1:
-            dist.all_reduce(finite, op=dist.ReduceOp.MIN)
-        if finite.item() < 1:
-            kept = (f"the last good checkpoint, {last_path} (iteration {last_saved}), is kept"
-                    if last_saved is not None else "no checkpoint had been written yet")
-            bar.close()
-            raise TrainingDiverged(
-                f"the training loss is {loss.item()} at iteration {it} (loss_3d "
-                f"{terms['loss_3d'].item()}); stopping: {kept}. Check the data for NaN/inf "
-                "points or flow, or lower the learning rate.")
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        done = it + 1
-        log_now = lead and (done % config.log_every == 0 or done == config.iterations)
-        grads = gradient_norms(groups) if log_now else {}
-        optimizer.step()
-        scheduler.step()
-        bar.update(1)
-
-        if log_now:
-            now = time.perf_counter()
-            row = {"iteration": done, "lr": optimizer.param_groups[0]["lr"],
-                   "seconds": round(now - t0, 3),
-                   "data_wait_fraction": round(waited / max(now - t_log, 1e-9), 4),
-                   **{k: v.item() for k, v in terms.items()}, **grads}
-            t_log, waited = now, 0.0
-            train_log.write(row)
-            bar.set_postfix(loss=f"{row['loss']:.4g}")
-            if board:
-                for k, v in terms.items():
-                    board.add_scalar(f"train/{k}", v.item(), done)
-                for k, v in grads.items():
-                    board.add_scalar(f"gradients/{k.removeprefix('grad_')}", v, done)
-
-        if done % config.val_every == 0 or done == config.iterations:
-            metrics = None
-            if lead:
-                metrics = validate(model, val_loader, config, device)
-                val_log.write({"iteration": done, **metrics})
-                if board:
-                    for k, v in metrics.items():
-                        board.add_scalar(f"val/{k}", v, done)
-                if metrics["loss"] < best_val:
-                    best_val, best_it = metrics["loss"], done
-                    _save(best_path, checkpoint(done, metrics))
-            if world > 1:  # every rank learns the best loss, for its next checkpoint
-                shared = [best_val, best_it]
-                dist.broadcast_object_list(shared, src=0)
-                best_val, best_it = shared
-        if done % config.checkpoint_every == 0 or done == config.iterations:
-            rng = [None] * world
-            if world > 1:  # a collective: every rank takes part
-                dist.all_gather_object(rng, _rng_state())
-            else:
-                rng = [_rng_state()]
-            if lead:
-                _save(last_path, checkpoint(done, rng=rng))
-            last_saved = done
-    bar.close()
-    if board:
-        board.close()
+    try:
+        for it in range(run.start, config.iterations):
+            t_wait = time.perf_counter()
+            batch = _to_device(next(batches), run.device, config.channels_last)
+            waited += time.perf_counter() - t_wait
+            done = it + 1
+            log_now = run.lead and (done % config.log_every == 0 or done == config.iterations)
+            terms, grads = _step(run, net, batch, it, groups if log_now else None)
+            bar.update(1)
+            if log_now:
+                now = time.perf_counter()
+                row = {"iteration": done, "lr": run.optimizer.param_groups[0]["lr"],
+                       "seconds": round(now - t0, 3),
+                       "data_wait_fraction": round(waited / max(now - t_log, 1e-9), 4),
+                       **{k: v.item() for k, v in terms.items()}, **grads}
+                t_log, waited = now, 0.0
+                logs.train_row(row, terms, grads)
+                bar.set_postfix(loss=f"{row['loss']:.4g}")
+            if done % config.val_every == 0 or done == config.iterations:
+                _validate(run, val_loader, logs, done)
+            if done % config.checkpoint_every == 0 or done == config.iterations:
+                _save_last(run, done)
+    finally:
+        bar.close()
+        if logs:
+            logs.close()
     if world > 1:  # each rank's last step updated its own BN statistics: keep rank 0's
-        for buffer in model.buffers():
+        for buffer in run.model.buffers():
             dist.broadcast(buffer, src=0)
-    return TrainResult(model, config.iterations, best_val, best_it, last_path, best_path)
+    return run.result(config.iterations)
 
 
 def _check_resumable(checkpoint: dict, config: TrainConfig, train_set, path: Path) -> None:
