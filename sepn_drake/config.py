@@ -8,7 +8,7 @@ lives here and in ``diagrams/*.yaml``; nothing is a command-line flag.
 import dataclasses
 from pathlib import Path
 
-from .sim.baxter_model import BaxterModelConfig
+from .sim.baxter_model import NUM_JOINTS, BaxterModelConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DIAGRAMS_DIR = REPO_ROOT / "diagrams"
@@ -176,17 +176,18 @@ class StationConfig:
     noise: NoiseConfig = dataclasses.field(default_factory=NoiseConfig)
 
     def validate(self) -> None:
-        for name, value, n in (("arm.kp", self.arm.kp, 7), ("arm.kd", self.arm.kd, 7),
-                               ("arm.initial_positions", self.arm.initial_positions, 7),
-                               ("sampling.center", self.sampling.center, 7),
-                               ("sampling.half_range", self.sampling.half_range, 7),
+        n_q = NUM_JOINTS
+        for name, value, n in (("arm.kp", self.arm.kp, n_q), ("arm.kd", self.arm.kd, n_q),
+                               ("arm.initial_positions", self.arm.initial_positions, n_q),
+                               ("sampling.center", self.sampling.center, n_q),
+                               ("sampling.half_range", self.sampling.half_range, n_q),
                                ("camera.position", self.camera.position, 3),
                                ("camera.target", self.camera.target, 3),
                                ("camera.depth_range", self.camera.depth_range, 2)):
             if len(value) != n:
                 raise ValueError(f"{name} must have {n} values, got {len(value)}.")
-        for name, value, n in (("motions.joint_weights", self.motions.joint_weights, 7),
-                               ("motions.speed_scale", self.motions.speed_scale, 7),
+        for name, value, n in (("motions.joint_weights", self.motions.joint_weights, n_q),
+                               ("motions.speed_scale", self.motions.speed_scale, n_q),
                                ("motions.babble_speed", self.motions.babble_speed, 2),
                                ("motions.babble_duration", self.motions.babble_duration, 2)):
             if len(value) != n:

@@ -5,6 +5,7 @@ frame, in fp32 and bf16 autocast, plus one Gauss-Newton servo step (pose path + 
 transition + solve), all on ``device``; CUDA timings synchronise before reading the clock.
 """
 
+import argparse
 import json
 import time
 
@@ -13,6 +14,8 @@ import torch
 from ..control.controller import finite_difference_jacobian, gauss_newton_step
 from ..learning.models import ModelConfig, build_model
 from ..learning.training import TrainConfig, compute_losses
+from ..sim import se3_torch
+from ..sim.baxter_model import NUM_JOINTS
 from .models import _batch
 
 
@@ -33,8 +36,6 @@ def _timed_ms(fn, device, steps, warmup):
 
 
 def _measure(precision, device, height, width, channels, steps, warmup) -> dict:
-    from ..sim import se3_torch
-
     result = {}
     model = build_model(ModelConfig(kind="sepn", channels=channels, height=height,
                                     width=width)).to(device)
@@ -79,7 +80,7 @@ def _measure(precision, device, height, width, channels, steps, warmup) -> dict:
                 nxt = se3_torch.compose(model.transition(P, U), P)
                 return (nxt - target).flatten(1).double().cpu().numpy()
 
-            r0, J = finite_difference_jacobian(residuals, 7, 1e-3)
+            r0, J = finite_difference_jacobian(residuals, NUM_JOINTS, 1e-3)
             gauss_newton_step(r0, J, 1e-4)
 
     result[f"control_hz_sepn_{channels}_{height}x{width}_{precision}"] = \
@@ -100,8 +101,6 @@ def run(device_name: str = "cuda", height: int = 240, width: int = 320, channels
 
 
 def main(argv=None) -> None:
-    import argparse
-
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--device", default="cuda")
     parser.add_argument("--steps", type=int, default=20)

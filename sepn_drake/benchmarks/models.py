@@ -17,6 +17,7 @@ import torch
 
 from ..learning.models import ModelConfig, build_model
 from ..learning.training import TrainConfig, compute_losses, load_train_config, train
+from ..sim.baxter_model import NUM_JOINTS
 
 
 def _batch(batch_size: int, height: int, width: int, channels_last: bool) -> dict:
@@ -26,9 +27,9 @@ def _batch(batch_size: int, height: int, width: int, channels_last: bool) -> dic
     flow = 0.01 * torch.randn(batch_size, 3, height, width, generator=g)
     batch = {"points": points, "next_points": points + flow, "flow": flow,
              "visible": torch.ones(batch_size, height, width, dtype=torch.bool),
-             "control": torch.randn(batch_size, 7, generator=g),
-             "joint_angles": torch.randn(batch_size, 7, generator=g),
-             "next_joint_angles": torch.randn(batch_size, 7, generator=g)}
+             "control": torch.randn(batch_size, NUM_JOINTS, generator=g),
+             "joint_angles": torch.randn(batch_size, NUM_JOINTS, generator=g),
+             "next_joint_angles": torch.randn(batch_size, NUM_JOINTS, generator=g)}
     if channels_last:
         for k in ("points", "next_points"):
             batch[k] = batch[k].contiguous(memory_format=torch.channels_last)

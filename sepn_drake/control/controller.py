@@ -20,7 +20,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-NUM_JOINTS = 7
+from ..sim.baxter_model import NUM_JOINTS
 
 
 @dataclasses.dataclass

@@ -15,9 +15,8 @@ also offers ``r.gradient(scale)`` for the backprop method.
 import numpy as np
 import torch
 
+from ..sim.baxter_model import NUM_JOINTS
 from ..sim.ground_truth import flow_from_link_poses
-
-NUM_JOINTS = 7
 
 
 def _full_controls(U, joints, dtype=torch.float32) -> torch.Tensor:

@@ -26,6 +26,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..sim import se3_torch
+from ..sim.baxter_model import NUM_JOINTS
 
 KINDS = ("sepn", "sepn_ja", "se3net", "se3net_ja", "flow", "flow_ja")
 CHANNELS = {"narrow": (8, 16, 32, 64, 128), "wide": (32, 64, 128, 256, 256)}
@@ -45,7 +46,7 @@ class ModelConfig:
     height: int = 60
     width: int = 80
     # Size of the control vector u_t, and of the joint-angle vector for "_ja" kinds.
-    num_joints: int = 7
+    num_joints: int = NUM_JOINTS
     # Mask normalisation: "power" (the paper's sharpening schedule) or "softmax".
     masks: str = "power"
     # Power sharpening, with c the training iteration:
@@ -116,11 +117,19 @@ def bf16_is_fast() -> bool:
     return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def check_precision(precision: str, what: str = "precision") -> None:
+    """ValueError unless ``precision`` is one of PRECISIONS."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"{what} {precision!r} is not 'auto', 'fp32' or 'bf16'")
+
+
 def resolve_precision(precision: str) -> str:
     """"auto" -> "bf16" where this CPU has bf16 matrix units, else "fp32"; "fp32" and
     "bf16" pass through. The one place precision is chosen from the CPU."""
-    if precision not in ("auto", "fp32", "bf16"):
-        raise ValueError(f"precision {precision!r} is not 'auto', 'fp32' or 'bf16'")
+    check_precision(precision)
     if precision == "auto":
         return "bf16" if bf16_is_fast() else "fp32"
     return precision

@@ -45,6 +45,7 @@ from tqdm import tqdm
 from ..config import REPO_ROOT, NoiseConfig, dump_yaml, load_yaml
 from ..files import write_atomically
 from ..sim import se3_torch
+from ..sim.baxter_model import NUM_JOINTS
 from . import losses, models
 from .models import ModelConfig, build_model, set_iteration
 
@@ -119,8 +120,7 @@ class TrainConfig:
 
     def validate(self) -> None:
         self.model.validate()
-        if self.precision not in ("auto", "fp32", "bf16"):
-            raise ValueError(f"precision {self.precision!r} is not 'auto', 'fp32' or 'bf16'")
+        models.check_precision(self.precision)
         if self.optimizer not in ("adam", "adamw"):
             raise ValueError(f"optimizer {self.optimizer!r} is not 'adam' or 'adamw'")
         if self.device not in ("auto", "cpu", "cuda"):
@@ -721,7 +721,8 @@ class _Logs:
         val_fields = (["iteration", *LOSS_FIELDS, "flow_error", "zero_flow_error",
                        "pose_var_min", "transition_skill", "masks_used"]
                       + [f"pose_var_{k}" for k in range(config.model.num_parts)]
-                      + ["link_trans_cm"] + [f"link_rot_deg_{j}" for j in range(1, 8)])
+                      + ["link_trans_cm"]
+                      + [f"link_rot_deg_{j}" for j in range(1, NUM_JOINTS + 1)])
         keep = start if start > 0 else None
         self.train = CsvLog(out_dir / "train_log.csv", train_fields, keep)
         self.val = CsvLog(out_dir / "val_log.csv", val_fields, keep)
