@@ -1,6 +1,7 @@
 import pytest
 import torch
 
+from sepn_drake.data.dataset import collate
 from sepn_drake.learning.models import (
     KINDS,
     MaskSharpener,
@@ -189,7 +190,7 @@ def test_each_family_can_fit_rigid_motion(kind):
 
     torch.set_num_threads(1)  # two threads on the shared two cores are far slower
     data = SyntheticPairs(8)
-    batch = {k: torch.stack([data[i][k] for i in range(8)]) for k in data[0]}
+    batch = collate([data[i] for i in range(8)])
     config = TrainConfig(model=ModelConfig(kind=kind, height=32, width=32), min_moving=10)
     torch.manual_seed(0)
     model = build_model(config.model)

@@ -9,6 +9,7 @@ import pytest
 import torch
 from synthetic_data import SyntheticPairs
 
+from sepn_drake.data.dataset import collate
 from sepn_drake.learning.models import ModelConfig, build_model
 from sepn_drake.learning.training import (
     CheckpointMismatch,
@@ -182,7 +183,7 @@ def test_bad_data_is_refused_before_training(tmp_path):
 def test_bf16_step_matches_fp32():
     # The convolutions in bf16 (+ channels-last), heads in fp32: same losses and gradients.
     data = SyntheticPairs(8)
-    batch = {k: torch.stack([data[i][k] for i in range(8)]) for k in data[0]}
+    batch = collate([data[i] for i in range(8)])
     results = []
     for precision, channels_last in (("fp32", False), ("bf16", True)):
         config = tiny_config("sepn", precision=precision, channels_last=channels_last)

@@ -36,7 +36,10 @@ import os
 import warnings
 from pathlib import Path
 
+import h5py
 import numpy as np
+import torch
+from torch.utils.data import Dataset
 
 from ..sim import se3
 from ..sim.camera import Intrinsics, depth_to_xyz
@@ -71,13 +74,39 @@ def trajectory_split(key: str, fractions=DEFAULT_FRACTIONS, seed: int = 0) -> st
     return SPLITS[int(np.searchsorted(edges, u, side="right"))]
 
 
-try:
-    from torch.utils.data import Dataset as _TorchDataset
-except ImportError:  # pragma: no cover - torch is a dependency
-    _TorchDataset = object
+def _readable_metadata(root: Path, skip_bad: bool) -> dict[Path, dict]:
+    """{shard: metadata} of the shards in ``root`` that belong together; bad shards are
+    errors, or left out with a warning when ``skip_bad``."""
+    paths = list_shards(root)
+    if not paths:
+        raise ShardError(f"No shards (shard-*.h5) in {root}; collect data with "
+                         f"scripts/collect_data.py --out {root}.")
+    metas = {}
+    for path in paths:
+        try:
+            metas[path] = read_metadata(path)
+        except ShardError as e:
+            if not skip_bad:
+                raise
+            warnings.warn(f"Skipping bad shard: {e}", stacklevel=3)
+    if not metas:
+        raise ShardError(f"Every shard in {root} is bad; recollect the data.")
+    check_consistent(metas)
+    return metas
 
 
-class FramePairDataset(_TorchDataset):
+def collate(items: list[dict]) -> dict:
+    """Items of a ``FramePairDataset`` stacked into one batch, as a DataLoader makes it."""
+    return {k: torch.stack([item[k] for item in items]) for k in items[0]}
+
+
+def batches(dataset, indices, batch_size: int = 16):
+    """The items at ``indices``, in order, as batches of ``batch_size``."""
+    for i in range(0, len(indices), batch_size):
+        yield collate([dataset[int(j)] for j in indices[i:i + batch_size]])
+
+
+class FramePairDataset(Dataset):
     """Frame pairs (t, t+step) of the shards in ``root`` (a directory or one shard file).
 
     ``split`` is "train", "val", "test" or None (all). A shard that cannot be read is an
@@ -100,21 +129,7 @@ class FramePairDataset(_TorchDataset):
         # resumed runs see the same data.
         self.depth_noise, self.noise_fraction, self.noise_seed = \
             depth_noise, noise_fraction, noise_seed
-        paths = list_shards(self.root)
-        if not paths:
-            raise ShardError(f"No shards (shard-*.h5) in {self.root}; collect data with "
-                             f"scripts/collect_data.py --out {self.root}.")
-        metas = {}
-        for path in paths:
-            try:
-                metas[path] = read_metadata(path)
-            except ShardError as e:
-                if not skip_bad:
-                    raise
-                warnings.warn(f"Skipping bad shard: {e}", stacklevel=2)
-        if not metas:
-            raise ShardError(f"Every shard in {self.root} is bad; recollect the data.")
-        check_consistent(metas)
+        metas = _readable_metadata(self.root, skip_bad)
         first = next(iter(metas.values()))
         self.intrinsics = Intrinsics(**json.loads(first["intrinsics"]))
         self.resolution = (self.intrinsics.height, self.intrinsics.width)
@@ -173,8 +188,6 @@ class FramePairDataset(_TorchDataset):
             self._files, self._groups, self._pid = {}, {}, os.getpid()
         f = self._files.get(s)
         if f is None:
-            import h5py
-
             try:
                 f = h5py.File(self._paths[s], "r")
             except OSError as e:
@@ -191,8 +204,6 @@ class FramePairDataset(_TorchDataset):
         return self.trajectory_keys[j], int(index - self._offsets[j])
 
     def __getitem__(self, index: int) -> dict:
-        import torch
-
         if index < 0:
             index += len(self)
         if not 0 <= index < len(self):

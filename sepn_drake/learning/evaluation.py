@@ -23,9 +23,18 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import spearmanr
 
+from ..data.dataset import FramePairDataset, batches, collate
+from ..data.sampling import sample_configurations
 from ..sim import se3_torch
+from ..sim.baxter_model import NUM_JOINTS
+from ..sim.ground_truth import NUM_PARTS
+from ..sim.station import joint_limits, make_station, set_arm_positions
+from ..visualize import part_image_rgb
 from . import losses
+from .training import load_model
 
 MAX_DRIFT_STEPS = 30
 
@@ -44,12 +53,6 @@ def privileged_labels(train_config: dict) -> str:
     return ", ".join(used) or "none"
 
 
-def _batches(dataset, indices, batch_size=16):
-    for i in range(0, len(indices), batch_size):
-        items = [dataset[int(j)] for j in indices[i:i + batch_size]]
-        yield {k: torch.stack([it[k] for it in items]) for k in items[0]}
-
-
 def _pose_vectors(poses: torch.Tensor) -> np.ndarray:
     return poses.flatten(1).double().numpy()
 
@@ -60,10 +63,10 @@ def pose_sample(model, dataset, frames: int = 300, seed: int = 0) -> dict:
     poses of them, and the generator that drew them (the Spearman pairs continue it)."""
     rng = np.random.default_rng(seed)
     indices = rng.choice(len(dataset), size=min(frames, len(dataset)), replace=False)
-    batches = list(_batches(dataset, indices))
+    sample = list(batches(dataset, indices))
     poses = [model.poses(b["points"], b["joint_angles"] if model.config.joint_angles else None)
-             for b in batches]
-    return {"batches": batches, "poses": poses, "rng": rng}
+             for b in sample]
+    return {"batches": sample, "poses": poses, "rng": rng}
 
 
 @torch.no_grad()
@@ -72,7 +75,7 @@ def prediction_metrics(model, dataset, pairs: int = 800, seed: int = 0) -> dict:
     indices = rng.choice(len(dataset), size=min(pairs, len(dataset)), replace=False)
     err = zero = moving = 0.0
     confusion = None
-    for batch in _batches(dataset, indices):
+    for batch in batches(dataset, indices):
         out = model(batch)
         valid = losses.has_depth(batch["points"])
         e, n = losses.flow_error_terms(out["flow"], batch["flow"], valid)
@@ -82,7 +85,7 @@ def prediction_metrics(model, dataset, pairs: int = 800, seed: int = 0) -> dict:
             K = out["masks"].shape[1]
             pred = out["masks"].argmax(1)[valid].numpy()
             true = batch["parts"][valid].numpy()
-            c = np.zeros((K, 8), np.int64)
+            c = np.zeros((K, NUM_PARTS + 1), np.int64)
             np.add.at(c, (pred, true), 1)
             confusion = c if confusion is None else confusion + c
     result = {"flow_error": err / max(moving, 1), "zero_flow_error": zero / max(moving, 1)}
@@ -95,8 +98,6 @@ def prediction_metrics(model, dataset, pairs: int = 800, seed: int = 0) -> dict:
 def matched_iou(confusion: np.ndarray) -> dict:
     """Mean IoU over the true parts (background and 7 links) after the Hungarian matching of
     predicted channels (rows) to true parts (columns) that maximises the total IoU."""
-    from scipy.optimize import linear_sum_assignment
-
     inter = confusion.astype(float)
     union = confusion.sum(1, keepdims=True) + confusion.sum(0, keepdims=True) - inter
     iou = np.where(union > 0, inter / np.maximum(union, 1), 0.0)
@@ -122,8 +123,9 @@ def drift(model, dataset, starts: int = 20, steps: int = MAX_DRIFT_STEPS, seed: 
         if chain[-1] >= len(dataset) or dataset.locate(chain[-1])[0] != key:
             continue
         items = [dataset[i] for i in chain]
-        points = torch.stack([it["points"] for it in items] + [items[-1]["next_points"]])
-        q = torch.stack([it["joint_angles"] for it in items] + [items[-1]["next_joint_angles"]])
+        batch = collate(items)
+        points = torch.cat([batch["points"], batch["next_points"][-1:]])
+        q = torch.cat([batch["joint_angles"], batch["next_joint_angles"][-1:]])
         poses = model.poses(points, q if model.config.joint_angles else None)
         composed = poses[:1]
         errors = []
@@ -177,8 +179,6 @@ def input_shares(model, sample: dict) -> dict:
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
-    from scipy.stats import spearmanr
-
     return float(spearmanr(a, b).statistic)
 
 
@@ -209,9 +209,6 @@ def joint_sensitivity(model, station_config, spreads: dict, configurations: int 
                       delta_deg: float = 3.0, seed: int = 0) -> dict:
     """Median over configurations of (learned pose change / learned spread) over (true
     pose change / true spread) for +-delta on one joint alone, rendered by the station."""
-    from ..data.sampling import sample_configurations
-    from ..sim.station import joint_limits, make_station, set_arm_positions
-
     station = make_station(station_config)
     context = station.CreateDefaultContext()
     lower, upper = joint_limits(station)
@@ -228,9 +225,9 @@ def joint_sensitivity(model, station_config, spreads: dict, configurations: int 
         return learned[0], true.ravel()
 
     d = np.radians(delta_deg)
-    ratios = np.zeros((configurations, 7))
+    ratios = np.zeros((configurations, NUM_JOINTS))
     for c, q in enumerate(qs):
-        for j in range(7):
+        for j in range(NUM_JOINTS):
             plus, minus = q.copy(), q.copy()
             plus[j] += d
             minus[j] -= d
@@ -247,12 +244,10 @@ def mask_figure(models: dict, dataset, path: Path, index: int = 0) -> None:
     ``models``: name -> (model, matching), where matching pairs mask channels with the
     true parts they were matched to on the test set (``matched_iou``); each channel is
     drawn in its part's colour (unmatched channels as background)."""
-    import matplotlib
+    import matplotlib  # only for this figure: pyplot is slow to import
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from ..visualize import part_image_rgb
 
     item = dataset[index]
     batch = {k: v[None] for k, v in item.items()}
@@ -283,13 +278,36 @@ def mask_figure(models: dict, dataset, path: Path, index: int = 0) -> None:
     plt.close(fig)
 
 
+def evaluate_checkpoint(path, model, checkpoint: dict, dataset, test_set: str,
+                        station_config, pairs: int = 800) -> dict:
+    """Every measure of the model of checkpoint ``path`` on one test set, as a row."""
+    row = {"model": checkpoint["model_config"]["kind"], "checkpoint": str(path),
+           "test_set": test_set,
+           "iteration": checkpoint.get("iteration"),
+           "privileged_labels": privileged_labels(checkpoint["train_config"])}
+    row.update(prediction_metrics(model, dataset, pairs))
+    if hasattr(model, "poses"):
+        sample = pose_sample(model, dataset)
+        row.update(pose_joint_correlation(sample))
+        row.update(drift(model, dataset))
+        row.update(input_shares(model, sample))
+        if checkpoint["train_config"].get("link_pose_weight"):
+            row.update(link_pose_accuracy(sample))
+        if test_set == "clean":
+            row.update(joint_sensitivity(model, station_config, row))
+    return row
+
+
+TABLE_FIELDS = ["model", "test_set", "iteration", "flow_error", "zero_flow_error",
+                "zero_flow_ratio", "mean_iou", "spearman_pose_joint", "spearman_true_pose_joint",
+                "spearman_ratio", "drift_over_pose_spread_30", "sensitivity", "depth_share",
+                "joint_angle_share", "link_rotation_error_deg", "link_translation_error_cm"]
+
+
 def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
              pairs: int = 800) -> list[dict]:
     """Runs every measure for every checkpoint on every test set; writes CSV, markdown,
     JSON and the mask figure to ``out_dir``."""
-    from ..data.dataset import FramePairDataset
-    from .training import load_model
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows, loaded = [], {}
@@ -298,35 +316,26 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
         for path in checkpoints:
             model, checkpoint = load_model(path, resolution=dataset.resolution,
                                            intrinsics=dataset.intrinsics)
-            label = checkpoint["model_config"]["kind"]
-            row = {"model": label, "checkpoint": str(path), "test_set": name,
-                   "iteration": checkpoint.get("iteration"),
-                   "privileged_labels": privileged_labels(checkpoint["train_config"])}
-            row.update(prediction_metrics(model, dataset, pairs))
+            row = evaluate_checkpoint(path, model, checkpoint, dataset, name, station_config,
+                                      pairs)
             if name == "clean" and "matching" in row:
                 loaded[Path(path).stem] = (model, row["matching"])
-            if hasattr(model, "poses"):
-                sample = pose_sample(model, dataset)
-                row.update(pose_joint_correlation(sample))
-                row.update(drift(model, dataset))
-                row.update(input_shares(model, sample))
-                if checkpoint["train_config"].get("link_pose_weight"):
-                    row.update(link_pose_accuracy(sample))
-                if name == "clean":
-                    row.update(joint_sensitivity(model, station_config, row))
             rows.append(row)
             print(json.dumps({k: v for k, v in row.items() if k != "drift_rms"}), flush=True)
         if name == "clean" and loaded:
             mask_figure(loaded, dataset, out / "masks.png")
     (out / "evaluation.json").write_text(json.dumps(rows, indent=1))
-    fields = ["model", "test_set", "iteration", "flow_error", "zero_flow_error",
-              "zero_flow_ratio", "mean_iou", "spearman_pose_joint", "spearman_true_pose_joint",
-              "spearman_ratio", "drift_over_pose_spread_30", "sensitivity", "depth_share",
-              "joint_angle_share", "link_rotation_error_deg", "link_translation_error_cm"]
     with open(out / "prediction_table.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        writer = csv.DictWriter(f, fieldnames=TABLE_FIELDS, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
+    (out / "prediction_table.md").write_text(prediction_table_markdown(rows))
+    (out / "table_one.md").write_text(table_one_markdown(rows))
+    return rows
+
+
+def prediction_table_markdown(rows: list[dict]) -> str:
+    """Every measure of ``evaluate``'s rows, one line per checkpoint and test set."""
     lines = ["| model | test set | flow error (cm^2/moving px) | zero flow | ratio | mean IoU |"
              " Spearman (learned / true) | sensitivity s0..w2 | depth / joint-angle share |"
              " link rotation error s0..w2 (deg) | link translation error s0..w2 (cm) |",
@@ -343,9 +352,7 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
         lines.append(f"| {r['model']} | {r['test_set']} | {r['flow_error']:.3f} | "
                      f"{r['zero_flow_error']:.3f} | {r['zero_flow_ratio']:.1f}x | {iou} | "
                      f"{rho} | {sens} | {shares} | {rot} | {trans} |")
-    (out / "prediction_table.md").write_text("\n".join(lines) + "\n")
-    (out / "table_one.md").write_text(table_one_markdown(rows))
-    return rows
+    return "\n".join(lines) + "\n"
 
 
 def table_one_markdown(rows: list[dict]) -> str:
