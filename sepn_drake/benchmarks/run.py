@@ -9,20 +9,20 @@ import sys
 import time
 from collections.abc import Callable
 
+import torch
+
 from ..config import DIAGRAMS_DIR, REPO_ROOT
+from ..control.runtimes import RUNTIMES, available, calibration_points
+from ..learning import models as nets
+from . import collect, control, models, station
 
 SIM = str(DIAGRAMS_DIR / "sim.yaml")
 
 
 def machine_info() -> dict:
-    import torch
-
-    from ..learning.models import bf16_is_fast, cpu_info
-
-    model, flags = cpu_info()
-
+    model, flags = nets.cpu_info()
     return {"cpu": model, "cores": os.cpu_count(), "amx": "amx_bf16" in flags,
-            "avx512_bf16": "avx512_bf16" in flags, "bf16_is_fast": bf16_is_fast(),
+            "avx512_bf16": "avx512_bf16" in flags, "bf16_is_fast": nets.bf16_is_fast(),
             "python": sys.version.split()[0], "torch": torch.__version__,
             "torch_threads": torch.get_num_threads(),
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
@@ -40,18 +40,13 @@ class Row:
 
 
 def _bf16_skip() -> str | None:
-    from ..learning.models import bf16_is_fast
-
-    if bf16_is_fast():
+    if nets.bf16_is_fast():
         return None
     return ("no bf16 matrix units (AMX / AVX512-BF16) on this CPU: bf16 is emulated there, "
-            "several times slower than fp32 (a 60x80 bf16 training step took 1332 ms "
-            "against 244 ms in fp32 on an AMD EPYC)")
+            "several times slower than fp32")
 
 
 def _runtime_skip(runtime: str) -> str | None:
-    from ..control.runtimes import available
-
     if runtime in available():
         return None
     return f"{runtime} is not installed (pip install 'sepn_drake[fast]')"
@@ -80,24 +75,12 @@ def _calibration(runtime: str, height: int, width: int, data_dir: str | None = N
     if runtime != "openvino_int8":
         return None
     if data_dir:
-        from ..control.runtimes import calibration_points
-
         return calibration_points(data_dir)
-    from .control import station_clouds
-
-    return station_clouds(SIM, height, width, 16)
+    return control.station_clouds(SIM, height, width, 16)
 
 
-def benchmarks(quick: bool, data_dir: str | None = None,
-               names: list[str] | None = None) -> dict[str, Row]:
-    """name -> Row. ``names``: the rows that will run (the interleaved control groups
-    measure only those), default all."""
-    from ..control.runtimes import RUNTIMES
-    from . import collect, control, models, station
-
-    bf16_skip = _bf16_skip()
+def _station_rows(quick: bool) -> dict[str, Row]:
     n = 20 if quick else 200
-    k = 5 if quick else 50
     table = {
         "render_fps_60x80": Row(lambda: station.render_fps(SIM, 60, 80, n)),
         "render_fps_240x320": Row(lambda: station.render_fps(SIM, 240, 320, n)),
@@ -107,7 +90,11 @@ def benchmarks(quick: bool, data_dir: str | None = None,
     frames = 300 if quick else 2400
     table["collect_fps_1worker_60x80"] = Row(lambda: collect.collect_fps(1, SIM, frames))
     table["collect_fps_2workers_60x80"] = Row(lambda: collect.collect_fps(2, SIM, frames))
-    steps = 3 if quick else 20
+    return table
+
+
+def _eager_model_rows(steps: int, bf16_skip: str | None) -> dict[str, Row]:
+    table = {}
     for precision, last, p in (("fp32", False, ""), ("bf16", True, "_bf16_channels_last")):
         skip = bf16_skip if precision == "bf16" else None
         table[f"train_step_ms_sepn_60x80_b16{p}"] = Row(
@@ -124,9 +111,15 @@ def benchmarks(quick: bool, data_dir: str | None = None,
         table[f"encode_ms_sepn_wide_240x320{p}"] = Row(
             lambda pr=precision, cl=last: models.encode_ms(
                 "wide", 240, 320, pr, cl, 3 * steps, 3, threads=1), precision, "eager", skip)
-    # The pose path on the other runtimes (sepn_drake.control.runtimes), and its accuracy against
-    # eager fp32 on the trained 60x80 checkpoint (the rule: within 1e-3).
+    return table
+
+
+def _runtime_rows(steps: int, bf16_skip: str | None, data_dir: str | None) -> dict[str, Row]:
+    """The pose path on the other runtimes (sepn_drake.control.runtimes), and its accuracy
+    against eager fp32 on the trained 60x80 checkpoint (the rule: within 1e-3)."""
+    table = {}
     checkpoint = REPO_ROOT / "models" / "checkpoints" / "sepn_cpu_60x80.pt"
+    missing = None if checkpoint.exists() else f"{checkpoint} is missing"
     for runtime in RUNTIMES[1:]:
         for precision, p in _precisions(runtime):
             p = f"_{runtime}{p}"
@@ -145,17 +138,17 @@ def benchmarks(quick: bool, data_dir: str | None = None,
                 lambda pr=precision, rt=runtime: models.pose_error(
                     checkpoint, SIM, rt, _model_precision(pr),
                     _calibration(rt, 60, 80, data_dir)),
-                precision, runtime,
-                skip or (None if checkpoint.exists() else f"{checkpoint} is missing"))
+                precision, runtime, skip or missing)
     table["pose_error_sepn_60x80_bf16"] = Row(
         lambda: models.pose_error(checkpoint, SIM, "eager", "bf16"), "bf16", "eager",
-        bf16_skip or (None if checkpoint.exists() else f"{checkpoint} is missing"))
-    if data_dir:
-        table["data_wait_fraction"] = Row(lambda: models.data_wait_fraction(
-            data_dir, str(REPO_ROOT / "configs" / "train_cpu.yaml"), "sepn", 60), "auto",
-            "eager")
-    # Control rates: each resolution's variants measured interleaved in one process (so
-    # the ratios hold on a drifting machine), 1 thread as the servo runs.
+        bf16_skip or missing)
+    return table
+
+
+def _control_rows(quick: bool, bf16_skip: str | None, names) -> dict[str, Row]:
+    """Control rates: each resolution's variants measured interleaved in one process (so
+    the ratios hold on a drifting machine), 1 thread as the servo runs."""
+    table = {}
     variants = {"60x80": {}, "240x320": {}}
     for runtime in ("eager", "openvino", "onnxruntime", "compile", "openvino_int8"):
         for precision, p in _precisions(runtime):
@@ -182,8 +175,24 @@ def benchmarks(quick: bool, data_dir: str | None = None,
     def _rates(group):
         h, w = (int(x) for x in group.split("x"))
         chosen = {n: v for n, v in variants[group].items() if names is None or n in names}
-        return control.control_rates(SIM, chosen, h, w, k, 3 if quick else 5)
+        return control.control_rates(SIM, chosen, h, w, 5 if quick else 50, 3 if quick else 5)
 
+    return table
+
+
+def benchmarks(quick: bool, data_dir: str | None = None,
+               names: list[str] | None = None) -> dict[str, Row]:
+    """name -> Row. ``names``: the rows that will run (the interleaved control groups
+    measure only those), default all."""
+    bf16_skip = _bf16_skip()
+    steps = 3 if quick else 20
+    table = {**_station_rows(quick), **_eager_model_rows(steps, bf16_skip),
+             **_runtime_rows(steps, bf16_skip, data_dir)}
+    if data_dir:
+        table["data_wait_fraction"] = Row(lambda: models.data_wait_fraction(
+            data_dir, str(REPO_ROOT / "configs" / "train_cpu.yaml"), "sepn", 60), "auto",
+            "eager")
+    table.update(_control_rows(quick, bf16_skip, names))
     return table
 
 
@@ -218,7 +227,16 @@ def main(argv=None) -> None:
         print(f"{name}: {value:.4g} [{row.precision}, {row.runtime}, "
               f"{time.perf_counter() - t:.0f} s]", flush=True)
     results["seconds"] = round(time.perf_counter() - start, 1)
-    r = results["results"]
+    _derived(results["results"])
+    print(f"total: {results['seconds']:.0f} s (goal <= 600 s)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)
+
+
+def _derived(r: dict) -> None:
+    """Adds (and prints) the numbers made of other rows: station overhead, the speed-up of
+    two recorders, and pose-space over point-space control rates."""
     for res in ("60x80", "240x320"):
         if f"render_fps_{res}" in r and f"station_fps_{res}" in r:
             overhead = r[f"render_fps_{res}"] / r[f"station_fps_{res}"] - 1.0
@@ -241,7 +259,3 @@ def main(argv=None) -> None:
             name = f"ratio_{a}_over_{b.removeprefix('control_hz_')}"
             r[name] = round(r[a] / r[b], 3)
             print(f"{name}: {r[name]:.2f} (goal >= 5)")
-    print(f"total: {results['seconds']:.0f} s (goal <= 600 s)")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
