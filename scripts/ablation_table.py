@@ -21,6 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sepn_drake.control.sweep import model_label
+from sepn_drake.learning.training import load_checkpoint
+
 SWEEPS = (("tasks", "sim"), ("tasks", "noisy"), ("tasks_seed2026", "sim"),
           ("tasks_seed2026", "noisy"))
 
@@ -40,8 +43,6 @@ def _sweep_cell(directory: Path, label: str) -> str:
 
 
 def _run_cell(checkpoint_path: Path) -> tuple[str, str]:
-    from sepn_drake.learning.training import load_checkpoint
-
     checkpoint = load_checkpoint(checkpoint_path)
     iterations = checkpoint.get("train_config", {}).get("iterations")
     best = checkpoint.get("iteration")
@@ -59,8 +60,6 @@ def _run_cell(checkpoint_path: Path) -> tuple[str, str]:
 
 
 def row(label: str, eval_dir: Path, checkpoint: Path, sweep_prefix: str) -> str:
-    from sepn_drake.control.sweep import model_label
-
     rows = json.loads((eval_dir / "evaluation.json").read_text())
     clean = next(r for r in rows if r["checkpoint"].endswith(checkpoint.name)
                  and r["test_set"] == "clean")

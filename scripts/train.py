@@ -16,6 +16,8 @@ import sys
 from pathlib import Path
 
 from sepn_drake.config import ConfigError
+from sepn_drake.data.dataset import FramePairDataset
+from sepn_drake.data.shards import ShardError
 from sepn_drake.learning.models import KINDS
 from sepn_drake.learning.training import (
     CheckpointError,
@@ -38,9 +40,6 @@ def main(argv=None) -> int:
     parser.add_argument("--skip-bad", action="store_true",
                         help="leave out unreadable shards with a warning instead of stopping")
     args = parser.parse_args(argv)
-
-    from sepn_drake.data.dataset import FramePairDataset, ShardError
-
     try:
         config = load_train_config(args.config)
         config.model.kind = args.model

@@ -6,7 +6,13 @@ lives here and in ``diagrams/*.yaml``; nothing is a command-line flag.
 
 
 import dataclasses
+import math
+import types
+import typing
 from pathlib import Path
+
+import yaml
+from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 
 from .sim.baxter_model import NUM_JOINTS, BaxterModelConfig
 
@@ -217,9 +223,6 @@ def load_yaml(path: str | Path, schema, base: str | Path | None = None):
 
     Every value is checked first (``check_document``), so that a wrong type, NaN or
     infinity is a ``ConfigError`` naming the file and the dotted key."""
-    import yaml
-    from pydrake.common.yaml import yaml_load, yaml_load_typed
-
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"Config file {path} does not exist.")
@@ -249,10 +252,6 @@ def check_document(node, schema, path, key: str = "") -> None:
     It converts scalars as ``yaml_load_typed`` does, but that names neither the file nor
     the whole key (``width: "eighty"`` gives only "invalid literal for int()"), and it
     accepts NaN and infinity, which reach Drake or the optimiser as an obscure failure."""
-    import math
-    import types
-    import typing
-
     where = f"Config file {path}: {key or 'the document'}"
     if dataclasses.is_dataclass(schema):
         if not isinstance(node, dict):
@@ -327,6 +326,4 @@ def load_station_config(path: str | Path = BASE_STATION_CONFIG) -> StationConfig
 
 
 def dump_yaml(config) -> str:
-    from pydrake.common.yaml import yaml_dump_typed
-
     return yaml_dump_typed(config)

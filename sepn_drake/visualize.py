@@ -1,5 +1,6 @@
 """Pictures of what the station sees: depth, part ids, flow, diagrams."""
 
+import csv
 import shutil
 import subprocess
 from pathlib import Path
@@ -20,7 +21,7 @@ def part_image_rgb(part_ids: np.ndarray) -> np.ndarray:
 def save_frame_figure(path, frames, titles) -> None:
     """One row per frame: depth, part ids, flow magnitude (each frame a dict with keys
     'depth' (H, W), 'parts' (H, W), and 'flow' (3, H, W) or 'visible' (H, W))."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # only where a figure is drawn: slow to import
     from matplotlib.patches import Patch
 
     fig, axes = plt.subplots(len(frames), 3, figsize=(11, 3.2 * len(frames)), squeeze=False)
@@ -73,9 +74,7 @@ def plot_training(run_dir, path) -> None:
     against the zero-flow predictor's, and the smallest per-channel pose variance (a
     collapsing pose space shows as that curve falling to zero); for link-pose grounded runs,
     each link's rotation error against its true pose and the mean translation error."""
-    import csv
-
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # only where a figure is drawn: slow to import
 
     run_dir = Path(run_dir)
 

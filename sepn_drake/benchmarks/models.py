@@ -7,17 +7,28 @@ Timings are medians after a warm-up, on synthetic inputs of the given size (exce
 slower here.
 """
 
+import copy
 import csv
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
+from ..control.runtimes import pose_encoder
+from ..data.dataset import FramePairDataset
 from ..learning.models import ModelConfig, build_model
-from ..learning.training import TrainConfig, compute_losses, load_train_config, train
+from ..learning.training import (
+    TrainConfig,
+    compute_losses,
+    load_model,
+    load_train_config,
+    train,
+)
 from ..sim.baxter_model import NUM_JOINTS
+from .control import _observations
 
 
 def _batch(batch_size: int, height: int, width: int, channels_last: bool) -> dict:
@@ -91,8 +102,6 @@ def encode_ms(channels: str = "narrow", height: int = 60, width: int = 80,
     model.eval()
     points = _batch(1, height, width, channels_last and runtime == "eager")["points"]
     if runtime != "eager":
-        from ..control.runtimes import pose_encoder
-
         run = pose_encoder(model, runtime, precision, threads=threads or None,
                            calibration=calibration)
         return _median_ms(lambda: run(points), steps, warmup)
@@ -109,8 +118,6 @@ def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: in
     """Share of training-step time spent waiting for the next batch, training ``kind`` on
     the recorded data in ``data_dir`` with the config at ``config_path`` (first log row,
     the warm-up, left out)."""
-    from ..data.dataset import FramePairDataset
-
     config = load_train_config(config_path)
     config.model.kind = kind
     config.iterations = iterations
@@ -132,14 +139,6 @@ def pose_error(checkpoint, config_path, runtime: str, precision: str,
     ``precision`` and eager fp32 PyTorch, for the trained ``checkpoint`` on a station
     frame (the start and a moved arm) at the checkpoint's resolution: the runtimes'
     accuracy rule is 1e-3. ``calibration``: point clouds for "openvino_int8"."""
-    import copy
-
-    import numpy as np
-
-    from ..control.runtimes import pose_encoder
-    from ..learning.training import load_model
-    from .control import _observations
-
     net, _ = load_model(checkpoint)
     c = net.config
     frames = [(torch.as_tensor(np.asarray(o["point_cloud"]))[None].float(),

@@ -3,6 +3,7 @@
 import time
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
 from ..data.sampling import sample_configurations
@@ -39,8 +40,6 @@ def station_fps(config_path, height: int, width: int, frames: int = 100) -> floa
     """Frames per second of the whole station at the camera rate: simulate 1/30 s under a
     velocity command, render depth + labels, read XYZ, parts and link poses, and compute
     flow and visibility against the previous frame."""
-    from pydrake.systems.analysis import Simulator
-
     config = _config(config_path, height, width)
     station = make_station(config)
     simulator = Simulator(station)

@@ -21,6 +21,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.solvers import Solve
 
 from ..sim.camera import project
 from ..sim.se3 import inverse
@@ -117,9 +119,6 @@ class MotionGenerator:
                  tolerance: float = 0.005) -> np.ndarray | None:
         """A configuration in the box that puts the gripper within ``tolerance`` of the
         target, close to ``q_start``; None when the solver finds none."""
-        from pydrake.multibody.inverse_kinematics import InverseKinematics
-        from pydrake.solvers import Solve
-
         ik = InverseKinematics(self._plant, self._context, with_joint_limits=True)
         q = ik.q()
         ik.AddPositionConstraint(self._ee, np.zeros(3), self._plant.world_frame(),

@@ -15,17 +15,24 @@ damaged cache is named instead of rendered.
 """
 
 
+import argparse
 import dataclasses
 import hashlib
 import json
 import os
 import shutil
+import site
+import sys
+import sysconfig
 import tempfile
 import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from tqdm import tqdm
 
 # Bump when the conversion below changes what it writes.
 MODEL_FORMAT_VERSION = 5
@@ -70,10 +77,6 @@ def example_robot_data_baxter() -> Path:
     ``sys.path`` is searched, so a virtual environment that sees the system's packages
     finds it too.
     """
-    import site
-    import sys
-    import sysconfig
-
     roots = [Path(p) for p in sys.path if p]
     roots += [Path(sysconfig.get_paths()[k]) for k in ("purelib", "platlib")]
     roots += [Path(p) for p in site.getsitepackages()]
@@ -133,7 +136,7 @@ def model_key(config: BaxterModelConfig, description_dir: Path) -> str:
 
 
 def _load_mesh(path: Path):
-    import trimesh
+    import trimesh  # the mesh tools are only needed to build the cache, and slow to import
 
     if not path.is_file():
         raise ModelBuildError(f"Mesh {path} is missing; reinstall example-robot-data.")
@@ -211,8 +214,6 @@ def _write_obj(mesh, path: Path) -> None:
 
 def _weld_at(joint: ET.Element, q: float) -> None:
     """Turns a moving joint into a fixed one at position q (folds q into its origin)."""
-    from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
-
     origin = joint.find("origin")
     xyz = np.array([float(s) for s in (origin.attrib.get("xyz", "0 0 0").split()
                                        if origin is not None else "0 0 0".split())])
@@ -226,7 +227,6 @@ def _weld_at(joint: ET.Element, q: float) -> None:
     if joint.attrib["type"] == "prismatic":
         X_JC = RigidTransform(axis * q)
     else:
-        from pydrake.common.eigen_geometry import AngleAxis
         X_JC = RigidTransform(RotationMatrix(AngleAxis(q, axis)), [0, 0, 0])
     X_PC = X_PJ @ X_JC
     if origin is None:
@@ -267,8 +267,6 @@ def _triangle_budget(counts: dict[str, int], instances: dict[str, int],
 
 
 def _build(config: BaxterModelConfig, description_dir: Path, out: Path) -> None:
-    from tqdm import tqdm
-
     urdf_path = description_dir / "urdf" / "baxter.urdf"
     tree = ET.parse(urdf_path)
     root = tree.getroot()
@@ -372,8 +370,6 @@ def baxter_urdf(config: BaxterModelConfig | None = None, *,
 
 
 def main() -> None:
-    import argparse
-
     parser = argparse.ArgumentParser(description="Build the cached Baxter render model.")
     parser.add_argument("--full-detail", action="store_true", help="do not decimate")
     args = parser.parse_args()
