@@ -188,7 +188,7 @@ def test_each_family_can_fit_rigid_motion(kind):
     from sepn_drake.learning.losses import flow_error, has_depth
     from sepn_drake.learning.training import TrainConfig, compute_losses
 
-    torch.set_num_threads(1)  # two threads on the shared two cores are far slower
+    torch.set_num_threads(1)  # OpenMP threads competing for shared cores are far slower
     data = SyntheticPairs(8)
     batch = collate([data[i] for i in range(8)])
     config = TrainConfig(model=ModelConfig(kind=kind, height=32, width=32), min_moving=10)

@@ -57,7 +57,7 @@ def test_benchmark_rows_say_their_precision_and_skip_emulated_bf16(monkeypatch):
     from sepn_drake.benchmarks.run import benchmarks
     from sepn_drake.learning import models
 
-    monkeypatch.setattr(models, "bf16_is_fast", lambda: False)  # an AMD EPYC, say
+    monkeypatch.setattr(models, "bf16_is_fast", lambda: False)  # a CPU without bf16 units
     table = benchmarks(quick=True)
     bf16 = [name for name, row in table.items() if row.precision == "bf16"]
     assert "control_hz_sepn_wide_240x320_bf16" in bf16

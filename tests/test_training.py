@@ -27,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def tiny_config(kind="sepn", **kw) -> TrainConfig:
-    # 1 thread: on a shared 2-core machine, 2 OpenMP threads under contention run ~10x slower.
+    # 1 thread: OpenMP threads competing with other processes for the cores run far slower.
     base = dict(model=ModelConfig(kind=kind, height=32, width=32), iterations=6, batch_size=4,
                 learning_rate=1e-3, val_every=3, val_batches=2, checkpoint_every=2,
                 log_every=1, min_moving=10, threads=1)
@@ -112,6 +112,10 @@ def test_link_pose_grounding_is_trained_and_reported(tmp_path):
     # per-link rotation errors (degrees) and a mean translation error (cm) against the truth
     rot = [float(val[f"link_rot_deg_{j}"]) for j in range(1, 8)]
     assert all(0 <= r <= 180 for r in rot) and float(val["link_trans_cm"]) > 0
+    from sepn_drake.visualize import plot_training
+
+    plot_training(tmp_path, tmp_path / "curves.png")  # the figure of docs/results.md
+    assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_init_from_starts_from_a_checkpoint_and_refuses_another_model(tmp_path):

@@ -2,9 +2,9 @@
 a training step waits for data. Each returns one number.
 
 Timings are medians after a warm-up, on synthetic inputs of the given size (except
-``data_wait_fraction``, which trains on recorded data). On a shared CPU, pass
-``threads=1``: two OpenMP threads competing with other processes for two cores ran ~10x
-slower here.
+``data_wait_fraction``, which trains on recorded data). On a shared CPU pass
+``threads=1``: OpenMP threads that compete with other processes for the cores run many
+times slower.
 """
 
 import copy

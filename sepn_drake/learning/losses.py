@@ -78,10 +78,9 @@ def centroid_grounding_loss(poses: torch.Tensor, masks: torch.Tensor,
     """Beyond the paper: ties each part's pose translation t_k to the (detached)
     mask-weighted centroid c_k of its points, mean over parts and pairs of |t_k - c_k|^2.
 
-    The paper's Discussion suggests grounding the pose space; it avoided the pose collapse
-    of the paper's recipe in a short CPU run (docs/results.md).
-    Pixels without depth are ignored; parts covering less than one pixel of mask are left
-    out (their centroid is undefined).
+    The paper's Discussion suggests grounding the pose space; this keeps it from collapsing
+    to constants (docs/results.md). Pixels without depth are ignored; parts covering less
+    than one pixel of mask are left out (their centroid is undefined).
     """
     weights = masks.float() * has_depth(points)[:, None]  # (B, K, H, W)
     mass = weights.flatten(2).sum(-1)  # (B, K)

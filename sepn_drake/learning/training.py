@@ -61,8 +61,8 @@ class TrainConfig:
     weight_decay: float = 1e-4
     # "adamw": weight decay decoupled from Adam's step; "adam": weight decay added to the
     # gradient (L2), as PyTorch's Adam does. Under "adam" a layer whose loss gradient is
-    # far below weight_decay * w shrinks by ~learning_rate per step whatever its size: it
-    # cut the baselines' control paths off within ~200 steps (docs/results.md).
+    # far below weight_decay * w shrinks by ~learning_rate per step whatever its size (the
+    # baselines' weakly driven control paths: docs/results.md).
     optimizer: str = "adamw"
     # The learning rate is multiplied by lr_decay at each of these iterations.
     lr_milestones: list[int] = dataclasses.field(default_factory=lambda: [75000])
@@ -515,7 +515,7 @@ def load_model(path, resolution=None, intrinsics=None, device="cpu"):
 def gradient_groups(model) -> dict[str, list]:
     """The model's parameters by part (encoder, decoders, heads, and each embedding of the
     vector inputs), for the training log's gradient norms: a part whose norm falls to ~0
-    has stopped learning (docs/results.md: how the baselines' control paths died)."""
+    has stopped learning (docs/results.md: the baselines' control paths)."""
     groups: dict[str, list] = {}
     for name, p in model.named_parameters():
         parts = name.split(".")
