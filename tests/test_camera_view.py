@@ -1,38 +1,40 @@
 """The camera: scaled intrinsics, and a view framed tightly on the data distribution."""
 
+import copy
+
 import numpy as np
 import pytest
 
 from sepn_drake.data.sampling import sample_configurations
 from sepn_drake.sim.camera import scaled_intrinsics
 from sepn_drake.sim.ground_truth import NUM_PARTS
-from sepn_drake.sim.station import PART_NAMES, joint_limits, set_arm_positions
-
-MIN_LINK_PIXELS = 5  # a link counts as visible with at least this many pixels
+from sepn_drake.sim.station import (
+    MIN_LINK_PIXELS,
+    PART_NAMES,
+    joint_limits,
+    link_pixel_counts,
+)
 
 
 @pytest.mark.parametrize("height,width", [(60, 80), (240, 320), (480, 640)])
 def test_intrinsics_scale_with_resolution(sim_config, height, width):
-    camera = sim_config.camera
+    camera = copy.deepcopy(sim_config.camera)  # the fixture is shared by the session
     camera.height, camera.width = height, width
     K = scaled_intrinsics(camera)
     s = width / 640
     assert K.fx == pytest.approx(589.366 * s) and K.fy == pytest.approx(589.366 * s)
     assert K.cx == pytest.approx((320.5 + 0.5) * s - 0.5)
     assert K.cy == pytest.approx((240.5 + 0.5) * s - 0.5)
-    camera.height, camera.width = 60, 80
+    assert (K.width, K.height) == (width, height)
+    assert sim_config.camera.width == 80 and sim_config.camera.height == 60
 
 
 def test_every_link_visible_at_60x80(station, sim_config, rng):
     lower, upper = joint_limits(station)
     samples = sample_configurations(sim_config.sampling, lower, upper, 100, rng)
     context = station.CreateDefaultContext()
-    counts = []
-    for q in samples:
-        set_arm_positions(station, context, q)
-        parts = station.GetOutputPort("camera.part_image").Eval(context)
-        counts.append(np.bincount(parts.ravel(), minlength=NUM_PARTS + 1)[1:])
-    counts = np.array(counts)
+    counts = np.array([link_pixel_counts(station, context, q) for q in samples])
+    assert counts.shape == (len(samples), NUM_PARTS)
     visible = (counts >= MIN_LINK_PIXELS).mean(axis=0)
     share = counts.sum(axis=1) / (sim_config.camera.height * sim_config.camera.width)
     print("visible fraction per link:", dict(zip(PART_NAMES, visible.round(2))))

@@ -259,6 +259,37 @@ def _wait_for_first_shard(process, out, timeout=120):
     assert process.poll() is None, "collection ended before it could be interrupted"
 
 
+def test_interrupted_collection_resumes_to_the_same_data(sim_config, tmp_path, monkeypatch):
+    """The fast form of the kill -9 tests below (marked slow), in this process: stopped in
+    its second shard, a collection keeps the first whole and leaves no partial file; the
+    rerun deletes a stale partial file and records the rest, bit-identical to an
+    uninterrupted collection."""
+    config = tiny_config(sim_config, frames=4, trajectories=1)
+    out, whole = tmp_path / "interrupted", tmp_path / "whole"
+    record = Recorder.record_trajectory
+    calls = []
+
+    def stop_in_the_second_shard(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return record(self, *args, **kwargs)
+
+    monkeypatch.setattr(Recorder, "record_trajectory", stop_in_the_second_shard)
+    with pytest.raises(KeyboardInterrupt):
+        collect(config, out, 12, show_progress=False)
+    monkeypatch.undo()
+    assert sorted(p.name for p in out.glob("shard-*")) == [shard_name(0)]
+    assert verify(out) == {}
+    (out / f"{shard_name(2)}.partial-99999").write_bytes(b"half a shard")  # as kill -9 leaves
+    resumed = collect(config, out, 12, show_progress=False)
+    assert resumed.recorded == [1, 2] and not list(out.glob("*.partial-*"))
+    collect(config, whole, 12, show_progress=False)
+    for i in range(3):
+        _assert_same(_contents(out / shard_name(i)), _contents(whole / shard_name(i)))
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2])
 def test_killed_collection_resumes_without_corruption(sim_config, tmp_path, workers):
     """kill -9 in the middle of a shard, then the same command completes the collection."""

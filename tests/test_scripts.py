@@ -1,11 +1,18 @@
 """Fast smoke runs of the station's command-line scripts, in subprocesses."""
 
+import csv
 import json
+import math
 import os
 import subprocess
 import sys
 
+import pytest
+
+from sepn_drake.benchmarks import run as benchmark_run
 from sepn_drake.config import REPO_ROOT
+from sepn_drake.control.runtimes import RUNTIMES, available
+from sepn_drake.learning import models
 
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
 
@@ -27,7 +34,10 @@ def test_build_and_sim_writes_its_outputs(tmp_path):
     assert "<html" in (tmp_path / "replay.html").read_text()[:2000].lower()
 
 
+@pytest.mark.slow
 def test_main_job_servos_task0(tmp_path):
+    """The whole main job; test_servo_checkpoint's test_shipped_checkpoint_servos_toward_the_goal
+    is its fast form."""
     _run("scripts/build_and_sim.py", "--out", str(tmp_path))
     result = json.loads((tmp_path / "result.json").read_text())
     assert set(result) >= {"task", "model", "method", "success", "iterations",
@@ -44,19 +54,44 @@ def test_benchmark_quick_writes_json(tmp_path):
     _run("scripts/benchmark.py", "--quick", "--only", "render_fps_60x80", "station_fps_60x80",
          "--json", str(out))
     results = json.loads(out.read_text())
-    assert results["results"]["render_fps_60x80"] > 0
-    assert "station_overhead_60x80" in results["results"]
-    assert results["machine"]["cores"] >= 1
-    from sepn_drake.learning.models import cpu_info
+    assert set(results) == {"machine", "quick", "date", "results", "rows", "skipped",
+                            "seconds"}
+    assert results["quick"] is True and results["skipped"] == {}
+    r = results["results"]
+    assert set(r) == {"render_fps_60x80", "station_fps_60x80", "station_overhead_60x80"}
+    for name in ("render_fps_60x80", "station_fps_60x80"):
+        row = results["rows"][name]
+        # No network runs in a station row; each row's time is part of the whole run's.
+        assert (row["precision"], row["runtime"]) == ("-", "-"), row
+        assert 0 <= row["seconds"] <= results["seconds"]
+        assert math.isfinite(r[name]) and r[name] > 0
+    # The overhead is derived from the two rows: rendering alone over the whole station.
+    assert r["station_overhead_60x80"] == pytest.approx(
+        r["render_fps_60x80"] / r["station_fps_60x80"] - 1.0, abs=1e-3)
+    name, flags = models.cpu_info()
+    machine = results["machine"]
+    assert machine["cpu"] == name  # every JSON names the CPU and what it can run
+    assert machine["amx"] == ("amx_bf16" in flags)
+    assert machine["bf16_is_fast"] == models.bf16_is_fast()
+    assert machine["cores"] == os.cpu_count()
 
-    assert results["machine"]["cpu"] == cpu_info()[0]  # every JSON names the CPU
-    assert results["rows"]["render_fps_60x80"]["precision"] == "-"
+
+def test_benchmark_json_says_why_a_row_was_skipped(tmp_path, monkeypatch):
+    monkeypatch.setattr(models, "bf16_is_fast", lambda: False)  # a CPU without bf16 units
+    out = tmp_path / "bench.json"
+    skipped = ["encode_ms_sepn_60x80_bf16_channels_last",
+               "train_step_ms_sepn_60x80_b16_bf16_channels_last"]
+    benchmark_run.main(["--quick", "--only", *skipped, "--json", str(out)])
+    results = json.loads(out.read_text())
+    assert results["machine"]["bf16_is_fast"] is False
+    assert set(results["skipped"]) == set(skipped)
+    for name in skipped:  # a skipped row has a reason and no number
+        assert "bf16" in results["skipped"][name] and "emulated" in results["skipped"][name]
+        assert name not in results["results"] and name not in results["rows"]
 
 
 def test_benchmark_rows_say_their_precision_and_skip_emulated_bf16(monkeypatch):
-    from sepn_drake.benchmarks.run import benchmarks
-    from sepn_drake.learning import models
-
+    benchmarks = benchmark_run.benchmarks
     monkeypatch.setattr(models, "bf16_is_fast", lambda: False)  # a CPU without bf16 units
     table = benchmarks(quick=True)
     bf16 = [name for name, row in table.items() if row.precision == "bf16"]
@@ -66,17 +101,34 @@ def test_benchmark_rows_say_their_precision_and_skip_emulated_bf16(monkeypatch):
         assert table[name].skip and "bf16" in table[name].skip, name
     for name, row in table.items():
         assert row.precision in ("-", "fp32", "bf16", "int8", "auto"), name
+        assert row.runtime in ("-", *RUNTIMES), name
+        assert (row.precision == "-") == (row.runtime == "-"), name  # a network has both
         if row.precision == "fp32" and row.runtime == "eager":
             assert row.skip is None, name
+        if row.runtime not in ("-", "eager") and row.runtime not in available():
+            assert "not installed" in row.skip, name  # says what to install
     monkeypatch.setattr(models, "bf16_is_fast", lambda: True)
     assert benchmarks(quick=True)["control_hz_sepn_wide_240x320_bf16"].skip is None
 
 
 def test_servo_sweep_smoke(tmp_path):
+    """A few servo steps per run, in this process: the sweep's table, logs and figure."""
+    _run("scripts/servo_sweep.py", "--models", "oracle", "--methods", "gn,backprop",
+         "--task-names", "task0", "--out", str(tmp_path), "--workers", "1", "--servo",
+         "max_steps=3")
+    rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
+    assert {(r["model"], r["method"]) for r in rows} == {("oracle", "gn"), ("oracle", "backprop")}
+    assert all(r["task"] == "task0" and int(r["iterations"]) <= 4 for r in rows)
+    assert (tmp_path / "convergence.png").stat().st_size > 0
+    assert len(list((tmp_path / "runs").glob("*.csv"))) == 2
+    assert "| oracle | gn |" in (tmp_path / "summary.md").read_text()
+
+
+@pytest.mark.slow
+def test_servo_sweep_servos_to_the_goal(tmp_path):
+    """The oracle servos task 0 to the goal in both methods, in two worker processes."""
     _run("scripts/servo_sweep.py", "--models", "oracle", "--methods", "gn,backprop",
          "--task-names", "task0", "--out", str(tmp_path), "--workers", "2")
-    import csv
-
     rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
     assert {(r["model"], r["method"]) for r in rows} == {("oracle", "gn"), ("oracle", "backprop")}
     assert all(r["success"] == "True" for r in rows)
@@ -97,9 +149,17 @@ def test_servo_sweep_smoke(tmp_path):
 
 def test_gpu_benchmark_runs_on_the_cpu(tmp_path):
     out = tmp_path / "gpu.json"
-    _run("scripts/gpu_benchmark.py", "--device", "cpu", "--steps", "1", "--height", "60",
-         "--width", "80", "--channels", "narrow", "--json", str(out))
+    # One thread: OpenMP threads that compete with other processes run many times slower.
+    subprocess.run([sys.executable, "scripts/gpu_benchmark.py", "--device", "cpu", "--steps",
+                    "1", "--height", "60", "--width", "80", "--channels", "narrow", "--json",
+                    str(out)], cwd=REPO_ROOT, env={**ENV, "OMP_NUM_THREADS": "1"}, timeout=300,
+                   capture_output=True, text=True, check=True)
     result = json.loads(out.read_text())
-    assert result["device"] == "cpu"
-    assert result["train_step_ms_sepn_narrow_60x80_b16_fp32"] > 0
-    assert result["control_hz_sepn_narrow_60x80_bf16"] > 0
+    measures = {f"{kind}_sepn_narrow_60x80{batch}_{precision}"
+                for kind, batch in (("train_step_ms", "_b16"), ("encode_ms", ""),
+                                    ("control_hz", ""))
+                for precision in ("fp32", "bf16")}
+    assert set(result) == {"device", "torch", "resolution", "channels"} | measures
+    assert (result["device"], result["resolution"], result["channels"]) == \
+        ("cpu", [60, 80], "narrow")
+    assert all(math.isfinite(result[m]) and result[m] > 0 for m in measures)

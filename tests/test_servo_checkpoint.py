@@ -2,9 +2,11 @@
 
 import copy
 
+import numpy as np
 import pytest
 from synthetic_data import SyntheticPairs
 
+from sepn_drake.config import MODELS_DIR
 from sepn_drake.control.closed_loop import run_task
 from sepn_drake.control.tasks import load_tasks
 from sepn_drake.learning.models import ModelConfig
@@ -28,13 +30,41 @@ def checkpoints(tmp_path_factory, sim_config):
     return out
 
 
+STOP_REASONS = ("converged", "maximum steps", "non-finite error", "initial error too small",
+                "error rose", "bad observation", "model")
+
+
 @pytest.mark.parametrize("kind", ["sepn", "flow"])
 def test_checkpoint_servos_in_the_loop(checkpoints, sim_config, kind):
+    """An untrained checkpoint runs in the loop: one pose error per iteration, a joint
+    history from the task's start, and a stop for a reason within the step budget."""
     task = load_tasks()[0]
     result = run_task(sim_config, str(checkpoints[kind]), "gn", task,
                       servo_overrides={"max_steps": 3})
-    assert result["iterations"] >= 1 and len(result["final_joint_error_deg"]) == 7
-    assert result["stop_reason"]  # an untrained model stops for a reason, it never hangs
+    n = result["iterations"]
+    assert 1 <= n <= 3 + 1 and len(result["pose_errors"]) == n
+    assert all(np.isfinite(result["pose_errors"])) or result["servo_failed"]
+    history = np.array(result["joint_errors_deg"])
+    assert history.shape == (n + 1, 7)  # the joints at every iteration, and at the end
+    start = np.degrees(np.abs(np.subtract(task.start, task.goal)))
+    np.testing.assert_allclose(history[0], start, atol=0.05)  # it starts at the task's start
+    assert result["final_joint_error_deg"] == pytest.approx(history[-1].tolist(), abs=1e-3)
+    assert result["stop_reason"].startswith(STOP_REASONS), result["stop_reason"]
+    assert result["servo_failed"] == (result["stop_reason"] not in ("converged",
+                                                                     "maximum steps"))
+
+
+def test_shipped_checkpoint_servos_toward_the_goal(sim_config):
+    """The main job in a few steps (its whole run is test_scripts' slow
+    test_main_job_servos_task0): the shipped +JA model lowers the pose error at every step
+    and brings the arm closer to the goal."""
+    model = str(MODELS_DIR / "checkpoints" / "sepn_ja_cpu_60x80.pt")
+    result = run_task(sim_config, model, "gn", load_tasks()[0], {"max_steps": 5})
+    errors = result["pose_errors"]
+    assert result["stop_reason"] == "maximum steps" and len(errors) == 6
+    assert all(b < a for a, b in zip(errors, errors[1:])), errors
+    assert result["final_mean_error_deg"] < result["initial_mean_error_deg"] - 2.0
+    assert result["controlled_joints"] == list(range(7)) and not result["servo_failed"]
 
 
 def test_controlled_joints_follow_what_the_checkpoint_holds(checkpoints, sim_config):
@@ -81,9 +111,13 @@ def test_exported_checkpoint_is_smaller_and_servos(checkpoints, sim_config, tmp_
     exported = export_checkpoint(checkpoints["sepn"], tmp_path / "shipped.pt")
     assert exported.stat().st_size < checkpoints["sepn"].stat().st_size
     assert "optimizer" not in load_checkpoint(exported)
-    result = run_task(sim_config, str(exported), "gn", load_tasks()[0],
-                      servo_overrides={"max_steps": 2})
-    assert result["iterations"] >= 1
+    runs = [run_task(sim_config, str(path), "gn", load_tasks()[0],
+                     servo_overrides={"max_steps": 2})
+            for path in (exported, checkpoints["sepn"])]
+    assert runs[0]["iterations"] >= 1
+    # The same weights: the exported copy servos exactly as its source.
+    assert runs[0]["pose_errors"] == runs[1]["pose_errors"]
+    assert runs[0]["joint_errors_deg"] == runs[1]["joint_errors_deg"]
 
 
 def test_servo_result_does_not_depend_on_the_callers_torch_threads(sim_config):

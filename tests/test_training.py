@@ -246,6 +246,27 @@ def test_train_script_refuses_missing_data(tmp_path):
     assert "train.py: error:" in proc.stderr and "collect_data.py" in proc.stderr
 
 
+def test_ranks_take_slices_of_one_global_batch_and_resume_with_as_many(tmp_path):
+    """The fast form of the torchrun test below (marked slow): rank r of n takes the r-th
+    slice of the global batch a single process would draw, and a run written by two
+    processes is refused by one."""
+    one = list(IterationBatches(64, 8, seed=3, start=0, stop=20))
+    ranks = [list(IterationBatches(64, 4, seed=3, start=0, stop=20, rank=r, world=2))
+             for r in (0, 1)]
+    for it in range(20):
+        assert ranks[0][it] + ranks[1][it] == one[it]
+        assert not set(ranks[0][it]) & set(ranks[1][it])
+    config = tiny_config("sepn", iterations=2, val_every=2)
+    train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path, progress=False)
+    checkpoint = load_checkpoint(tmp_path / "last.pt", trusted=True)
+    checkpoint["rng"] = checkpoint["rng"] * 2  # as two processes write it
+    torch.save(checkpoint, tmp_path / "last.pt")
+    with pytest.raises(CheckpointMismatch, match="written by 2 process"):
+        train(dataclasses.replace(config, iterations=4), SyntheticPairs(16),
+              SyntheticPairs(8, seed=1), tmp_path, progress=False)
+
+
+@pytest.mark.slow
 def test_ddp_two_processes_end_with_identical_weights(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(
