@@ -233,8 +233,38 @@ def test_shipped_configs_load():
     assert load_train_config(REPO / "configs" / "sepn_finetune_noisy.yaml").init_from
     assert (cpu.model.height, cpu.model.width, cpu.model.channels) == (60, 80, "narrow")
     assert (paper.model.height, paper.model.width, paper.model.channels) == (240, 320, "wide")
+
     assert paper.iterations == 100000 and paper.learning_rate == 1e-4
     assert paper.batch_size == 16 and paper.consistency_weight == 10.0
+
+
+def _flat(node, key=""):
+    if not isinstance(node, dict) or key == "model.nominal_positions":
+        return {key: node}
+    return {k: v for name, value in node.items()
+            for k, v in _flat(value, f"{key}.{name}" if key else str(name)).items()}
+
+
+@pytest.mark.parametrize("base,schema_of", [("diagrams/sim.yaml", "station"),
+                                            ("configs/train_cpu.yaml", "train")])
+def test_override_files_hold_only_what_they_change(base, schema_of):
+    """Every config over a base holds only the values it changes (a value equal to the
+    base's would hide what the variant is)."""
+    import yaml
+
+    from sepn_drake.config import StationConfig, load_yaml
+
+    schema = StationConfig if schema_of == "station" else TrainConfig
+    base_values = _flat(dataclasses.asdict(load_yaml(REPO / base, schema)))
+    folder = (REPO / base).parent
+    variants = [p for p in folder.glob("*.yaml")
+                if p.name != Path(base).name and not p.name.startswith("tasks")]
+    assert variants
+    for path in variants:
+        restated = {k for k, v in _flat(yaml.safe_load(path.read_text()) or {}).items()
+                    if base_values.get(k, object()) == v}
+        assert not restated, (path.name, sorted(restated))
+
 
 
 def test_train_script_refuses_missing_data(tmp_path):
