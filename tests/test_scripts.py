@@ -122,6 +122,15 @@ def test_servo_sweep_smoke(tmp_path):
     assert (tmp_path / "convergence.png").stat().st_size > 0
     assert len(list((tmp_path / "runs").glob("*.csv"))) == 2
     assert "| oracle | gn |" in (tmp_path / "summary.md").read_text()
+    # The sweep folder feeds the combined convergence figure; a folder without a sweep
+    # is refused by name.
+    out = _run("scripts/convergence_figure.py", str(tmp_path), "--out",
+               str(tmp_path / "fig.png")).stdout
+    assert "(2 runs)" in out and (tmp_path / "fig.png").stat().st_size > 0
+    bad = subprocess.run([sys.executable, "scripts/convergence_figure.py", str(tmp_path / "runs"),
+                          "--out", str(tmp_path / "x.png")], cwd=REPO_ROOT, env=ENV,
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "summary.csv not found" in bad.stderr
 
 
 @pytest.mark.slow
@@ -136,15 +145,6 @@ def test_servo_sweep_servos_to_the_goal(tmp_path):
     assert len(list((tmp_path / "runs").glob("*.csv"))) == 2
     table = (tmp_path / "summary.md").read_text()
     assert "| oracle | gn | 1/1 |" in table and "| oracle | backprop | 1/1 |" in table
-    # The sweep folder feeds the combined convergence figure; a folder without a sweep
-    # is refused by name.
-    out = _run("scripts/convergence_figure.py", str(tmp_path), "--out",
-               str(tmp_path / "fig.png")).stdout
-    assert "(2 runs)" in out and (tmp_path / "fig.png").stat().st_size > 0
-    bad = subprocess.run([sys.executable, "scripts/convergence_figure.py", str(tmp_path / "runs"),
-                          "--out", str(tmp_path / "x.png")], cwd=REPO_ROOT, env=ENV,
-                         capture_output=True, text=True)
-    assert bad.returncode != 0 and "summary.csv not found" in bad.stderr
 
 
 def test_gpu_benchmark_runs_on_the_cpu(tmp_path):
