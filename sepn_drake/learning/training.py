@@ -499,13 +499,19 @@ def load_model(path, resolution=None, intrinsics=None, device="cpu"):
     trained for another."""
     checkpoint = load_checkpoint(path, map_location=device)
     check_checkpoint(checkpoint, resolution, intrinsics, where=str(path))
+    return model_from_checkpoint(checkpoint, path).to(device), checkpoint
+
+
+def model_from_checkpoint(checkpoint: dict, path) -> torch.nn.Module:
+    """The model a loaded checkpoint describes, in eval mode (``path`` names it in errors):
+    for callers that read the checkpoint's metadata first and load the file once."""
     try:
         model = build_model(ModelConfig(**checkpoint["model_config"]))
         model.load_state_dict(checkpoint["model"])
     except (TypeError, RuntimeError) as e:  # unknown settings; weights of other shapes
         raise CheckpointError(f"checkpoint {path} does not hold the model it describes "
                               f"({_first_line(e)})") from e
-    return model.to(device).eval(), checkpoint
+    return model.eval()
 
 
 # ----------------------------------------------------------------------------------------
