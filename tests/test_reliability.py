@@ -15,7 +15,7 @@ import torch
 from synthetic_data import SyntheticPairs, write_shard
 
 from sepn_drake.config import REPO_ROOT, ConfigError, StationConfig, dump_yaml, load_yaml
-from sepn_drake.control.closed_loop import uses_joint_angles
+from sepn_drake.control.closed_loop import load_servo_model
 from sepn_drake.control.tasks import ServoTask, TaskError, check_task, load_tasks
 from sepn_drake.data.collection import ShardLocks, ViewError, collect
 from sepn_drake.data.dataset import FramePairDataset
@@ -180,9 +180,9 @@ def test_bad_checkpoints_give_one_error_naming_the_file(tmp_path, fault, says):
     path = _bad_checkpoint(tmp_path, fault)
     with pytest.raises(CheckpointError, match=f"{path} {says}"):
         load_model(path)
-    if fault != "missing":  # servoing reads what the checkpoint says first
+    if fault != "missing":  # servoing reads the file once, with the same error
         with pytest.raises(CheckpointError, match=str(path)):
-            uses_joint_angles(str(path))
+            load_servo_model(str(path), StationConfig())
     assert not (tmp_path / "ran").exists()  # nothing in the file was run
 
 

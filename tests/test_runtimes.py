@@ -64,17 +64,18 @@ def test_servo_model_on_a_runtime_gives_eager_residuals(runtime):
 
     import numpy as np
 
-    from sepn_drake.control.servo_models import LearnedPoseModel
+    from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
 
     if runtime not in available():
         pytest.skip(f"{runtime} is not installed (pip install 'sepn_drake[fast]')")
     net = _net("sepn_ja", "fc")
     points, q = _inputs(net, seed=2)
-    observation = {"point_cloud": points[0].numpy(), "joint_angles": q[0].numpy()}
-    models = [LearnedPoseModel(copy.deepcopy(net), "fp32", runtime=r) for r in ("eager", runtime)]
-    target = models[0].target_from(observation) + 0.01
+    paths = [LearnedPoses(copy.deepcopy(net), "fp32", runtime=r) for r in ("eager", runtime)]
+    poses = [path(points[0].numpy(), q[0].numpy()) for path in paths]
+    goal = poses[0] + 0.01
+    transition = LearnedTransition(net)
     U = np.vstack([np.zeros(7), 1e-3 * np.eye(7)])
-    eager, other = (m.residuals(observation, target, list(range(7)))(U) for m in models)
+    eager, other = (transition.residuals(p, goal, list(range(7)))(U) for p in poses)
     np.testing.assert_allclose(other, eager, atol=1e-4, rtol=0)
 
 

@@ -69,14 +69,15 @@ def test_shipped_checkpoint_servos_toward_the_goal(sim_config):
 
 def test_controlled_joints_follow_what_the_checkpoint_holds(checkpoints, sim_config):
     """All seven joints for a +JA model, top six without, whatever the file is called."""
-    from sepn_drake.control.closed_loop import servo_config_for
+    from sepn_drake.control.closed_loop import load_servo_model, servo_config_for
+
+    def joints(name):
+        return servo_config_for(load_servo_model(name, sim_config), "gn").controlled_joints
 
     assert "_ja" not in checkpoints["sepn_ja"].name  # best.pt
-    assert servo_config_for(str(checkpoints["sepn_ja"]), "gn").controlled_joints == \
-        list(range(7))
-    assert servo_config_for(str(checkpoints["sepn"]), "gn").controlled_joints == \
-        list(range(6))
-    assert servo_config_for("oracle", "gn").controlled_joints == list(range(7))
+    assert joints(str(checkpoints["sepn_ja"])) == list(range(7))
+    assert joints(str(checkpoints["sepn"])) == list(range(6))
+    assert joints("oracle") == list(range(7))
     # The target frame holds the joints the servo cannot move at their start values.
     task = load_tasks()[0]
     six = run_task(sim_config, str(checkpoints["sepn"]), "gn", task,
@@ -86,6 +87,21 @@ def test_controlled_joints_follow_what_the_checkpoint_holds(checkpoints, sim_con
     seven = run_task(sim_config, str(checkpoints["sepn_ja"]), "gn", task,
                      servo_overrides={"max_steps": 1})
     assert seven["target_positions"] == pytest.approx(list(task.goal), abs=1e-6)
+
+
+def test_a_servo_run_reads_its_checkpoint_once(checkpoints, sim_config, monkeypatch):
+    import torch
+
+    reads, load = [], torch.load
+
+    def counting_load(f, *args, **kwargs):
+        reads.append(str(f))
+        return load(f, *args, **kwargs)
+
+    monkeypatch.setattr(torch, "load", counting_load)
+    run_task(sim_config, str(checkpoints["sepn_ja"]), "gn", load_tasks()[0],
+             servo_overrides={"max_steps": 1})
+    assert reads == [str(checkpoints["sepn_ja"])]
 
 
 def test_checkpoint_for_another_resolution_is_refused(checkpoints, sim_config_240x320):

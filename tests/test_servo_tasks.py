@@ -32,6 +32,44 @@ def test_oracle_servo_solves_task0(sim_config, method):
     assert result["stop_reason"] == "converged"
     assert 10 < result["iterations"] < 200
     assert result["initial_mean_error_deg"] > 20
+    # One error per step; the joints each step read, and where the arm ended.
+    assert len(result["pose_errors"]) == result["iterations"]
+    assert len(result["joint_errors_deg"]) == result["iterations"] + 1
+    assert result["pose_errors"][-1] < 1e-4 * result["pose_errors"][0]
+
+
+@pytest.mark.parametrize("model,source,controller_inputs", [
+    ("oracle", "true_poses", ["poses", "goal_poses"]),
+    ("sepn_cpu_60x80.pt", "encoder", ["poses", "goal_poses"]),
+    ("se3net_ja_cpu_60x80.pt", None,
+     ["point_cloud", "joint_angles", "part_image", "link_poses", "goal_link_poses"]),
+])
+def test_servo_diagram_wires_a_pose_source_and_controller_to_the_integrator(
+        sim_config, model, source, controller_inputs):
+    from sepn_drake.config import MODELS_DIR
+    from sepn_drake.control.closed_loop import (
+        build_servo_diagram,
+        load_servo_model,
+        servo_config_for,
+    )
+
+    name = model if model == "oracle" else str(MODELS_DIR / "checkpoints" / model)
+    servo_model = load_servo_model(name, sim_config)
+    loop = build_servo_diagram(sim_config, servo_model, servo_config_for(servo_model, "gn"))
+    diagram = loop.diagram
+    assert [diagram.get_input_port(i).get_name() for i in range(diagram.num_input_ports())] \
+        == [f"servo.{controller_inputs[-1]}"]  # the goal arrives on a port
+    controller = diagram.GetSubsystemByName("controller")
+    assert [controller.get_input_port(i).get_name()
+            for i in range(controller.num_input_ports())] == controller_inputs
+    wires = {(a.get_name(), a.get_input_port(i).get_name()):
+             (b.get_name(), b.get_output_port(o).get_name())
+             for (a, i), (b, o) in diagram.connection_map().items()}
+    assert wires[("station", "baxter.velocity_command")] == ("controller", "joint_velocities")
+    if source:
+        assert wires[("controller", "poses")] == (source, "poses")
+    else:
+        assert wires[("controller", "point_cloud")] == ("station", "camera.point_cloud_image")
 
 
 def test_tasks_load_from_any_file(tmp_path):

@@ -14,7 +14,7 @@ import torch
 from ..config import load_station_config
 from ..control.closed_loop import observe
 from ..control.controller import ServoConfig, ServoLogic, ServoState
-from ..control.servo_models import LearnedPoseModel, PointSpaceModel
+from ..control.servo_models import LearnedPoses, LearnedTransition, PointSpaceModel
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import make_station, set_arm_positions
 
@@ -52,28 +52,37 @@ def station_clouds(config_path, height: int, width: int, count: int, seed: int =
 
 def _stepper(observations, kind, channels, height, width, precision, runtime):
     """One servo step at a time for an (untrained: speed does not depend on the weights)
-    model; restarts the servo state when it stops."""
+    model, what a controller's update runs; restarts the servo state when it stops."""
     start, goal = observations
     torch.manual_seed(0)
     net = build_model(ModelConfig(kind=kind, channels=channels, height=height, width=width))
+    logic = ServoLogic(ServoConfig(method="gn"))
     if kind.startswith("sepn"):
         calibration = None  # the speed of int8 does not depend on its ranges either
         if runtime == "openvino_int8":
             calibration = np.stack([start["point_cloud"], goal["point_cloud"]])
-        model = LearnedPoseModel(net, precision, runtime=runtime, calibration=calibration)
+        poses = LearnedPoses(net, precision, runtime=runtime, calibration=calibration)
+        transition = LearnedTransition(net)
+        goal_poses = poses(goal["point_cloud"], goal["joint_angles"])
+
+        def residuals():
+            current = poses(start["point_cloud"], start["joint_angles"])
+            return transition.residuals(current, goal_poses, logic.joints)
     elif runtime == "eager":
         model = PointSpaceModel(net, precision)
+
+        def residuals():
+            return model.residuals(start["point_cloud"], start["part_image"],
+                                   start["link_poses"], goal["link_poses"],
+                                   start["joint_angles"], logic.joints)
     else:
         raise ValueError("runtimes other than eager are for SE3-Pose-Nets' pose path only")
-    logic = ServoLogic(ServoConfig(method="gn"))
-    with torch.no_grad():
-        target = model.target_from(goal)
-    state = [ServoState(target=target)]
+    state = [ServoState()]
 
     @torch.no_grad()
     def step():
-        s = ServoState(target=target, errors=[1e9]) if state[0].done else state[0]
-        state[0] = logic.step(s, model.residuals(start, target, logic.joints))
+        s = ServoState() if state[0].done else state[0]
+        state[0] = logic.step(s, residuals())
 
     return step
 

@@ -1,4 +1,19 @@
-"""Closed-loop servo runs: the station and a servo composed in one Diagram, one task."""
+"""Closed-loop servo runs: the station, a pose source and a controller composed in one
+Diagram, one task.
+
+The servo diagram, by model:
+- an SE3-Pose-Net: station ``camera.point_cloud_image`` (and ``baxter.position_measured``
+  for +JA) -> ``PoseEncoder`` -> ``PoseController`` (``LearnedTransition``);
+- the oracle: station ``baxter.link_poses_in_camera`` -> ``TruePoses`` ->
+  ``PoseController`` (``KinematicTransition``);
+- an SE3-Net or flow net: the station's point cloud, part image and link poses ->
+  ``PointSpaceController``;
+
+and the controller's ``joint_velocities`` -> station ``baxter.velocity_command`` (the
+velocity integrator). The goal input is exported (``servo.goal_poses`` or
+``servo.goal_link_poses``) and fixed in the Context: ``run_task`` evaluates the pose
+source (or the station's link poses) once with the arm at the goal.
+"""
 
 import contextlib
 import dataclasses
@@ -7,113 +22,176 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+import torch
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
 
-from ..sim.station import jitter_camera, make_station, set_arm_positions
-from .controller import PoseSpaceServo, ServoConfig
-from .servo_models import OraclePoseModel
+from ..learning.training import (
+    CheckpointError,
+    CheckpointMismatch,
+    check_checkpoint,
+    load_checkpoint,
+    model_from_checkpoint,
+)
+from ..sim.station import camera_intrinsics, jitter_camera, make_station, set_arm_positions
+from .controller import PointSpaceController, PoseController, ServoConfig
+from .encoder import PoseEncoder, TruePoses
+from .runtimes import calibration_points
+from .servo_models import (
+    KinematicTransition,
+    LearnedPoses,
+    LearnedTransition,
+    PointSpaceModel,
+)
 from .tasks import ServoTask, check_task
 
 SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the original's rule)
 
 
-def _checkpoint_file(model_name: str) -> Path:
+@dataclasses.dataclass
+class ServoModel:
+    """A servo's model, read once: the oracle (no net), or a checkpoint's net and metadata."""
+
+    name: str
+    net: torch.nn.Module | None = None
+    checkpoint: dict | None = None
+
+    @property
+    def joint_angles(self) -> bool:
+        """Whether it sees the joint angles (what the checkpoint says, not its file name)."""
+        return self.net is None or self.net.config.joint_angles
+
+    def horizon(self, period: float) -> float:
+        """Servo periods between the frames of an SE3-Pose-Net's training pairs: how far
+        ahead its transition predicts."""
+        return self.checkpoint["data"]["dt"] / period
+
+    @property
+    def reads(self) -> str:
+        if self.net is None:
+            return "true link poses (joint angles + kinematics)"
+        seen = "depth+joint_angles" if self.joint_angles else "depth"
+        return seen if self.net.config.family == "sepn" else seen + " (+ true data association)"
+
+
+def load_servo_model(model_name: str, station_config) -> ServoModel:
+    """'oracle', or a checkpoint file, read once; a checkpoint trained for another
+    resolution or camera, or without its frames' spacing, is refused."""
+    if model_name == "oracle":
+        return ServoModel("oracle")
     path = Path(model_name)
     if not path.is_file():
         raise FileNotFoundError(f"servo model {model_name!r} is neither 'oracle' nor an "
                                 "existing checkpoint file (.pt).")
-    return path
+    checkpoint = load_checkpoint(path)
+    c = station_config.camera
+    check_checkpoint(checkpoint, (c.height, c.width), camera_intrinsics(station_config),
+                     where=str(path))
+    net = model_from_checkpoint(checkpoint, path)
+    if net.config.family == "sepn" and not checkpoint.get("data", {}).get("dt"):
+        raise CheckpointError(f"checkpoint {path} does not say how far apart its training "
+                              "frames were (data.dt): retrain it with scripts/train.py.")
+    return ServoModel(model_name, net, checkpoint)
 
 
-def uses_joint_angles(model_name: str) -> bool:
-    """Whether 'oracle' or the checkpoint file ``model_name`` sees the joint angles (what
-    the checkpoint says, not its file name)."""
-    if model_name == "oracle":
-        return True
-    from ..learning.training import load_checkpoint
-
-    return load_checkpoint(_checkpoint_file(model_name))["model_config"]["kind"].endswith("_ja")
-
-
-def servo_config_for(model_name: str, method: str, **overrides) -> ServoConfig:
+def servo_config_for(model: ServoModel, method: str, **overrides) -> ServoConfig:
     """Top six joints for models without joint angles, all seven with (and the oracle)."""
-    joints = list(range(7)) if uses_joint_angles(model_name) else list(range(6))
+    joints = list(range(7)) if model.joint_angles else list(range(6))
     return dataclasses.replace(ServoConfig(method=method, controlled_joints=joints),
                                **overrides)
 
 
-def make_servo_model(model_name: str, station, station_config, dt: float,
-                     precision: str = "auto", runtime: str = "eager",
-                     calibration_data: str = ""):
-    """'oracle', or a checkpoint file: SE3-Pose-Nets servo in pose space, SE3-Nets and flow
-    nets in point space. A checkpoint trained for another resolution or camera is refused.
-    ``precision``: the learned model's convolutions ("auto", "fp32" or "bf16");
-    ``runtime``: an SE3-Pose-Net's pose-path runtime (``ServoConfig.runtime``);
-    ``calibration_data``: recorded shards whose point clouds calibrate "openvino_int8"
-    (``ServoConfig.calibration_data``), read only for that runtime."""
-    if model_name == "oracle":
-        return OraclePoseModel(station.GetSubsystemByName("plant"), dt)
-    from ..learning.training import CheckpointError, CheckpointMismatch, load_model
-    from ..sim.station import camera_intrinsics
-    from .servo_models import LearnedPoseModel, PointSpaceModel
-
-    path = _checkpoint_file(model_name)
-    c = station_config.camera
-    net, checkpoint = load_model(path, resolution=(c.height, c.width),
-                                 intrinsics=camera_intrinsics(station_config))
-    trained_pose = checkpoint.get("data", {}).get("camera_pose")
-    if trained_pose is not None:
-        here = station.GetSubsystemByName("camera").default_X_PB().GetAsMatrix4()
-        offset = np.linalg.norm(np.asarray(trained_pose)[:3, 3] - here[:3, 3])
-        if offset > 0.05:
-            raise CheckpointMismatch(
-                f"checkpoint {path} was trained with the camera {offset:.3f} m from where "
-                "this station's camera is; use the config it was trained with.")
-    if net.config.family == "sepn":
-        data_dt = checkpoint.get("data", {}).get("dt")
-        if not data_dt:
-            raise CheckpointError(f"checkpoint {path} does not say how far apart its training "
-                                  "frames were (data.dt): retrain it with scripts/train.py.")
-        calibration = None
-        if runtime == "openvino_int8":
-            from .runtimes import calibration_points
-
-            if not calibration_data:
-                raise ValueError("runtime 'openvino_int8' needs calibration_data: a directory "
-                                 "of recorded shards at the model's resolution")
-            calibration = calibration_points(calibration_data)
-        return LearnedPoseModel(net, precision, horizon=data_dt / dt, runtime=runtime,
-                                calibration=calibration)
-    return PointSpaceModel(net, precision)
+def _check_camera_placement(model: ServoModel, station) -> None:
+    trained_pose = model.checkpoint.get("data", {}).get("camera_pose")
+    if trained_pose is None:
+        return
+    here = station.GetSubsystemByName("camera").default_X_PB().GetAsMatrix4()
+    offset = np.linalg.norm(np.asarray(trained_pose)[:3, 3] - here[:3, 3])
+    if offset > 0.05:
+        raise CheckpointMismatch(
+            f"checkpoint {model.name} was trained with the camera {offset:.3f} m from where "
+            "this station's camera is; use the config it was trained with.")
 
 
-def build_servo_diagram(station_config, model_name: str, servo_config: ServoConfig,
-                        meshcat=None, noise_seed: int = 0):
-    """Station (noisy when ``station_config.noise.enabled``) + servo, in one Diagram."""
+@dataclasses.dataclass
+class ServoLoop:
+    """The servo diagram and the parts a run reaches into."""
+
+    diagram: object
+    station: object
+    controller: object
+    goal_source: object  # the output port whose value at the goal is the goal
+    goal_input: object  # the diagram's exported goal input
+    joint_log: object  # VectorLogSink: the joint positions each controller step read
+
+
+def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
+    """The oracle's TruePoses or an SE3-Pose-Net's PoseEncoder, wired to the station, and
+    the transition that goes with it."""
+    out = station.GetOutputPort
+    dt = 1.0 / config.rate_hz
+    if model.net is None:
+        source = builder.AddNamedSystem("true_poses", TruePoses())
+        builder.Connect(out("baxter.link_poses_in_camera"), source.get_input_port())
+        return source, KinematicTransition(station.GetSubsystemByName("plant"), dt)
+    calibration = None  # read only for the runtime that needs it
+    if config.runtime == "openvino_int8":
+        calibration = calibration_points(config.calibration_data)
+    source = builder.AddNamedSystem("encoder", PoseEncoder(LearnedPoses(
+        model.net, config.precision, config.runtime, calibration)))
+    builder.Connect(out("camera.point_cloud_image"), source.GetInputPort("point_cloud"))
+    if model.joint_angles:
+        builder.Connect(out("baxter.position_measured"), source.GetInputPort("joint_angles"))
+    return source, LearnedTransition(model.net, model.horizon(dt))
+
+
+def _controller(builder, station, model: ServoModel, config: ServoConfig):
+    """The model's controller (and pose source) wired to the station; returns it, its goal
+    input and the output port whose value at the goal is the goal."""
+    out = station.GetOutputPort
+    if model.net is None or model.net.config.family == "sepn":
+        source, transition = _pose_source(builder, station, model, config)
+        controller = builder.AddNamedSystem("controller", PoseController(transition, config))
+        builder.Connect(source.get_output_port(), controller.GetInputPort("poses"))
+        return controller, controller.GetInputPort("goal_poses"), source.get_output_port()
+    controller = builder.AddNamedSystem(
+        "controller", PointSpaceController(PointSpaceModel(model.net, config.precision),
+                                           config))
+    for port, name in (("camera.point_cloud_image", "point_cloud"),
+                       ("camera.part_image", "part_image"),
+                       ("baxter.link_poses_in_camera", "link_poses")):
+        builder.Connect(out(port), controller.GetInputPort(name))
+    if model.joint_angles:
+        builder.Connect(out("baxter.position_measured"), controller.GetInputPort("joint_angles"))
+    return (controller, controller.GetInputPort("goal_link_poses"),
+            out("baxter.link_poses_in_camera"))
+
+
+def build_servo_diagram(station_config, model: ServoModel, servo_config: ServoConfig,
+                        meshcat=None, noise_seed: int = 0) -> ServoLoop:
+    """Station (noisy when ``station_config.noise.enabled``) + the model's pose source and
+    controller, in one Diagram (see the module docstring)."""
+    servo_config.validate()  # before any data is read for it
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_station(
         station_config, meshcat=meshcat, noise_seed=noise_seed))
-    model = make_servo_model(model_name, station, station_config, 1.0 / servo_config.rate_hz,
-                             servo_config.precision, servo_config.runtime,
-                             servo_config.calibration_data)
-    servo = builder.AddNamedSystem("servo", PoseSpaceServo(
-        model, servo_config, (station_config.camera.height, station_config.camera.width)))
-    builder.Connect(station.GetOutputPort("camera.point_cloud_image"),
-                    servo.GetInputPort("point_cloud"))
-    builder.Connect(station.GetOutputPort("baxter.position_measured"),
-                    servo.GetInputPort("joint_angles"))
-    builder.Connect(station.GetOutputPort("camera.pose"), servo.GetInputPort("camera_pose"))
-    builder.Connect(station.GetOutputPort("camera.part_image"), servo.GetInputPort("part_image"))
-    builder.Connect(station.GetOutputPort("baxter.link_poses_in_camera"),
-                    servo.GetInputPort("link_poses"))
-    builder.Connect(servo.GetOutputPort("joint_velocities"),
+    if model.checkpoint is not None:
+        _check_camera_placement(model, station)
+    controller, goal, goal_source = _controller(builder, station, model, servo_config)
+    builder.Connect(controller.GetOutputPort("joint_velocities"),
                     station.GetInputPort("baxter.velocity_command"))
-    for name in ("pose_error", "done", "failed"):
-        builder.ExportOutput(servo.GetOutputPort(name), f"servo.{name}")
+    builder.ExportInput(goal, f"servo.{goal.get_name()}")
+    for name in ("error", "done", "failed"):
+        builder.ExportOutput(controller.GetOutputPort(name), f"servo.{name}")
+    # Published at the controller's update times, before the updates: what each step read.
+    joint_log = LogVectorOutput(station.GetOutputPort("baxter.position_measured"), builder,
+                                publish_period=1.0 / servo_config.rate_hz)
+    joint_log.set_name("joint_log")
     diagram = builder.Build()
     diagram.set_name("servo_loop")
-    return diagram, station, servo, model
+    return ServoLoop(diagram, station, controller, goal_source,
+                     diagram.GetInputPort(f"servo.{goal.get_name()}"), joint_log)
 
 
 def observe(station, station_context) -> dict:
@@ -126,8 +204,6 @@ def observe(station, station_context) -> dict:
         .Eval(station_context).copy(),
         "joint_angles": station.GetOutputPort("baxter.position_measured")
         .Eval(station_context).copy(),
-        "X_CW": station.GetOutputPort("camera.pose").Eval(station_context).inverse()
-        .GetAsMatrix4(),
     }
 
 
@@ -135,8 +211,6 @@ def observe(station, station_context) -> dict:
 def torch_threads(n: int):
     """Torch runs on ``n`` threads inside, as before outside: a convolution's sums are
     ordered by its thread count, and a servo near its tolerance can tip either way."""
-    import torch
-
     before = torch.get_num_threads()
     torch.set_num_threads(n)
     try:
@@ -145,76 +219,121 @@ def torch_threads(n: int):
         torch.set_num_threads(before)
 
 
+class ServoRun:
+    """A servo loop simulated one controller period at a time. Its record grows by
+    appending (errors, model-monitor records) and in the joint log, never by copying."""
+
+    def __init__(self, loop: ServoLoop, simulator: Simulator, period: float):
+        self.loop, self.simulator, self.period = loop, simulator, period
+        self._controller_context = loop.controller.GetMyContextFromRoot(
+            simulator.get_context())
+        self.steps = 0
+        self.errors: list[float] = []
+        self.surprise: list[tuple] = []
+
+    @property
+    def state(self):
+        return self.loop.controller.state(self._controller_context)
+
+    def advance(self) -> None:
+        """Simulates to just before the next controller step and records this one."""
+        self.simulator.AdvanceTo((self.steps + 1) * self.period - 1e-9)
+        self.steps += 1
+        state = self.state
+        if state.iterations > len(self.errors):
+            self.errors.append(state.error)
+        if state.surprise_count > len(self.surprise):
+            self.surprise.append(state.surprise)
+
+    def joint_positions(self) -> np.ndarray:
+        """(steps, 7): the joint positions each controller step read."""
+        return self.loop.joint_log.FindLog(self.simulator.get_context()).data().T
+
+
+def goal_configuration(task: ServoTask, config: ServoConfig) -> np.ndarray:
+    """The goal, with the joints the servo does not control held at their start values
+    (a six-joint servo cannot turn w2, so a goal image with another w2 is unreachable and
+    would pull the other joints, w0 above all, away from their goals to compensate)."""
+    target_q = np.asarray(task.goal, float).copy()
+    held = [j for j in range(len(target_q)) if j not in set(config.controlled_joints)]
+    target_q[held] = np.asarray(task.start, float)[held]
+    return target_q
+
+
+def _fix_goal(loop: ServoLoop, context, target_q: np.ndarray, start) -> None:
+    """The goal: what the goal source gives with the arm at ``target_q``, computed once
+    and fixed on the goal input; the arm is then put at ``start``."""
+    station_context = loop.station.GetMyMutableContextFromRoot(context)
+    source_context = loop.goal_source.get_system().GetMyContextFromRoot(context)
+    set_arm_positions(loop.station, station_context, target_q)
+    goal = np.array(loop.goal_source.Eval(source_context), copy=True)
+    set_arm_positions(loop.station, station_context, start)
+    loop.goal_input.FixValue(context, goal)
+
+
+def _record(run: ServoRun, model: ServoModel, method: str, task: ServoTask,
+            config: ServoConfig, target_q, noisy: bool, wall: float) -> dict:
+    station = run.loop.station
+    q_final = station.GetOutputPort("baxter.position_measured").Eval(
+        station.GetMyContextFromRoot(run.simulator.get_context()))
+    history = np.vstack([run.joint_positions(), q_final])
+    joint_errors_deg = np.degrees(np.abs(history - np.asarray(task.goal)))
+    final = joint_errors_deg[-1]
+    joints = config.controlled_joints
+    state = run.state
+    return {
+        "task": task.name, "model": model.name, "method": method, "model_inputs": model.reads,
+        "success": bool(np.all(final[joints] < SUCCESS_DEG)),
+        "iterations": state.iterations, "stop_reason": state.reason,
+        "servo_failed": bool(state.failed),
+        "model_surprise": [list(x) for x in run.surprise],
+        "final_joint_error_deg": final.round(3).tolist(),
+        "initial_mean_error_deg": float(joint_errors_deg[0][joints].mean()),
+        "final_mean_error_deg": float(final[joints].mean()),
+        "pose_errors": [float(e) for e in run.errors],
+        "joint_errors_deg": joint_errors_deg.round(4).tolist(),
+        "controlled_joints": list(joints),
+        "target_positions": target_q.round(6).tolist(),
+        "noisy": noisy,
+        "control_hz": state.iterations / wall if wall > 0 else float("nan"),
+        "wall_s": wall,
+    }
+
+
 def run_task(station_config, model_name: str, method: str, task: ServoTask,
              servo_overrides: dict | None = None, meshcat=None, progress=None,
              on_built=None) -> dict:
     """Servos ``task`` to completion and returns its record (joint errors per iteration).
 
-    ``on_built(diagram)``, if given, is called with the loop's Diagram before it runs (to
-    draw it, say)."""
-    config = servo_config_for(model_name, method, **(servo_overrides or {}))
+    ``progress(run)``, if given, is called with the ``ServoRun`` after every controller
+    step; ``on_built(diagram)`` with the loop's Diagram before it runs (to draw it, say)."""
+    model = load_servo_model(model_name, station_config)
+    config = servo_config_for(model, method, **(servo_overrides or {}))
     seed = zlib.crc32(task.name.encode())  # each task its own, repeatable, sensor noise
-    diagram, station, servo, model = build_servo_diagram(station_config, model_name, config,
-                                                         meshcat, noise_seed=seed)
-    check_task(station, task)
+    loop = build_servo_diagram(station_config, model, config, meshcat, noise_seed=seed)
+    check_task(loop.station, task)
     if on_built is not None:
-        on_built(diagram)
-    simulator = Simulator(diagram)
+        on_built(loop.diagram)
+    simulator = Simulator(loop.diagram)
     context = simulator.get_mutable_context()
-    station_context = station.GetMyMutableContextFromRoot(context)
-    servo_context = servo.GetMyMutableContextFromRoot(context)
     if station_config.noise.enabled:
-        jitter_camera(station, station_context, station_config.noise,
-                      np.random.default_rng(seed))
+        jitter_camera(loop.station, loop.station.GetMyMutableContextFromRoot(context),
+                      station_config.noise, np.random.default_rng(seed))
+    target_q = goal_configuration(task, config)
+    _fix_goal(loop, context, target_q, task.start)
 
-    # The target: what the servo's model makes of the station at the goal configuration.
-    # Joints the servo does not control stay at their start values in the target frame
-    # (a six-joint servo cannot turn w2, so a goal image with another w2 is unreachable and
-    # would pull the other joints, w0 above all, away from their goals to compensate).
-    target_q = np.asarray(task.goal, float).copy()
-    held = [j for j in range(len(target_q)) if j not in set(config.controlled_joints)]
-    target_q[held] = np.asarray(task.start, float)[held]
-    set_arm_positions(station, station_context, target_q)
-    target = model.target_from(observe(station, station_context))
-    set_arm_positions(station, station_context, task.start)
-    servo.set_target(servo_context, target)
-
-    period = 1.0 / config.rate_hz
+    run = ServoRun(loop, simulator, 1.0 / config.rate_hz)
     start = time.perf_counter()
     if meshcat is not None:
         meshcat.StartRecording(frames_per_second=30.0)
-    steps = 0
     with torch_threads(config.threads):
-        while not servo.state(servo_context).done and steps <= config.max_steps + 1:
-            simulator.AdvanceTo((steps + 1) * period - 1e-9)
-            steps += 1
+        while not run.state.done and run.steps <= config.max_steps + 1:
+            run.advance()
             if progress is not None:
-                progress(servo.state(servo_context))
+                progress(run)
     wall = time.perf_counter() - start
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
-    state = servo.state(servo_context)
-    q_final = station.GetOutputPort("baxter.position_measured").Eval(station_context)
-    goal = np.asarray(task.goal)
-    history = np.array(state.joint_history + [q_final])
-    joint_errors_deg = np.degrees(np.abs(history - goal))
-    final = joint_errors_deg[-1]
-    joints = config.controlled_joints
-    return {
-        "task": task.name, "model": model_name, "method": method, "model_inputs": model.reads,
-        "success": bool(np.all(final[joints] < SUCCESS_DEG)),
-        "iterations": len(state.errors), "stop_reason": state.reason,
-        "servo_failed": bool(state.failed),
-        "model_surprise": [list(x) for x in state.surprise],
-        "final_joint_error_deg": final.round(3).tolist(),
-        "initial_mean_error_deg": float(joint_errors_deg[0][joints].mean()),
-        "final_mean_error_deg": float(final[joints].mean()),
-        "pose_errors": [float(e) for e in state.errors],
-        "joint_errors_deg": joint_errors_deg.round(4).tolist(),
-        "controlled_joints": list(joints),
-        "target_positions": target_q.round(6).tolist(),
-        "noisy": bool(station_config.noise.enabled),
-        "control_hz": len(state.errors) / wall if wall > 0 else float("nan"),
-        "wall_s": wall,
-    }
+    return _record(run, model, method, task, config, target_q,
+                   bool(station_config.noise.enabled), wall)

@@ -2,16 +2,16 @@
 
 The algorithm is split from the Drake plumbing so it can be tested on its own:
 
-- a *servo model* turns an observation into a state and predicts the residual
-  r(u) = prediction(state, u) - target for a batch of controls u (pose space: poses
-  after one step minus goal poses; point space: predicted points minus their
-  ground-truth-associated goal points);
+- a residual function r(U) (``sepn_drake.control.servo_models``) predicts, for a batch of
+  controls, the prediction one period ahead minus the goal (pose space: poses minus goal
+  poses; point space: predicted points minus their ground-truth-associated goal points);
 - ``gauss_newton_step`` / ``backprop_step`` compute a control from that residual, with a
   finite-difference Jacobian from one batched evaluation (eps 1e-3, damping 1e-4);
-- ``ServoLogic`` holds the loop's bookkeeping (step size and its decay, error history,
-  stop rules, thresholds relative to the task's initial error);
-- ``PoseSpaceServo`` (a LeafSystem) runs one step per period, at 30 Hz by default, with
-  all of that state in its Context.
+- ``ServoLogic`` holds the loop's bookkeeping (step size and its decay, stop rules,
+  thresholds relative to the task's initial error, the model monitor) in a ``ServoState``
+  of fixed size: the run's history is recorded outside it (``closed_loop.ServoRun``);
+- ``PoseController`` and ``PointSpaceController`` (LeafSystems) run one step per period,
+  at 30 Hz by default, with that state in their Context.
 """
 
 import dataclasses
@@ -21,6 +21,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from ..sim.baxter_model import NUM_JOINTS
+from .runtimes import RUNTIMES
+from .servo_models import point_cloud_problem
 
 
 @dataclasses.dataclass
@@ -83,8 +85,6 @@ class ServoConfig:
     calibration_data: str = ""
 
     def validate(self) -> None:
-        from .runtimes import RUNTIMES
-
         if self.precision not in ("auto", "fp32", "bf16"):
             raise ValueError(f"servo precision {self.precision!r} is not 'auto', 'fp32' or "
                              "'bf16'.")
@@ -139,23 +139,28 @@ def backprop_step(r0: np.ndarray, J: np.ndarray, scale: float) -> np.ndarray:
 
 @dataclasses.dataclass
 class ServoState:
-    """Everything the servo remembers between steps (kept in the Context)."""
+    """Everything the servo remembers between steps (kept in the Context), of fixed size."""
 
     command: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(NUM_JOINTS))
     step_size: float = 1.0
-    errors: list = dataclasses.field(default_factory=list)
-    joint_history: list = dataclasses.field(default_factory=list)
+    # Steps that measured an error, the first error (e0) and the latest.
+    iterations: int = 0
+    first_error: float = float("nan")
+    error: float = float("nan")
     rises: int = 0
-    # The residual observed last step and the one the model predicted for this step (after
-    # the command it chose); per step, |observed - predicted|, |observed - last| and
-    # |predicted - last| (the model monitor's record).
+    # The model monitor: the residual observed last step and the one the model predicted
+    # for this step (after the command it chose); per step a record (|observed -
+    # predicted|, |observed - last|, |predicted - last|): the latest, how many so far, the
+    # last monitor_window (oldest first) and the first record's predicted motion.
     last_residual: object = None
     predicted_residual: object = None
-    surprise: list = dataclasses.field(default_factory=list)
+    surprise: tuple | None = None
+    surprise_count: int = 0
+    recent_surprise: tuple = ()
+    first_motion: float = float("nan")
     done: bool = False
     failed: bool = False
     reason: str = ""
-    target: object = None
 
 
 class ServoLogic:
@@ -166,46 +171,65 @@ class ServoLogic:
         self.config = config
         self.joints = np.asarray(config.controlled_joints)
 
-    def step(self, state: ServoState, residuals, joint_positions=None) -> ServoState:
+    def step(self, state: ServoState, residuals) -> ServoState:
         """Returns the next state; ``residuals(U)`` maps (B, len(joints)) controls (rad/s)
-        to (B, m) residuals, or raises ``BadObservation``."""
+        to (B, m) residuals."""
         c = self.config
-        s = dataclasses.replace(state, errors=list(state.errors),
-                                joint_history=list(state.joint_history),
-                                surprise=list(state.surprise))
-        if s.done:
-            s.command = np.zeros(NUM_JOINTS)
-            return s
-        if joint_positions is not None:
-            s.joint_history.append(np.asarray(joint_positions, float).copy())
+        if state.done:
+            return dataclasses.replace(state, command=np.zeros(NUM_JOINTS))
+        s = dataclasses.replace(state)
+        gradient = J = None
         if c.method == "backprop" and hasattr(residuals, "gradient"):
             r0, gradient = residuals.gradient(c.error_scale)  # by backpropagation
-            J = None
         else:
             r0, J = finite_difference_jacobian(residuals, len(self.joints), c.fd_eps)
         error = error_of(r0, c.error_scale)
         if not np.isfinite(error):
-            return self._stop(s, "non-finite error", failed=True)
-        if s.errors and error > s.errors[-1]:
+            return self.stop(s, "non-finite error", failed=True)
+        if s.iterations and error > s.error:
             s.rises += 1
-        elif s.errors:
+        elif s.iterations:
             s.rises = 0
-        s.errors.append(error)
-        e0 = s.errors[0]
+        s.iterations += 1
+        s.error = error
+        if s.iterations == 1:
+            s.first_error = error
+        stop = self._stop_rule(s, r0)
+        if stop:
+            return self.stop(s, *stop)
+        if error < c.decay_below * s.first_error:
+            s.step_size *= c.decay
+        s.command = self._command(s, r0, J, gradient)
+        # A model trained on frame pairs h periods apart predicts h periods ahead
+        # (``residuals.horizon``; None: residuals not comparable step to step).
+        horizon = getattr(residuals, "horizon", 1.0)
+        if c.monitor_window and horizon:
+            u = s.command[self.joints][None]
+            predicted = np.asarray(residuals(u), np.float64).reshape(-1)
+            s.last_residual = r0
+            s.predicted_residual = r0 + (predicted - r0) / horizon
+        return s
+
+    def _stop_rule(self, s: ServoState, r0: np.ndarray) -> tuple | None:
+        """(reason, failed) when a stop rule fires on this step's error, else None."""
+        c = self.config
+        e0 = s.first_error
         if e0 < c.min_initial_error:
-            return self._stop(s, "initial error too small: the model does not distinguish "
-                                 "start and goal", failed=True)
-        if len(s.errors) > 1 and error < c.stop_below * e0:
-            return self._stop(s, "converged")
+            return ("initial error too small: the model does not distinguish start and "
+                    "goal", True)
+        if s.iterations > 1 and s.error < c.stop_below * e0:
+            return "converged", False
         if s.rises >= c.max_rises:
-            return self._stop(s, f"error rose {c.max_rises} times in a row", failed=True)
+            return f"error rose {c.max_rises} times in a row", True
         wrong = self._monitor(s, r0)
         if wrong:
-            return self._stop(s, wrong, failed=True)
-        if len(s.errors) > c.max_steps:
-            return self._stop(s, "maximum steps")
-        if error < c.decay_below * e0:
-            s.step_size *= c.decay
+            return wrong, True
+        if s.iterations > c.max_steps:
+            return "maximum steps", False
+        return None
+
+    def _command(self, s: ServoState, r0, J, gradient) -> np.ndarray:
+        c = self.config
         if c.method == "gn":
             direction = gauss_newton_step(r0, J, c.damping)
             # Gauss-Newton's step is itself the velocity that reaches the goal in one period
@@ -218,15 +242,7 @@ class ServoLogic:
         u = np.zeros(NUM_JOINTS)
         if norm > 0 and np.isfinite(norm):
             u[self.joints] = speed * direction / norm
-        s.command = u
-        # A model trained on frame pairs h periods apart predicts h periods ahead
-        # (``residuals.horizon``; None: residuals not comparable step to step).
-        horizon = getattr(residuals, "horizon", 1.0)
-        if c.monitor_window and horizon:
-            predicted = np.asarray(residuals(u[self.joints][None]), np.float64).reshape(-1)
-            s.last_residual = r0
-            s.predicted_residual = r0 + (predicted - r0) / horizon
-        return s
+        return u
 
     def _monitor(self, s: ServoState, r0: np.ndarray) -> str:
         """Records how well last step's prediction matched ``r0``; returns why the model
@@ -235,16 +251,19 @@ class ServoLogic:
         if not c.monitor_window or s.predicted_residual is None \
                 or s.predicted_residual.shape != r0.shape:  # point space: pixels change
             return ""
-        s.surprise.append((float(np.linalg.norm(r0 - s.predicted_residual)),
-                           float(np.linalg.norm(r0 - s.last_residual)),
-                           float(np.linalg.norm(s.predicted_residual - s.last_residual))))
-        if len(s.surprise) < c.monitor_window or s.errors[-1] < c.monitor_above * s.errors[0]:
+        s.surprise = (float(np.linalg.norm(r0 - s.predicted_residual)),
+                      float(np.linalg.norm(r0 - s.last_residual)),
+                      float(np.linalg.norm(s.predicted_residual - s.last_residual)))
+        s.surprise_count += 1
+        if s.surprise_count == 1:
+            s.first_motion = s.surprise[2]
+        s.recent_surprise = (s.recent_surprise + (s.surprise,))[-c.monitor_window:]
+        if len(s.recent_surprise) < c.monitor_window \
+                or s.error < c.monitor_above * s.first_error:
             return ""
-        window = np.array(s.surprise[-c.monitor_window:])
-        missed, still, moved = window.sum(0)
+        missed, still, moved = np.array(s.recent_surprise).sum(0)
         skill = 1.0 - missed / max(still, 1e-12)
-        first_step = s.surprise[0][2]
-        if moved >= c.monitor_min_motion * first_step * c.monitor_window \
+        if moved >= c.monitor_min_motion * s.first_motion * c.monitor_window \
                 and skill < c.monitor_min_skill:
             return (f"model monitor: over the last {c.monitor_window} steps the model "
                     f"predicted the next observation no better than no motion (skill "
@@ -253,110 +272,118 @@ class ServoLogic:
         return ""
 
     @staticmethod
-    def _stop(s: ServoState, reason: str, failed: bool = False) -> ServoState:
-        s.done, s.failed, s.reason = True, failed, reason
-        s.command = np.zeros(NUM_JOINTS)
-        return s
+    def stop(s: ServoState, reason: str, failed: bool = False) -> ServoState:
+        return dataclasses.replace(s, done=True, failed=failed, reason=reason,
+                                   command=np.zeros(NUM_JOINTS))
+
+
+# ----------------------------------------------------------------------------------------
+# The controller systems
 
 
 class BadObservation(ValueError):
-    """The observation cannot be used (NaNs, no depth, no arm pixels)."""
+    """The observation cannot be used (NaNs, no depth)."""
 
 
-def check_point_cloud(points: np.ndarray) -> None:
-    if not np.all(np.isfinite(points)):
-        raise BadObservation("the point cloud holds NaN or infinite values")
-    if not np.any(points[2] > 0):
-        raise BadObservation("the point cloud has no depth anywhere")
+class _Controller(LeafSystem):
+    """What both controllers share: one ``ServoLogic`` step per period (``rate_hz``, first at
+    t = 0) with its ``ServoState`` in the Context, and the outputs ``joint_velocities``
+    (7, rad/s), ``error`` (1; NaN before the first step), ``done`` (1) and ``failed`` (1).
+    Once done, the state is latched: zero velocity, the inputs no longer read. A subclass
+    declares its inputs and forms the residual from them (``_residuals``)."""
 
-
-class PoseSpaceServo(LeafSystem):
-    """Pose-space servo: one Gauss-Newton or backprop step per period, state in the Context.
-
-    The servo model (``sepn_drake.control.servo_models``) turns observations into residuals; it
-    names the inputs it reads in ``model.inputs``. Input ports: ``point_cloud`` ((3, H, W)
-    array), ``joint_angles`` (7), ``camera_pose`` (RigidTransform X_WC; the oracle),
-    ``part_image`` and ``link_poses`` (ground-truth data association for the point-space
-    baselines). Output ports: ``joint_velocities`` (7, rad/s), ``pose_error`` (1), ``done``
-    (1), ``failed`` (1). Set the target with ``set_target`` before simulating.
-    """
-
-    def __init__(self, model, config: ServoConfig, image_shape=(60, 80)):
+    def __init__(self, config: ServoConfig):
         super().__init__()
-        self._model = model
         self._logic = ServoLogic(config)
-        self._config = config
-        from pydrake.math import RigidTransform
-
-        h, w = image_shape
-        self._cloud = self.DeclareAbstractInputPort(
-            "point_cloud", AbstractValue.Make(np.zeros((3, h, w), np.float32)))
-        self._q = self.DeclareVectorInputPort("joint_angles", NUM_JOINTS)
-        self._camera = self.DeclareAbstractInputPort("camera_pose",
-                                                     AbstractValue.Make(RigidTransform()))
-        self._parts = self.DeclareAbstractInputPort(
-            "part_image", AbstractValue.Make(np.zeros((h, w), np.uint8)))
-        self._link_poses = self.DeclareAbstractInputPort(
-            "link_poses", AbstractValue.Make(np.zeros((NUM_JOINTS, 4, 4))))
         self._state = self.DeclareAbstractState(AbstractValue.Make(ServoState()))
-        period = 1.0 / config.rate_hz
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
-        self.DeclareVectorOutputPort("joint_velocities", NUM_JOINTS, self._calc_command,
-                                     prerequisites_of_calc={self.abstract_state_ticket(self._state)})
-        self.DeclareVectorOutputPort("pose_error", 1, self._calc_error,
-                                     prerequisites_of_calc={self.abstract_state_ticket(self._state)})
-        self.DeclareVectorOutputPort("done", 1, self._calc_done,
-                                     prerequisites_of_calc={self.abstract_state_ticket(self._state)})
-        self.DeclareVectorOutputPort("failed", 1, self._calc_failed,
-                                     prerequisites_of_calc={self.abstract_state_ticket(self._state)})
-
-    # -- target and state access
-    def set_target(self, context, target) -> None:
-        """Target in the model's space (goal poses, or what ``model.target_from`` made)."""
-        context.get_mutable_abstract_state(0).set_value(ServoState(target=np.asarray(target)))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
+        outputs = {"joint_velocities": (NUM_JOINTS, lambda s: s.command),
+                   "error": (1, lambda s: [s.error]),
+                   "done": (1, lambda s: [float(s.done)]),
+                   "failed": (1, lambda s: [float(s.failed)])}
+        for name, (size, value) in outputs.items():
+            self.DeclareVectorOutputPort(
+                name, size, self._output(value),
+                prerequisites_of_calc={self.abstract_state_ticket(self._state)})
 
     def state(self, context) -> ServoState:
-        return context.get_abstract_state(0).get_value()
+        return context.get_abstract_state(int(self._state)).get_value()
 
-    # -- the step
-    def _observation(self, context) -> dict:
-        """Only what the model reads: rendering is lazy, the oracle never renders."""
-        obs = {"joint_angles": self._q.Eval(context)}
-        if "point_cloud" in self._model.inputs:
-            obs["point_cloud"] = self._cloud.Eval(context)
-        if "camera_pose" in self._model.inputs:
-            obs["X_CW"] = self._camera.Eval(context).inverse().GetAsMatrix4()
-        if "part_image" in self._model.inputs:
-            obs["part_image"] = self._parts.Eval(context)
-        if "link_poses" in self._model.inputs:
-            obs["link_poses"] = self._link_poses.Eval(context)
-        return obs
+    def _output(self, value):
+        def calc(context, output):
+            output.SetFromVector(value(self.state(context)))
+
+        return calc
 
     def _update(self, context, state):
-        current = context.get_abstract_state(0).get_value()
-        if current.target is None:
-            raise RuntimeError("PoseSpaceServo has no target: call set_target() first.")
+        current = self.state(context)
+        if current.done:
+            return  # latched: the state (and its zero command) stays as it is
         try:
-            obs = self._observation(context)
-            if "point_cloud" in obs:
-                check_point_cloud(obs["point_cloud"])
-            residuals = self._model.residuals(obs, current.target,
-                                              self._logic.joints)
-            new = self._logic.step(current, residuals, obs["joint_angles"])
+            new = self._logic.step(current, self._residuals(context))
         except BadObservation as e:
-            new = ServoLogic._stop(dataclasses.replace(current), f"bad observation: {e}",
-                                   failed=True)
-        state.get_mutable_abstract_state(0).set_value(new)
+            new = self._logic.stop(current, f"bad observation: {e}", failed=True)
+        state.get_mutable_abstract_state(int(self._state)).set_value(new)
 
-    def _calc_command(self, context, output):
-        output.SetFromVector(self.state(context).command)
+    def _residuals(self, context):
+        raise NotImplementedError
 
-    def _calc_error(self, context, output):
-        errors = self.state(context).errors
-        output.SetFromVector([errors[-1] if errors else np.nan])
 
-    def _calc_done(self, context, output):
-        output.SetFromVector([float(self.state(context).done)])
+class PoseController(_Controller):
+    """Algorithm 1 in pose space. Inputs ``poses`` and ``goal_poses``: (K, 3, 4) arrays in
+    the camera frame, from a ``PoseEncoder`` (the goal's from a goal point cloud), a
+    ``TruePoses`` source (the oracle) or any other source. ``transition`` predicts them one
+    period ahead (``LearnedTransition``, ``KinematicTransition``)."""
 
-    def _calc_failed(self, context, output):
-        output.SetFromVector([float(self.state(context).failed)])
+    def __init__(self, transition, config: ServoConfig):
+        super().__init__(config)
+        self._transition = transition
+        self._shape = (transition.num_poses, 3, 4)
+        blank = AbstractValue.Make(np.zeros(self._shape))
+        self._poses = self.DeclareAbstractInputPort("poses", blank)
+        self._goal = self.DeclareAbstractInputPort("goal_poses", blank)
+
+    def _residuals(self, context):
+        poses, goal = self._poses.Eval(context), self._goal.Eval(context)
+        for name, value in (("poses", poses), ("goal_poses", goal)):
+            if np.shape(value) != self._shape:
+                raise ValueError(f"PoseController input {name} has shape {np.shape(value)}, "
+                                 f"but its transition works on {self._shape}: connect the "
+                                 "pose source of the same model.")
+            if not np.all(np.isfinite(value)):
+                raise BadObservation(f"{name} hold NaN or infinite values (a PoseEncoder "
+                                     "gives NaN for a point cloud with NaN, infinity or no "
+                                     "depth)")
+        return self._transition.residuals(poses, goal, self._logic.joints)
+
+
+class PointSpaceController(_Controller):
+    """Algorithm 1 in point space, for the SE3-Net and flow-net baselines (``model``: a
+    ``PointSpaceModel``). Inputs ``point_cloud`` ((3, H, W), metres), ``joint_angles`` (7;
+    +JA nets only), and the station's ground truth for the data association:
+    ``part_image`` ((H, W) part ids), ``link_poses`` ((7, 4, 4), in the camera frame) and
+    ``goal_link_poses`` (the same at the goal)."""
+
+    def __init__(self, model, config: ServoConfig):
+        super().__init__(config)
+        self._model = model
+        h, w = model.image_shape
+        link_poses = AbstractValue.Make(np.zeros((NUM_JOINTS, 4, 4)))
+        self._cloud = self.DeclareAbstractInputPort(
+            "point_cloud", AbstractValue.Make(np.zeros((3, h, w), np.float32)))
+        self._q = self.DeclareVectorInputPort("joint_angles", NUM_JOINTS) \
+            if model.joint_angles else None
+        self._parts = self.DeclareAbstractInputPort(
+            "part_image", AbstractValue.Make(np.zeros((h, w), np.uint8)))
+        self._link_poses = self.DeclareAbstractInputPort("link_poses", link_poses)
+        self._goal = self.DeclareAbstractInputPort("goal_link_poses", link_poses)
+
+    def _residuals(self, context):
+        points = self._cloud.Eval(context)
+        problem = point_cloud_problem(points)
+        if problem:
+            raise BadObservation(problem)
+        q = None if self._q is None else self._q.Eval(context)
+        return self._model.residuals(points, self._parts.Eval(context),
+                                     self._link_poses.Eval(context),
+                                     self._goal.Eval(context), q, self._logic.joints)

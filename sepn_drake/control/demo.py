@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from pydrake.geometry import StartMeshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
@@ -13,7 +14,8 @@ from ..config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, dump_yaml, load_stat
 from ..sim.ground_truth import flow_from_link_poses, visibility_mask
 from ..sim.station import camera_intrinsics, make_station, set_arm_positions
 from ..visualize import save_diagram_drawing, save_frame_figure
-from .tasks import TaskError
+from .sweep import model_label, plot_convergence
+from .tasks import TaskError, load_tasks
 
 # Trained by this project's pipeline at the CPU default (see models/checkpoints/README.md):
 # the SE3-Pose-Net with joint angles, the shipped model that servos every task
@@ -51,11 +53,7 @@ def run_station_demo(config_path, out_dir, duration: float = 2.0, meshcat_replay
     config = load_station_config(config_path)
     (out_dir / "config.yaml").write_text(dump_yaml(config))
 
-    meshcat = None
-    if meshcat_replay:
-        from pydrake.geometry import StartMeshcat
-
-        meshcat = StartMeshcat()
+    meshcat = StartMeshcat() if meshcat_replay else None
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_station(config, meshcat=meshcat))
     script = builder.AddNamedSystem("scripted_motion", ScriptedJointVelocities(
@@ -114,9 +112,7 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
                    tasks_path, meshcat_replay=True) -> dict:
     """Servos one task in the station and writes result.json, a convergence plot, the
     diagram drawing and a Meshcat replay."""
-    from .closed_loop import run_task
-    from .sweep import model_label, plot_convergence
-    from .tasks import load_tasks
+    from .closed_loop import run_task  # torch: not needed by --station-only
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -126,17 +122,13 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
     if not 0 <= task_index < len(tasks):
         raise TaskError(f"--task {task_index} is not in 0..{len(tasks) - 1} ({tasks_path}).")
     task = tasks[task_index]
-    meshcat = None
-    if meshcat_replay:
-        from pydrake.geometry import StartMeshcat
+    meshcat = StartMeshcat() if meshcat_replay else None
 
-        meshcat = StartMeshcat()
-
-    def progress(state):
-        if state.errors and (len(state.errors) % 10 == 1 or state.done):
-            q = state.joint_history[-1] if state.joint_history else np.full(7, np.nan)
+    def progress(run):
+        if run.errors and (len(run.errors) % 10 == 1 or run.state.done):
+            q = run.joint_positions()[-1]  # what the step read
             err = np.degrees(np.abs(q - np.asarray(task.goal))).mean()
-            print(f"  iteration {len(state.errors):3d}  pose error {state.errors[-1]:.4g}  "
+            print(f"  iteration {len(run.errors):3d}  pose error {run.errors[-1]:.4g}  "
                   f"mean joint error {err:5.2f} deg", flush=True)
 
     print(f"servoing {task.name} with {model} ({method})")

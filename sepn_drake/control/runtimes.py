@@ -22,7 +22,7 @@ says which runtimes this environment has. Both pose heads ("fc", "keypoints") ex
 Every runtime is built for one input shape (batch 1 by default, the servo's), on the
 net's weights at build time: rebuild it after changing them.
 
-Precision "bf16" means what it means for the servo (``servo_models._Precision``):
+Precision "bf16" means what it means for the servo (``Precision``):
 the convolutions in bf16 (autocast + channels-last in torch; OpenVINO's bf16 inference
 hint), the vector heads and SE(3) maths in fp32 where the runtime keeps them so.
 """
@@ -37,6 +37,8 @@ import tempfile
 import numpy as np
 import torch
 import torch.nn as nn
+
+from ..learning.models import resolve_precision
 
 RUNTIMES = ("eager", "compile", "onnxruntime", "openvino", "openvino_int8")
 _MODULES = {"onnxruntime": ("onnxruntime", "onnx"), "openvino": ("openvino",),
@@ -139,10 +141,32 @@ def _check_calibration(net, calibration) -> np.ndarray:
     return calibration
 
 
-def _torch_encoder(net, bf16: bool, compiled: bool):
-    from .servo_models import _Precision  # the servo's own autocast and memory layout
+class Precision:
+    """The precision a servo's learned model runs its convolutions in: "fp32", "bf16"
+    (autocast + channels-last; the vector heads and SE(3) stay fp32, as in training), or
+    "auto": bf16 where this CPU has bf16 matrix units and the net's control acts through
+    fp32 layers only (``control_path_fp32``; the flow net's goes through its decoder, and a
+    1e-3 finite difference of its flow drowns in bf16 rounding)."""
 
-    precision = _Precision(net, "bf16" if bf16 else "fp32")
+    def __init__(self, net, precision: str):
+        auto = precision == "auto"
+        precision = resolve_precision(precision)
+        if auto and not net.control_path_fp32:
+            precision = "fp32"
+        self.name = precision
+        self.bf16 = precision == "bf16"
+        if self.bf16:
+            net.to(memory_format=torch.channels_last)
+
+    def __call__(self):
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16)
+
+    def layout(self, points: torch.Tensor) -> torch.Tensor:
+        return points.contiguous(memory_format=torch.channels_last) if self.bf16 else points
+
+
+def _torch_encoder(net, bf16: bool, compiled: bool):
+    precision = Precision(net, "bf16" if bf16 else "fp32")
 
     def run(points, joint_angles=None):
         with precision():

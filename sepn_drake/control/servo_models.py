@@ -1,55 +1,44 @@
-"""Servo models: what the servo optimises in, for each kind of model.
+"""The models a servo runs, without Drake: pose paths and the transitions that predict one
+servo period ahead.
 
-Each has ``inputs`` (the observation entries it reads), ``target_from(goal_observation)``
-(the target, made once from what the station shows at the goal) and
-``residuals(observation, target, joints)``, which returns r(U) for a batch U of controls
-of the controlled joints (rad/s), as numpy (B, m). A residual that can be differentiated
-also offers ``r.gradient(scale)`` for the backprop method.
-
-- ``OraclePoseModel``: the true link poses and the arm's kinematics (the upper bound).
-- ``LearnedPoseModel``: an SE3-Pose-Net's encoder (pose path) and transition net.
+- ``LearnedPoses``: an SE3-Pose-Net's pose path (encoder + pose head, no mask decoder) on a
+  runtime and precision: point cloud (+ joint angles) -> poses (K, 3, 4).
+- ``LearnedTransition``: its transition net; residual D(P, u) P - P_goal.
+- ``KinematicTransition``: the oracle's: the arm's true kinematics applied to the links'
+  true poses.
 - ``PointSpaceModel``: an SE3-Net or flow net predicting the point cloud, compared with the
   goal points given by ground-truth data association (the paper's baselines).
+
+Each ``residuals(...)`` returns r(U) for a batch U (B, len(joints)) of controls of the
+controlled joints (rad/s), as numpy (B, m). ``r.horizon`` is how many servo periods ahead
+it predicts (None: residuals not comparable step to step, which rests the model monitor);
+a residual that can be differentiated also offers ``r.gradient(scale)`` for backprop.
 """
 
 import numpy as np
 import torch
 
-from ..sim.baxter_model import NUM_JOINTS
+from ..sim import se3, se3_torch
+from ..sim.baxter_model import NUM_JOINTS, RIGHT_ARM_JOINTS
 from ..sim.ground_truth import flow_from_link_poses
+from ..sim.station import arm_instance, arm_link_bodies
+from .runtimes import Precision, pose_encoder
 
 
-def _full_controls(U, joints, dtype=torch.float32) -> torch.Tensor:
-    U = torch.as_tensor(np.asarray(U), dtype=dtype)
-    full = torch.zeros(len(U), NUM_JOINTS, dtype=dtype)
+def point_cloud_problem(points: np.ndarray) -> str:
+    """Why a point cloud (3, H, W) cannot be servoed on, or ''."""
+    if not np.all(np.isfinite(points)):
+        return "the point cloud holds NaN or infinite values"
+    if not np.any(points[2] > 0):
+        return "the point cloud has no depth anywhere"
+    return ""
+
+
+def _full_controls(U, joints) -> torch.Tensor:
+    U = torch.as_tensor(np.asarray(U), dtype=torch.float32)
+    full = torch.zeros(len(U), NUM_JOINTS)
     full[:, torch.as_tensor(joints)] = U
     return full
-
-
-class _Precision:
-    """The precision a learned servo model runs its convolutions in: "fp32", "bf16"
-    (autocast + channels-last; the vector heads and SE(3) stay fp32, as in training), or
-    "auto": bf16 where this CPU has bf16 matrix units and the net's control acts through
-    fp32 layers only (``control_path_fp32``; the flow net's goes through its decoder, and a
-    1e-3 finite difference of its flow drowns in bf16 rounding)."""
-
-    def __init__(self, net, precision: str):
-        from ..learning.models import resolve_precision
-
-        auto = precision == "auto"
-        precision = resolve_precision(precision)
-        if auto and not net.control_path_fp32:
-            precision = "fp32"
-        self.name = precision
-        self.bf16 = precision == "bf16"
-        if self.bf16:
-            net.to(memory_format=torch.channels_last)
-
-    def __call__(self):
-        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16)
-
-    def layout(self, points: torch.Tensor) -> torch.Tensor:
-        return points.contiguous(memory_format=torch.channels_last) if self.bf16 else points
 
 
 class _TorchResidual:
@@ -74,146 +63,162 @@ class _TorchResidual:
         return r.detach().double().numpy(), grad[0].double().numpy()
 
 
-class OraclePoseModel:
-    """True link poses instead of an encoder; the transition is the arm's kinematics.
+class LearnedPoses:
+    """An SE3-Pose-Net's pose path: point cloud (3, H, W) (+ joint angles for a +JA net) ->
+    the K parts' poses (K, 3, 4), float32 numpy, in the camera frame.
 
-    The reference every learned model is measured against: its pose space is the seven
-    links' true poses in the camera frame, and the prediction for control u is the
-    forward kinematics at q + u dt (a finite-difference kinematic Jacobian).
+    ``runtime`` runs it on another inference runtime (``sepn_drake.control.runtimes``;
+    "eager" is PyTorch itself); ``calibration``: point clouds (N, 3, H, W) for
+    "openvino_int8".
     """
 
-    inputs = ("joint_angles", "camera_pose")
-    reads = "true link poses (joint angles + kinematics)"
-
-    def __init__(self, plant, dt: float):
-        from ..sim.station import arm_instance, arm_link_bodies
-
-        self._plant = plant
-        self._context = plant.CreateDefaultContext()
-        self._instance = arm_instance(plant)
-        self._bodies = arm_link_bodies(plant, self._instance)
-        self._dt = dt
-        self._lower = plant.GetPositionLowerLimits()
-        self._upper = plant.GetPositionUpperLimits()
-
-    def link_poses(self, q, X_CW) -> np.ndarray:
-        self._plant.SetPositions(self._context, self._instance, q)
-        return np.stack([X_CW @ self._plant.EvalBodyPoseInWorld(self._context, b)
-                         .GetAsMatrix4() for b in self._bodies])
-
-    def target_from(self, goal: dict):
-        return self.link_poses(goal["joint_angles"], goal["X_CW"])[:, :3, :]
-
-    def residuals(self, observation: dict, target, joints):
-        q = np.asarray(observation["joint_angles"], float)
-        X_CW = observation["X_CW"]
-
-        def r(U):
-            out = []
-            for u in np.asarray(U):
-                q_next = q.copy()
-                q_next[joints] += u * self._dt
-                q_next = np.clip(q_next, self._lower, self._upper)
-                out.append((self.link_poses(q_next, X_CW)[:, :3, :] - target).ravel())
-            return np.array(out)
-
-        return r
-
-
-class LearnedPoseModel:
-    """An SE3-Pose-Net: poses from the encoder's pose path, prediction by its transition.
-
-    The residual is D(P_t, u) P_t - P_goal over the K poses' 3x4 matrices. ``runtime``
-    runs the pose path on another inference runtime (``sepn_drake.control.runtimes``; "eager" is
-    PyTorch itself); the transition stays in PyTorch.
-    """
-
-    def __init__(self, net, precision: str = "auto", horizon: float = 1.0,
-                 runtime: str = "eager", calibration=None):
-        """``horizon``: servo periods between the frames of the model's training pairs
-        (its transition predicts that far ahead). ``calibration``: point clouds
-        (N, 3, H, W) for runtime "openvino_int8" (``runtimes.pose_encoder``)."""
-        from ..sim import se3_torch
-
-        self._se3 = se3_torch
-        self.horizon = horizon
+    def __init__(self, net, precision: str = "auto", runtime: str = "eager",
+                 calibration=None):
         self.net = net.eval()
-        self.precision = _Precision(self.net, precision)
-        self.runtime = runtime
+        self.precision = Precision(self.net, precision)
+        self.joint_angles = net.config.joint_angles
+        self.num_poses = net.config.num_parts
+        self.image_shape = (net.config.height, net.config.width)
         self._encode = None
         if runtime != "eager":
-            from .runtimes import pose_encoder
-
             self._encode = pose_encoder(self.net, runtime, self.precision.name,
                                         calibration=calibration)
-        self.uses_joint_angles = net.config.joint_angles
-        self.inputs = ("point_cloud", "joint_angles") if self.uses_joint_angles \
-            else ("point_cloud",)
-        self.reads = "depth+joint_angles" if self.uses_joint_angles else "depth"
 
     @torch.no_grad()
-    def poses(self, observation: dict) -> torch.Tensor:
-        points = torch.as_tensor(np.asarray(observation["point_cloud"]))[None].float()
+    def __call__(self, points, joint_angles=None) -> np.ndarray:
+        points = torch.as_tensor(np.asarray(points))[None].float()
         q = None
-        if self.uses_joint_angles:
-            q = torch.as_tensor(np.asarray(observation["joint_angles"]))[None].float()
+        if self.joint_angles:
+            q = torch.as_tensor(np.asarray(joint_angles))[None].float()
         if self._encode is not None:
-            return self._encode(points, q)
+            return self._encode(points, q)[0].numpy()
         with self.precision():  # only the encoder: the transition runs outside autocast
-            return self.net.poses(self.precision.layout(points), q).float()
+            return self.net.poses(self.precision.layout(points), q).float()[0].numpy()
 
-    def target_from(self, goal: dict):
-        return self.poses(goal)[0]
 
-    def residuals(self, observation: dict, target, joints):
-        poses = self.poses(observation)
-        target = torch.as_tensor(target)
+class LearnedTransition:
+    """An SE3-Pose-Net's transition net: r(u) = D(P_t, u) P_t - P_goal over the K poses'
+    3x4 matrices. ``horizon``: servo periods between the frames of the net's training pairs
+    (its transition predicts that far ahead)."""
+
+    def __init__(self, net, horizon: float = 1.0):
+        self.net = net.eval()
+        self.horizon = horizon
+        self.num_poses = net.config.num_parts
+
+    def residuals(self, poses, goal_poses, joints):
+        P = torch.as_tensor(poses)[None]
+        goal = torch.as_tensor(goal_poses)
 
         def fn(controls):
-            P = poses.expand(len(controls), -1, -1, -1)
-            predicted = self._se3.compose(self.net.transition(P, controls), P)
-            return (predicted - target).flatten(1)
+            batch = P.expand(len(controls), -1, -1, -1)
+            predicted = se3_torch.compose(self.net.transition(batch, controls), batch)
+            return (predicted - goal).flatten(1)
 
         return _TorchResidual(fn, joints, self.horizon)
+
+
+def _rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(B, 4, 4) rotations by ``angles`` (B,) about the unit ``axis`` (Rodrigues)."""
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
+    out = np.tile(np.eye(4), (len(angles), 1, 1))
+    out[:, :3, :3] += s * K + (1 - c) * (K @ K)
+    return out
+
+
+class KinematicTransition:
+    """The oracle's transition: the arm's true kinematics, in pose space.
+
+    Joint k turned by u_k dt moves link k and every link after it. From the links' current
+    poses P in the camera frame alone (no joint angles needed):
+    P'_k = P'_{k-1} P_{k-1}^-1 P_k T_k(u_k dt), with T_k the rotation about joint k's axis
+    in link k's frame and P'_{-1} the fixed arm mount. Joint limits are not modelled: the
+    station's velocity integrator clamps the commands it is sent.
+    """
+
+    horizon = 1.0
+    num_poses = NUM_JOINTS
+
+    def __init__(self, plant, dt: float):
+        instance = arm_instance(plant)
+        self._dt = dt
+        self._axes, self._X_BM, self._X_MB = [], [], []
+        parent = None
+        for name, body in zip(RIGHT_ARM_JOINTS, arm_link_bodies(plant, instance),
+                              strict=True):
+            joint = plant.GetJointByName(name, instance)
+            if joint.type_name() != "revolute" or \
+                    (parent is not None and joint.parent_body().index() != parent.index()):
+                raise ValueError(f"KinematicTransition needs the arm as a chain of revolute "
+                                 f"joints s0..w2; {name} is {joint.type_name()} on "
+                                 f"{joint.parent_body().name()}")
+            X_BM = joint.frame_on_child().GetFixedPoseInBodyFrame().GetAsMatrix4()
+            self._axes.append(np.asarray(joint.revolute_axis(), float))
+            self._X_BM.append(X_BM)
+            self._X_MB.append(se3.inverse(X_BM))
+            parent = body
+
+    def predict(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """(B, 7, 3, 4) link poses after one period of each of the (B, 7) controls."""
+        P = np.concatenate([poses, np.tile([0.0, 0.0, 0.0, 1.0], (len(poses), 1, 1))], 1)
+        angles = np.asarray(controls, float) * self._dt
+        out = np.empty((len(angles), len(P), 4, 4))
+        moved = np.broadcast_to(np.eye(4), out[:, 0].shape)  # P'_{k-1} P_{k-1}^-1
+        for k in range(len(P)):
+            T = self._X_BM[k] @ _rotations(self._axes[k], angles[:, k]) @ self._X_MB[k]
+            out[:, k] = moved @ P[k] @ T
+            moved = out[:, k] @ se3.inverse(P[k])
+        return out[:, :, :3, :]
+
+    def residuals(self, poses, goal_poses, joints):
+        def r(U):
+            U = np.asarray(U, float)
+            controls = np.zeros((len(U), NUM_JOINTS))
+            controls[:, joints] = U
+            predicted = self.predict(np.asarray(poses, float), controls)
+            return (predicted - goal_poses).reshape(len(U), -1)
+
+        return r
 
 
 class PointSpaceModel:
     """An SE3-Net or flow net, controlled in point space with ground-truth association.
 
     The target of each arm pixel of the current frame is where its point is at the goal
-    (from the station's link poses, as the paper gives its baselines ground-truth data
-    association); the residual is (x_t + predicted flow(u)) - target over those pixels.
+    (from the station's link poses now and at the goal, as the paper gives its baselines
+    ground-truth data association); the residual is (x_t + predicted flow(u)) - target
+    over those pixels.
     """
 
     def __init__(self, net, precision: str = "auto"):
         self.net = net.eval()
-        self.precision = _Precision(self.net, precision)
-        self.uses_joint_angles = net.config.joint_angles
-        self.inputs = ("point_cloud", "joint_angles", "part_image", "link_poses")
-        self.reads = ("depth+joint_angles" if self.uses_joint_angles else "depth") \
-            + " (+ true data association)"
+        self.precision = Precision(self.net, precision)
+        self.joint_angles = net.config.joint_angles
+        self.image_shape = (net.config.height, net.config.width)
 
-    def target_from(self, goal: dict):
-        return np.asarray(goal["link_poses"]).copy()  # association is made per frame
-
-    def residuals(self, observation: dict, target, joints):
-        x = np.asarray(observation["point_cloud"], np.float32)
-        parts = np.asarray(observation["part_image"])
-        goal_points = x + flow_from_link_poses(x, parts, observation["link_poses"], target)
+    def residuals(self, points, part_image, link_poses, goal_link_poses, joint_angles,
+                  joints):
+        """``joint_angles`` is read only by a +JA net (None for the others)."""
+        x = np.asarray(points, np.float32)
+        parts = np.asarray(part_image)
+        goal_points = x + flow_from_link_poses(x, parts, link_poses, goal_link_poses)
         mask = torch.as_tensor((parts > 0) & (x[2] > 0))
-        points = torch.as_tensor(x)[None]
-        net_points = self.precision.layout(points)
+        cloud = torch.as_tensor(x)[None]
+        net_points = self.precision.layout(cloud)
         goal = torch.as_tensor(goal_points)[:, mask]
-        q = torch.as_tensor(np.asarray(observation["joint_angles"], np.float32))[None]
+        q = None
+        if self.joint_angles:
+            q = torch.as_tensor(np.asarray(joint_angles, np.float32))[None]
 
         def fn(controls):
             batch = {"points": net_points.expand(len(controls), -1, -1, -1),
                      "control": controls}
-            if self.uses_joint_angles:
+            if q is not None:
                 batch["joint_angles"] = q.expand(len(controls), -1)
             with self.precision():
                 flow = self.net(batch)["flow"].float()
-            predicted = (points + flow)[:, :, mask]
+            predicted = (cloud + flow)[:, :, mask]
             return (predicted - goal).flatten(1)
 
         return _TorchResidual(fn, joints, horizon=None)  # its pixels change every frame
