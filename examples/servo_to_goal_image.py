@@ -1,0 +1,118 @@
+#!/usr/bin/env python
+"""Servo Baxter's arm to a goal depth image, in a diagram built here from the parts.
+
+The goal is what a second camera sees: a second station, its arm at the goal
+configuration, rendered once (any (3, H, W) point cloud of the scene would do, such as
+a recorded frame). Two PoseEncoders of one SE3-Pose-Net turn the live point cloud and
+the goal point cloud into poses; a PoseController sends joint velocities to the
+station's velocity integrator until the live poses reach the goal poses.
+
+    python examples/servo_to_goal_image.py [--model CKPT] [--task 0] [--max-steps 200]
+
+A +JA model's goal encoder also reads joint angles: here those of the goal
+configuration, from a constant source.
+"""
+
+import argparse
+import sys
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
+
+from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR, load_station_config
+from sepn_drake.control.closed_loop import (
+    goal_configuration,
+    load_servo_model,
+    servo_config_for,
+    torch_threads,
+)
+from sepn_drake.control.controller import PoseController
+from sepn_drake.control.encoder import PoseEncoder
+from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
+from sepn_drake.control.tasks import load_tasks
+from sepn_drake.sim.station import make_station, set_arm_positions
+
+DEPTH_ONLY = MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"
+
+
+def goal_point_cloud(station_config, q_goal) -> np.ndarray:
+    """The goal image: a second station's camera, with its arm at ``q_goal``."""
+    station = make_station(station_config)
+    context = station.CreateDefaultContext()
+    set_arm_positions(station, context, q_goal)
+    return station.GetOutputPort("camera.point_cloud_image").Eval(context).copy()
+
+
+def build(station_config, model, servo_config, goal_cloud, q_goal):
+    """Station, live encoder, goal image -> goal encoder, controller -> station."""
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", make_station(station_config))
+    pose_path = LearnedPoses(model.net, servo_config.precision)  # one net for both
+    encoder = builder.AddNamedSystem("encoder", PoseEncoder(pose_path))
+    goal_encoder = builder.AddNamedSystem("goal_encoder", PoseEncoder(pose_path))
+    goal_image = builder.AddNamedSystem(
+        "goal_image", ConstantValueSource(AbstractValue.Make(goal_cloud)))
+    transition = LearnedTransition(model.net, model.horizon(1.0 / servo_config.rate_hz))
+    controller = builder.AddNamedSystem("controller", PoseController(transition,
+                                                                     servo_config))
+    builder.Connect(station.GetOutputPort("camera.point_cloud_image"),
+                    encoder.GetInputPort("point_cloud"))
+    builder.Connect(goal_image.get_output_port(), goal_encoder.GetInputPort("point_cloud"))
+    if model.joint_angles:
+        goal_q = builder.AddNamedSystem("goal_joint_angles", ConstantVectorSource(q_goal))
+        builder.Connect(station.GetOutputPort("baxter.position_measured"),
+                        encoder.GetInputPort("joint_angles"))
+        builder.Connect(goal_q.get_output_port(), goal_encoder.GetInputPort("joint_angles"))
+    builder.Connect(encoder.GetOutputPort("poses"), controller.GetInputPort("poses"))
+    builder.Connect(goal_encoder.GetOutputPort("poses"), controller.GetInputPort("goal_poses"))
+    builder.Connect(controller.GetOutputPort("joint_velocities"),
+                    station.GetInputPort("baxter.velocity_command"))
+    return builder.Build(), station, controller
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default=str(DEPTH_ONLY), help="an SE3-Pose-Net checkpoint")
+    parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"))
+    parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks.yaml"))
+    parser.add_argument("--task", type=int, default=0, help="start and goal: this task's")
+    parser.add_argument("--max-steps", type=int, default=200)
+    args = parser.parse_args(argv)
+    config = load_station_config(args.config)
+    model = load_servo_model(args.model, config)
+    if model.net is None or model.net.config.family != "sepn":
+        parser.error(f"--model {args.model} is not an SE3-Pose-Net checkpoint")
+    servo_config = servo_config_for(model, "gn", max_steps=args.max_steps)
+    task = load_tasks(args.tasks)[args.task]
+    q_goal = goal_configuration(task, servo_config)  # w2 held for a six-joint servo
+    diagram, station, controller = build(config, model, servo_config,
+                                         goal_point_cloud(config, q_goal), q_goal)
+
+    simulator = Simulator(diagram)
+    set_arm_positions(station, station.GetMyMutableContextFromRoot(
+        simulator.get_mutable_context()), task.start)
+    controller_context = controller.GetMyContextFromRoot(simulator.get_context())
+    errors = []
+    with torch_threads(servo_config.threads):
+        while not controller.state(controller_context).done:
+            # To just before the controller's next step: the one before it has run.
+            simulator.AdvanceTo((len(errors) + 1) / servo_config.rate_hz - 1e-9)
+            errors.append(controller.state(controller_context).error)
+            if len(errors) % 10 == 1:
+                print(f"step {len(errors):3d}  pose error {errors[-1]:.4g}", flush=True)
+    q = station.GetOutputPort("baxter.position_measured").Eval(
+        station.GetMyContextFromRoot(simulator.get_context()))
+    joint_error = np.degrees(np.abs(q - q_goal))[servo_config.controlled_joints]
+    state = controller.state(controller_context)
+    print(f"{state.reason} after {state.iterations} steps: pose error {errors[0]:.4g} -> "
+          f"{state.error:.4g}, largest joint error {joint_error.max():.2f} deg")
+    return {"reason": state.reason, "iterations": state.iterations, "errors": errors,
+            "joint_error_deg": joint_error.tolist()}
+
+
+if __name__ == "__main__":
+    sys.exit(0 if main()["reason"] == "converged" else 1)
