@@ -118,13 +118,12 @@ class LearnedTransition:
         return _TorchResidual(fn, joints, self.horizon)
 
 
-def _rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """(B, 4, 4) rotations by ``angles`` (B,) about the unit ``axis`` (Rodrigues)."""
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
-    out = np.tile(np.eye(4), (len(angles), 1, 1))
-    out[:, :3, :3] += s * K + (1 - c) * (K @ K)
-    return out
+def _cross_matrices(axes: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) matrices [a]x with [a]x v = a x v, for the unit axes (n, 3)."""
+    K = np.zeros((len(axes), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = axes[:, 2], -axes[:, 1], axes[:, 0]
+    return K
 
 
 class KinematicTransition:
@@ -132,9 +131,9 @@ class KinematicTransition:
 
     Joint k turned by u_k dt moves link k and every link after it. From the links' current
     poses P in the camera frame alone (no joint angles needed):
-    P'_k = P'_{k-1} P_{k-1}^-1 P_k T_k(u_k dt), with T_k the rotation about joint k's axis
-    in link k's frame and P'_{-1} the fixed arm mount. Joint limits are not modelled: the
-    station's velocity integrator clamps the commands it is sent.
+    P'_k = P'_{k-1} (P_{k-1}^-1 P_k) T_k(u_k dt), with T_k the rotation about joint k's
+    axis in link k's frame and P'_{-1} P_{-1}^-1 = I (the arm mount does not move). Joint
+    limits are not modelled: the station's velocity integrator clamps the commands.
     """
 
     horizon = 1.0
@@ -143,7 +142,7 @@ class KinematicTransition:
     def __init__(self, plant, dt: float):
         instance = arm_instance(plant)
         self._dt = dt
-        self._axes, self._X_BM, self._X_MB = [], [], []
+        axes, X_BM = [], []
         parent = None
         for name, body in zip(RIGHT_ARM_JOINTS, arm_link_bodies(plant, instance),
                               strict=True):
@@ -153,22 +152,27 @@ class KinematicTransition:
                 raise ValueError(f"KinematicTransition needs the arm as a chain of revolute "
                                  f"joints s0..w2; {name} is {joint.type_name()} on "
                                  f"{joint.parent_body().name()}")
-            X_BM = joint.frame_on_child().GetFixedPoseInBodyFrame().GetAsMatrix4()
-            self._axes.append(np.asarray(joint.revolute_axis(), float))
-            self._X_BM.append(X_BM)
-            self._X_MB.append(se3.inverse(X_BM))
+            axes.append(joint.revolute_axis())
+            X_BM.append(joint.frame_on_child().GetFixedPoseInBodyFrame().GetAsMatrix4())
             parent = body
+        # Rodrigues: R(a, t) = I + sin t [a]x + (1 - cos t) [a]x^2.
+        self._K = _cross_matrices(np.asarray(axes, float))
+        self._K2 = self._K @ self._K
+        self._X_BM = np.asarray(X_BM)
+        self._X_MB = se3.inverse(self._X_BM)
 
     def predict(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """(B, 7, 3, 4) link poses after one period of each of the (B, 7) controls."""
         P = np.concatenate([poses, np.tile([0.0, 0.0, 0.0, 1.0], (len(poses), 1, 1))], 1)
-        angles = np.asarray(controls, float) * self._dt
-        out = np.empty((len(angles), len(P), 4, 4))
-        moved = np.broadcast_to(np.eye(4), out[:, 0].shape)  # P'_{k-1} P_{k-1}^-1
-        for k in range(len(P)):
-            T = self._X_BM[k] @ _rotations(self._axes[k], angles[:, k]) @ self._X_MB[k]
-            out[:, k] = moved @ P[k] @ T
-            moved = out[:, k] @ se3.inverse(P[k])
+        angles = (np.asarray(controls, float) * self._dt)[..., None, None]
+        T = np.tile(np.eye(4), (*angles.shape[:2], 1, 1))
+        T[..., :3, :3] += np.sin(angles) * self._K + (1 - np.cos(angles)) * self._K2
+        T = self._X_BM @ T @ self._X_MB
+        relative = np.concatenate([P[:1], se3.inverse(P[:-1]) @ P[1:]])  # P_{k-1}^-1 P_k
+        out = np.empty(T.shape)
+        out[:, 0] = relative[0] @ T[:, 0]
+        for k in range(1, len(P)):
+            out[:, k] = out[:, k - 1] @ relative[k] @ T[:, k]
         return out[:, :, :3, :]
 
     def residuals(self, poses, goal_poses, joints):
