@@ -17,8 +17,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from pydrake.common.yaml import yaml_load, yaml_load_typed
+from pydrake.geometry import StartMeshcat
+from tqdm import tqdm
 
-from ..config import DIAGRAMS_DIR, dump_yaml, load_station_config
+from ..config import DIAGRAMS_DIR, ConfigError, check_document, dump_yaml, load_station_config
 from .tasks import load_tasks
 
 SUMMARY_FIELDS = ["model", "method", "task", "success", "iterations", "stop_reason",
@@ -43,13 +46,12 @@ def model_labels(models: list[str]) -> list[str]:
 
 
 def _run_one(job: dict) -> dict:
-    from .closed_loop import run_task
+    from .closed_loop import run_task  # torch: the demo's --station-only imports this module
 
     config = load_station_config(job["config"])
     task = next(t for t in load_tasks(job["tasks"]) if t.name == job["task"])
     meshcat = None
     if job["replay"]:
-        from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
     result = run_task(config, job["model"], job["method"], task,
@@ -126,10 +128,7 @@ def parse_overrides(items: list[str]) -> dict:
     """["stop_below=1e-6", "controlled_joints=[0, 1]", ...] -> {"stop_below": 1e-6, ...}:
     ServoConfig fields, each value read as YAML and checked as a config file's would be
     (a ConfigError names the bad key)."""
-    from pydrake.common.yaml import yaml_load, yaml_load_typed
-
-    from ..config import ConfigError, check_document
-    from .controller import ServoConfig
+    from .controller import ServoConfig  # torch: as in _run_one
 
     lines = []
     for item in items or []:
@@ -147,7 +146,6 @@ def parse_overrides(items: list[str]) -> dict:
 
 def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
               replays=False, task_names=None, servo_overrides=None) -> list[dict]:
-    from tqdm import tqdm
 
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
@@ -211,7 +209,6 @@ def main(argv=None) -> None:
                         help="ServoConfig overrides (YAML values), e.g. stop_below=1e-6 "
                         "monitor_window=0")
     args = parser.parse_args(argv)
-    from ..config import ConfigError
 
     try:
         overrides = parse_overrides(args.servo)

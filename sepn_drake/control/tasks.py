@@ -1,13 +1,20 @@
 """Servoing tasks: start and goal joint configurations, loaded from ``diagrams/tasks.yaml``."""
 
+import argparse
 import dataclasses
 from pathlib import Path
 
 import numpy as np
 
-from ..config import DIAGRAMS_DIR, load_yaml
+from ..config import DIAGRAMS_DIR, dump_yaml, load_station_config, load_yaml
 from ..sim.baxter_model import PART_NAMES
-from ..sim.station import MIN_LINK_PIXELS, link_pixel_counts
+from ..sim.station import (
+    MIN_LINK_PIXELS,
+    RIGHT_ARM_JOINTS,
+    joint_limits,
+    link_pixel_counts,
+    make_station,
+)
 
 
 @dataclasses.dataclass
@@ -44,7 +51,6 @@ def load_tasks(path: str | Path = DIAGRAMS_DIR / "tasks.yaml") -> list[ServoTask
 def check_task(station, task: ServoTask) -> None:
     """Both ends finite, inside the joint limits and with every link in view, or a
     TaskError."""
-    from ..sim.station import RIGHT_ARM_JOINTS, joint_limits
 
     lower, upper = joint_limits(station)
     context = station.CreateDefaultContext()
@@ -73,7 +79,6 @@ def generate_tasks(station, sampling_config, n: int = 11, seed: int = 2018,
                    min_deg: float = 20.0, max_deg: float = 40.0) -> TaskSet:
     """Tasks whose goals differ from their starts by 20-40 degrees on every joint, both ends
     inside the data distribution's box and every link in view."""
-    from ..sim.station import joint_limits
 
     rng = np.random.default_rng(seed)
     lower, upper = joint_limits(station)
@@ -102,10 +107,7 @@ def generate_tasks(station, sampling_config, n: int = 11, seed: int = 2018,
 
 def main() -> None:
     """Writes diagrams/tasks.yaml (deterministic for a seed)."""
-    import argparse
 
-    from ..config import dump_yaml, load_station_config
-    from ..sim.station import make_station
 
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"))
