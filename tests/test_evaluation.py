@@ -61,9 +61,9 @@ def test_table_one_puts_test_sets_side_by_side_and_names_the_labels_used():
     from sepn_drake.learning.evaluation import privileged_labels, table_one_markdown
 
     rows = [{"model": m, "checkpoint": f"runs/{m}/best.pt", "test_set": s, "iteration": 6000,
-             "privileged_labels": privileged_labels(tc), "flow_error": e,
+             "privileged_labels": privileged_labels(tc, m), "flow_error": e,
              "zero_flow_error": 2.0, "zero_flow_ratio": 2.0 / e}
-            for m, tc in (("flow", {}), ("sepn", {"link_pose_weight": 1.0}))
+            for m, tc in (("flow", {"link_pose_weight": 1.0}), ("sepn", {"link_pose_weight": 1.0}))
             for s, e in (("clean", 0.4), ("noisy", 1.0))]
     lines = table_one_markdown(rows).splitlines()
     assert len(lines) == 4 and "clean: flow error" in lines[0] and "noisy: flow error" in lines[0]

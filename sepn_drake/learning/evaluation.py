@@ -44,12 +44,15 @@ PAPER_FLOW_ERROR = {"sepn": (0.044, 0.234), "sepn_ja": (0.038, 0.224),
                     "flow": (0.035, 0.228), "flow_ja": (0.030, 0.218)}
 
 
-def privileged_labels(train_config: dict) -> str:
-    """Which simulator labels beyond the paper's (flow, association) a run trained with."""
-    used = [name for key, name in (("link_pose_weight", "link poses"),
-                                   ("mask_label_weight", "part labels"),
-                                   ("grounding_weight", "centroids of masks"))
-            if train_config.get(key)]
+def privileged_labels(train_config: dict, kind: str) -> str:
+    """Which simulator labels beyond the paper's (flow, association) a run of model
+    ``kind`` trained with: link poses reach only models with poses, part labels only
+    models with masks (``training.compute_losses``)."""
+    family = kind.removesuffix("_ja")
+    used = [name for key, name, families in (
+        ("link_pose_weight", "link poses", ("sepn",)),
+        ("mask_label_weight", "part labels", ("sepn", "se3net")))
+        if train_config.get(key) and family in families]
     return ", ".join(used) or "none"
 
 
@@ -284,7 +287,8 @@ def evaluate_checkpoint(path, model, checkpoint: dict, dataset, test_set: str,
     row = {"model": checkpoint["model_config"]["kind"], "checkpoint": str(path),
            "test_set": test_set,
            "iteration": checkpoint.get("iteration"),
-           "privileged_labels": privileged_labels(checkpoint["train_config"])}
+           "privileged_labels": privileged_labels(checkpoint["train_config"],
+                                                  checkpoint["model_config"]["kind"])}
     row.update(prediction_metrics(model, dataset, pairs))
     if hasattr(model, "poses"):
         sample = pose_sample(model, dataset)
