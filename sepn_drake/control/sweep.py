@@ -22,6 +22,7 @@ from pydrake.geometry import StartMeshcat
 from tqdm import tqdm
 
 from ..config import DIAGRAMS_DIR, ConfigError, check_document, dump_yaml, load_station_config
+from ..sim.baxter_model import NUM_JOINTS
 from .tasks import load_tasks
 
 SUMMARY_FIELDS = ["model", "method", "task", "success", "iterations", "stop_reason",
@@ -45,6 +46,32 @@ def model_labels(models: list[str]) -> list[str]:
     return labels
 
 
+def run_name(label: str, method: str, task: str) -> str:
+    """The file stem of one run's joint-error CSV (runs/) and replay (replays/)."""
+    return f"{label}__{method}__{task}"
+
+
+def load_results(folder: Path) -> list[dict]:
+    """A sweep folder read back: per run its model, method, task, success and per-iteration
+    joint errors (degrees; the ``joint_errors_deg`` of ``run_task``'s result)."""
+    folder = Path(folder)
+    summary = folder / "summary.csv"
+    if not summary.exists():
+        raise FileNotFoundError(f"{summary} not found: pass a folder written by "
+                                "scripts/servo_sweep.py")
+    results = []
+    with open(summary, newline="") as f:
+        for row in csv.DictReader(f):
+            name = run_name(row["model"], row["method"], row["task"])
+            with open(folder / "runs" / f"{name}.csv", newline="") as g:
+                errors = [[float(r[f"err_deg_j{j}"]) for j in range(NUM_JOINTS)]
+                          for r in csv.DictReader(g)]
+            results.append({"model": row["model"], "method": row["method"],
+                            "task": row["task"], "success": row["success"] == "True",
+                            "joint_errors_deg": np.asarray(errors)})
+    return results
+
+
 def _run_one(job: dict) -> dict:
     from .closed_loop import run_task  # torch: the demo's --station-only imports this module
 
@@ -52,23 +79,22 @@ def _run_one(job: dict) -> dict:
     task = next(t for t in load_tasks(job["tasks"]) if t.name == job["task"])
     meshcat = None
     if job["replay"]:
-
         meshcat = StartMeshcat()
     result = run_task(config, job["model"], job["method"], task,
                       servo_overrides=job["servo_overrides"], meshcat=meshcat)
     result["model"] = job["label"]
     out = Path(job["out"])
-    with open(out / "runs" / f"{job['label']}__{job['method']}__{task.name}.csv", "w",
-              newline="") as f:
+    name = run_name(job["label"], job["method"], task.name)
+    with open(out / "runs" / f"{name}.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["iteration", "pose_error"] + [f"err_deg_j{j}" for j in range(7)])
+        writer.writerow(["iteration", "pose_error"]
+                        + [f"err_deg_j{j}" for j in range(NUM_JOINTS)])
         errors = result["pose_errors"] + [float("nan")]
         for i, row in enumerate(result["joint_errors_deg"]):
             writer.writerow([i, errors[i] if i < len(errors) else float("nan"), *row])
     if meshcat is not None:
         (out / "replays").mkdir(exist_ok=True)
-        (out / "replays" / f"{job['label']}__{job['method']}__{task.name}.html").write_text(
-            meshcat.StaticHtml())
+        (out / "replays" / f"{name}.html").write_text(meshcat.StaticHtml())
     return result
 
 
