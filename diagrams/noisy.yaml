@@ -4,6 +4,7 @@
 # labels, joint angles) stays exact. Recording and servoing use it alike.
 recording:
   seed: 1000                  # other shards than sim.yaml's
+  noisy_copy: false           # the recording itself is noisy
 noise:
   enabled: true
   command_latency_frames: 1   # commands reach the arm one frame (1/30 s) late

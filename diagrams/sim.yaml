@@ -22,8 +22,10 @@ arm:
   command_period: 0.004       # velocity-command integrator period
   initial_positions: [0.75, -0.3, 0.0, 1.3, 0.0, 0.5, 0.0]
 camera:
-  width: 80                   # the paper used 320x240; see sim_240x320.yaml
-  height: 60
+  width: 80                   # the model's input: each pixel the area average of 4x4
+  height: 60                  # sensor pixels (sepn_drake.sim.resize)
+  sensor_width: 320           # the depth sensor renders (and is noisy) at the paper's
+  sensor_height: 240          # 240x320; 0 = at the model's size, one ray a pixel
   reference_width: 640        # the original simulated camera, scaled to width x height
   reference_height: 480
   reference_focal: 589.366
@@ -56,8 +58,8 @@ recording:                    # sepn_drake.data.recording: 30 Hz (camera.fps) HD
   seed: 0                     # shard i is seeded by (seed, i)
   trajectory_frames: 600      # 20 s from one random reset pose
   trajectories_per_shard: 4   # 2400 frames a shard
-  depth_scale: 0.0001         # depth stored as uint16 in 0.1 mm
   compression_level: 4        # gzip
+  noisy_copy: true            # also store each frame as the noisy sensor reads it (augmentation)
 noise:                        # sepn_drake.sim.noise: off here; noisy.yaml turns it on
   enabled: false
   depth_sigma_base: 0.0012    # sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 m (published Kinect fit)

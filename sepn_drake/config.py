@@ -41,10 +41,19 @@ class ArmConfig:
 
 @dataclasses.dataclass
 class CameraConfig:
-    """A depth camera with the original simulated camera's intrinsics, scaled."""
+    """A depth camera with the original simulated camera's intrinsics, scaled.
 
+    The camera renders (and is noisy) at ``sensor_width`` x ``sensor_height``; the model
+    reads ``width`` x ``height``, each pixel the area average of a block of sensor pixels
+    (``sim.resize``). A sensor size of 0 renders at the model's size, one ray a pixel.
+    """
+
+    # The model's input image.
     width: int = 80
     height: int = 60
+    # The sensor's image: an integer multiple of the model's (0 = the model's size).
+    sensor_width: int = 0
+    sensor_height: int = 0
     # Intrinsics of the original 640x480 simulated camera; scaled to width x height.
     reference_width: int = 640
     reference_height: int = 480
@@ -59,6 +68,18 @@ class CameraConfig:
     depth_range: list[float] = dataclasses.field(default_factory=lambda: [0.1, 6.0])
     # Rate (Hz) at which the sensor publishes images.
     fps: float = 30.0
+
+
+def sensor_size(camera: CameraConfig) -> tuple[int, int]:
+    """(width, height) the camera renders at."""
+    return (camera.sensor_width or camera.width, camera.sensor_height or camera.height)
+
+
+def sensor_camera(camera: CameraConfig) -> CameraConfig:
+    """The camera config at the sensor's resolution (what Drake renders)."""
+    width, height = sensor_size(camera)
+    return dataclasses.replace(camera, width=width, height=height, sensor_width=0,
+                               sensor_height=0)
 
 
 @dataclasses.dataclass
@@ -134,10 +155,12 @@ class RecordingConfig:
     seed: int = 0
     trajectory_frames: int = 600
     trajectories_per_shard: int = 4
-    # Depth is stored as uint16 in units of this many metres (0 = no depth), as the original.
-    depth_scale: float = 0.0001
     # gzip level of the image datasets (0-9); chunks hold one frame.
     compression_level: int = 4
+    # Also store every frame as the noisy sensor (``noise``'s depth model, at the sensor's
+    # resolution, then the resize) reads it: the training-time noise augmentation of a
+    # clean recording. Only for a clean station (``noise.enabled: false``).
+    noisy_copy: bool = False
 
 
 @dataclasses.dataclass
@@ -205,10 +228,21 @@ class StationConfig:
         if self.recording.trajectory_frames < 2 or self.recording.trajectories_per_shard < 1:
             raise ValueError("recording.trajectory_frames must be >= 2 and "
                              "recording.trajectories_per_shard >= 1.")
+        if self.recording.noisy_copy and self.noise.enabled:
+            raise ValueError("recording.noisy_copy stores a clean recording's noisy copy; "
+                             "with noise.enabled the recording is already noisy: set one "
+                             "of them false.")
         if self.noise.command_latency_frames < 0:
             raise ValueError("noise.command_latency_frames must be >= 0.")
         if self.camera.width <= 0 or self.camera.height <= 0:
             raise ValueError("camera.width and camera.height must be positive.")
+        sw, sh = sensor_size(self.camera)
+        f = sw // self.camera.width
+        if f < 1 or sw != f * self.camera.width or sh != f * self.camera.height:
+            raise ValueError(
+                f"camera.sensor_width x camera.sensor_height ({sw}x{sh}) must be the model's "
+                f"camera.width x camera.height ({self.camera.width}x{self.camera.height}) "
+                "times one integer, e.g. 320x240 for 80x60 (or 0 for the model's size).")
         if self.arm.time_step <= 0 or self.arm.command_period <= 0:
             raise ValueError("arm.time_step and arm.command_period must be positive.")
 

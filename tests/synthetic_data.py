@@ -95,6 +95,7 @@ def write_shard(out_dir, index: int, config, trajectories: int = 2, frames: int 
 
     from sepn_drake.data.shards import ShardWriter, shard_metadata, shard_name
     from sepn_drake.sim.camera import look_at, scaled_intrinsics
+    from sepn_drake.sim.resize import area_resize
 
     config = copy.deepcopy(config)
     c = config.camera
@@ -103,23 +104,25 @@ def write_shard(out_dir, index: int, config, trajectories: int = 2, frames: int 
     config.recording.trajectories_per_shard = trajectories
     config.recording.trajectory_frames = frames
     path = Path(out_dir) / shard_name(index)
-    scale = config.recording.depth_scale
     with ShardWriter(path, shard_metadata(config, K, X_WC, index)) as writer:
         for j in range(trajectories):
-            depth = np.full((frames, c.height, c.width), round(2.0 / scale), np.uint16)
+            depth = np.full((frames, c.height, c.width), 2.0, np.float32)
             parts = np.zeros((frames, c.height, c.width), np.uint8)
             poses = np.tile(np.eye(4), (frames, 7, 1, 1))
             for t in range(frames):
                 for k, (rows, cols) in enumerate(BLOCKS if arm else (), start=1):
                     cols = slice(cols.start + t, cols.stop + t)
-                    depth[t, rows, cols] = round((1.5 + 0.05 * k) / scale)
+                    depth[t, rows, cols] = 1.5 + 0.05 * k
                     parts[t, rows, cols] = k
                     poses[t, k - 1, 0, 3] = t * (1.5 + 0.05 * k) / K.fx  # a pixel a frame
             q = np.linspace(0, 0.1 * (j + 1), frames)[:, None] * np.ones(7)
-            data = {"depth": depth, "parts": parts, "position": q, "velocity": np.zeros_like(q),
+            images = [area_resize(d, p, K, 1) for d, p in zip(depth, parts)]
+            data = {name: np.stack([im[name] for im in images])
+                    for name in ("points", "parts", "part_share", "part_moments")}
+            data.update({"position": q, "velocity": np.zeros_like(q),
                     "position_commanded": q, "command": np.zeros_like(q),
                     "command_applied": np.zeros_like(q), "link_poses": poses,
-                    "time": np.arange(frames) / c.fps}
+                    "time": np.arange(frames) / c.fps})
             writer.add_trajectory(j, {"data": data, "attrs": {
                 "camera_pose": X_WC, "start_positions": q[0], "motions": json.dumps([])}})
     return path

@@ -12,20 +12,23 @@ key                    shape, dtype     value
 ``next_joint_angles``  (7,) float32     q_{t+s}
 ``flow``               (3,H,W) float32  ground-truth 3D flow t -> t+s (m), 0 on background
 ``visible``            (H,W) bool       pixels of t seen again at t+s
-``parts``              (H,W) int64      part ids at t (0 background, 1..7 links s0..w2)
+``parts``              (H,W) int64      majority part ids at t (0 background, 1..7 s0..w2)
 ``poses``              (7,4,4) float32  link poses in the camera frame at t
 ``next_poses``         (7,4,4) float32  link poses at t+s
 =====================  ===============  ==================================================
 
-Flow and visibility are computed at load time from the stored link poses with
-``sepn_drake.sim.ground_truth`` (the station's own implementation). Splits are by
+Points are the model's area-resized images (``sepn_drake.sim.resize``). Flow is computed
+at load time from frame t's stored part moments and the link poses
+(``resize.flow_from_part_moments``: the block average of the sensor-resolution flow), and
+visibility with ``sepn_drake.sim.ground_truth``, the station's own. Splits are by
 trajectory: a trajectory's hash decides its split, so no trajectory is in two splits and
 adding shards never moves a trajectory to another split.
 
-``depth_noise`` (a ``config.NoiseConfig``) adds the noisy sensor's depth model to a share
-``noise_fraction`` of the pairs on loading (a training-time data mix for the noisy
-condition): the same pairs get the same noise on every load, and the flow of a noisy point
-is still its link's exact motion, as in recorded noisy data.
+With ``depth_noise`` (a ``config.NoiseConfig``), a share ``noise_fraction`` of the pairs
+read the noisy copy the shards hold (``recording.noisy_copy``: noise drawn at the sensor's
+resolution, then resized) and a camera jitter with ``depth_noise``'s sigmas (a
+training-time data mix for the noisy condition). The same pairs are noisy on every load,
+and the flow of a noisy point is still its link's exact motion, as in recorded noisy data.
 """
 
 from __future__ import annotations
@@ -42,13 +45,16 @@ import torch
 from torch.utils.data import Dataset
 
 from ..sim import se3
-from ..sim.camera import Intrinsics, depth_to_xyz
-from ..sim.ground_truth import flow_from_link_poses, visibility_mask
-from ..sim.noise import jittered_camera_pose, noisy_depth
+from ..sim.camera import Intrinsics
+from ..sim.ground_truth import visibility_mask
+from ..sim.noise import jittered_camera_pose
+from ..sim.resize import flow_from_part_moments, move_part_moments
 from .shards import ShardError, check_consistent, list_shards, read_metadata
 
 SPLITS = ("train", "val", "test")
 DEFAULT_FRACTIONS = (0.7, 0.15, 0.15)
+_ITEM_DATASETS = ("points", "parts", "part_moments", "noisy_points", "noisy_parts",
+                  "noisy_part_moments", "position", "link_poses")
 
 
 def camera_jitter(noise_config, rng: np.random.Generator) -> np.ndarray:
@@ -134,14 +140,21 @@ class FramePairDataset(Dataset):
         self.intrinsics = Intrinsics(**json.loads(first["intrinsics"]))
         self.resolution = (self.intrinsics.height, self.intrinsics.width)
         self._fps = float(first["fps"])
-        self._depth_scale = float(first["depth_scale"])
+        self.sensor_intrinsics = Intrinsics(**json.loads(first["sensor_intrinsics"]))
+        if depth_noise is not None and noise_fraction > 0 and not all(
+                m.get("noisy_copy", False) for m in metas.values()):
+            raise ShardError(
+                f"Noise augmentation (depth_noise_fraction {noise_fraction}) reads the noisy "
+                f"copy that shards recorded with recording.noisy_copy: true hold, and the "
+                f"shards in {self.root} have none. Recollect them with that setting (as "
+                "diagrams/sim.yaml has it), or set depth_noise_fraction: 0.")
         self.dt = step / self._fps
         self.metadata = {
             "shards": [str(p) for p in metas],
             "fps": self._fps,
             "step": step,
             "dt": self.dt,
-            "depth_scale": self._depth_scale,
+            "sensor_resolution": (self.sensor_intrinsics.height, self.sensor_intrinsics.width),
             "camera_pose": np.asarray(first["camera_pose"], float),
             "part_names": json.loads(first["part_names"]),
             "joint_names": json.loads(first["joint_names"]),
@@ -212,35 +225,34 @@ class FramePairDataset(Dataset):
         s, name, _ = self._trajectories[j]
         t = int(index - self._offsets[j])
         u = t + self.step
+        noisy, jitter = False, None
+        if self.depth_noise is not None:
+            rng = np.random.default_rng([self.noise_seed, index])
+            if rng.random() < self.noise_fraction:
+                noisy, jitter = True, camera_jitter(self.depth_noise, rng)
+        prefix = "noisy_" if noisy else ""
         try:
             group = self._groups.get(j) if self._pid == os.getpid() else None
             if group is None:
                 g = self._file(s)[name]
-                group = self._groups[j] = {k: g[k] for k in ("depth", "parts", "position",
-                                                             "link_poses")}
+                group = self._groups[j] = {k: g[k] for k in g if k in _ITEM_DATASETS}
             frames = slice(t, u + 1, self.step)  # frames t and t+s: a fast hyperslab read
-            depth = group["depth"][frames]
-            parts = group["parts"][frames]
+            points = group[prefix + "points"][frames]
+            parts = group[prefix + "parts"][frames]
+            moments = group[prefix + "part_moments"][t]
             q = group["position"][frames]
             poses = group["link_poses"][frames]
         except OSError as e:
             raise ShardError(f"Reading {self._paths[s]} {name} frames {t},{u} failed ({e}): "
                              "the shard is corrupt. Run scripts/collect_data.py --verify, "
                              "delete the bad shard and rerun the collection.") from e
-        K = self.intrinsics
-        depth = [d.astype(np.float32) * self._depth_scale for d in depth]
-        jitter = None
-        if self.depth_noise is not None:
-            rng = np.random.default_rng([self.noise_seed, index])
-            if rng.random() < self.noise_fraction:
-                depth = [noisy_depth(d, self.depth_noise, rng) for d in depth]
-                jitter = camera_jitter(self.depth_noise, rng)
-        points = [depth_to_xyz(d, K) for d in depth]
         if jitter is not None:
             points = [move_points(jitter, p) for p in points]
+            moments = move_part_moments(jitter, moments)
             poses = jitter @ poses  # the links as the moved camera sees them
-        flow = flow_from_link_poses(points[0], parts[0], poses[0], poses[1])
-        visible = visibility_mask(points[0], parts[0], flow, points[1], parts[1], K)
+        flow = flow_from_part_moments(moments, poses[0], poses[1])
+        visible = visibility_mask(points[0], parts[0], flow, points[1], parts[1],
+                                  self.intrinsics)
         return {
             "points": torch.from_numpy(points[0]),
             "next_points": torch.from_numpy(points[1]),

@@ -20,7 +20,11 @@ from pydrake.systems.analysis import Simulator
 from ..config import StationConfig
 from ..files import fsync_dir
 from ..sim.baxter_model import NUM_JOINTS
+from ..sim.ground_truth import NUM_PARTS
+from ..config import sensor_camera
 from ..sim.camera import scaled_intrinsics
+from ..sim.noise import noisy_depth
+from ..sim.resize import area_resize, resize_factor
 from ..sim.station import (
     command_in_frame,
     jitter_camera,
@@ -61,13 +65,18 @@ class Recorder:
         self.camera_context = self.camera.GetMyMutableContextFromRoot(self.context)
         self.X_WC = np.asarray(self.camera.GetX_PB(self.camera_context).GetAsMatrix4())
         self.intrinsics = scaled_intrinsics(config.camera)
+        self.sensor_intrinsics = scaled_intrinsics(sensor_camera(config.camera))
+        self._factor = resize_factor(self.sensor_intrinsics, self.intrinsics)
         self.dt = 1.0 / config.camera.fps
         self.motions = MotionGenerator(config, self.plant, self.plant.GetVelocityUpperLimits(),
                                        self.X_WC, self.intrinsics)
         port = self.station.GetOutputPort
         self._ports = {name: port(name) for name in (
             "baxter.position_measured", "baxter.velocity_measured", "baxter.position_commanded",
-            "baxter.link_poses_in_camera", "camera.depth_image", "camera.part_image")}
+            "baxter.link_poses_in_camera", "camera.point_cloud_image", "camera.part_image",
+            "camera.part_share", "camera.part_moments", "sensor.depth_image",
+            "sensor.part_image")}
+        self._depth_seed = None  # per trajectory: the noisy copy's depth-noise seed
         self._command = self.station.GetInputPort("baxter.velocity_command")
 
     def _eval(self, name):
@@ -78,9 +87,10 @@ class Recorder:
         station's depth and command noise seeded for this trajectory. Returns X_WC."""
         self.context.SetTime(0.0)
         self.camera.SetX_PB(self.camera_context, RigidTransform(self.X_WC))
+        jitter, depth, command = noise_seed.spawn(3)
+        self._depth_seed = int(depth.generate_state(1)[0])
         if not self.config.noise.enabled:
             return self.X_WC
-        jitter, depth, command = noise_seed.spawn(3)
         jitter_camera(self.station, self.context, self.config.noise,
                       np.random.default_rng(jitter))
         set_noise_seeds(self.station, self.context, int(depth.generate_state(1)[0]),
@@ -89,17 +99,26 @@ class Recorder:
 
     def _read_frame(self, out: dict, k: int) -> np.ndarray:
         """Stores frame k of what the station shows now; returns the position command."""
-        scale = self.config.recording.depth_scale
         out["time"][k] = self.context.get_time()
         out["position"][k] = self._eval("baxter.position_measured")
         out["velocity"][k] = self._eval("baxter.velocity_measured")
         q_cmd = self._eval("baxter.position_commanded").copy()
         out["position_commanded"][k] = q_cmd
         out["link_poses"][k] = self._eval("baxter.link_poses_in_camera")
-        depth = np.array(self._eval("camera.depth_image").data[:, :, 0], np.float32)
-        ok = np.isfinite(depth) & (depth > 0) & (depth < np.iinfo(np.uint16).max * scale)
-        out["depth"][k] = np.where(ok, np.rint(depth / scale), 0).astype(np.uint16)
+        out["points"][k] = self._eval("camera.point_cloud_image")
         out["parts"][k] = self._eval("camera.part_image")
+        out["part_share"][k] = self._eval("camera.part_share")
+        out["part_moments"][k] = self._eval("camera.part_moments")
+        if self.config.recording.noisy_copy:
+            # The noisy sensor's reading of the same frame, drawn as its NoisyDepthImage
+            # draws it: noise at the sensor's resolution, then the resize.
+            rng = np.random.default_rng([self._depth_seed, k])
+            depth = noisy_depth(self._eval("sensor.depth_image").data[:, :, 0],
+                                self.config.noise, rng)
+            noisy = area_resize(depth, self._eval("sensor.part_image"),
+                                self.sensor_intrinsics, self._factor)
+            for name in ("points", "parts", "part_moments"):
+                out[f"noisy_{name}"][k] = noisy[name]
         return q_cmd
 
     def record_trajectory(self, seed: np.random.SeedSequence, frames: int,
@@ -114,10 +133,16 @@ class Recorder:
         self.simulator.Initialize()
 
         H, W = self.intrinsics.height, self.intrinsics.width
-        out = {"depth": np.zeros((frames, H, W), np.uint16),
+        out = {"points": np.zeros((frames, 3, H, W), np.float32),
                "parts": np.zeros((frames, H, W), np.uint8),
+               "part_share": np.zeros((frames, H, W), np.float32),
+               "part_moments": np.zeros((frames, NUM_PARTS, 4, H, W), np.float32),
                "link_poses": np.zeros((frames, NUM_JOINTS, 4, 4)),
                "time": np.zeros(frames)}
+        if self.config.recording.noisy_copy:
+            out["noisy_points"] = np.zeros_like(out["points"])
+            out["noisy_parts"] = np.zeros_like(out["parts"])
+            out["noisy_part_moments"] = np.zeros_like(out["part_moments"])
         for name in ("position", "velocity", "position_commanded", "command",
                      "command_applied"):
             out[name] = np.zeros((frames, NUM_JOINTS))
@@ -151,7 +176,8 @@ class Recorder:
         seeds = shard_seed(self.config, index).spawn(rec.trajectories_per_shard)
         t_start, cpu_start = time.time(), time.process_time()
         try:
-            meta = shard_metadata(self.config, self.intrinsics, self.X_WC, index)
+            meta = shard_metadata(self.config, self.intrinsics, self.X_WC, index,
+                                  self.sensor_intrinsics)
             with ShardWriter(tmp, meta, rec.compression_level) as writer:
                 for j, seed in enumerate(seeds):
                     writer.add_trajectory(j, self.record_trajectory(

@@ -21,9 +21,9 @@ from ..config import StationConfig, dump_yaml
 from ..sim.baxter_model import NUM_JOINTS, PART_NAMES, RIGHT_ARM_JOINTS
 from ..sim.ground_truth import NUM_PARTS
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: model-resolution points and part moments from a sensor-resolution render
 SHARD_GLOB = "shard-*.h5"
-FRAME_DATASETS = ("depth", "parts", "position", "velocity", "position_commanded", "command",
+FRAME_DATASETS = ("points", "parts", "part_share", "part_moments", "position", "velocity", "position_commanded", "command",
                   "command_applied", "link_poses", "time")
 
 
@@ -47,9 +47,10 @@ def num_shards(config: StationConfig, frames: int) -> int:
 
 
 def shard_metadata(config: StationConfig, intrinsics, X_WC: np.ndarray,
-                   index: int | None = None) -> dict:
-    """Root attributes of a shard recorded with ``config`` by a camera with ``intrinsics``
-    at ``X_WC``."""
+                   index: int | None = None, sensor_intrinsics=None) -> dict:
+    """Root attributes of a shard recorded with ``config`` by a camera at ``X_WC`` that
+    renders at ``sensor_intrinsics`` (default: ``intrinsics``) and resizes to ``intrinsics``
+    (the model's images)."""
     c = config
     meta = {
         "format_version": FORMAT_VERSION,
@@ -58,9 +59,10 @@ def shard_metadata(config: StationConfig, intrinsics, X_WC: np.ndarray,
         "seed": int(c.recording.seed),
         "intrinsics": json.dumps(intrinsics.as_dict()),
         "resolution": np.array([intrinsics.height, intrinsics.width]),
+        "sensor_intrinsics": json.dumps((sensor_intrinsics or intrinsics).as_dict()),
+        "noisy_copy": bool(c.recording.noisy_copy),
         "camera_pose": X_WC,
         "fps": float(c.camera.fps),
-        "depth_scale": float(c.recording.depth_scale),
         "part_names": json.dumps(list(PART_NAMES)),
         "joint_names": json.dumps(list(RIGHT_ARM_JOINTS)),
         "noise_enabled": bool(c.noise.enabled),
@@ -94,7 +96,7 @@ class ShardWriter:
         group = self._file.create_group(f"trajectory_{j:04d}")
         for name, array in trajectory["data"].items():
             opts = {"fletcher32": True, "track_times": False}
-            if array.ndim == 3:  # images: one chunk per frame, compressed
+            if array.ndim >= 3:  # images: one chunk per frame, compressed
                 opts.update(chunks=(1, *array.shape[1:]), compression="gzip",
                             compression_opts=self._level, shuffle=True)
             else:
@@ -180,7 +182,7 @@ def camera_signature(meta: dict) -> tuple:
     """What must agree between shards of one dataset: resolution, intrinsics, camera."""
     return (tuple(int(x) for x in meta["resolution"]), meta["intrinsics"],
             tuple(np.round(np.asarray(meta["camera_pose"], float).ravel(), 6)),
-            float(meta["depth_scale"]), float(meta["fps"]))
+            meta["sensor_intrinsics"], float(meta["fps"]))
 
 
 # The config sections that say what a recorded frame means: the scene, the sensor (and its
@@ -209,7 +211,6 @@ def data_meaning(config_yaml: str) -> dict:
     if not flat.get("noise.enabled", False):
         flat = {k: v for k, v in flat.items() if k == "noise.enabled"
                 or not k.startswith("noise.")}
-    flat["recording.depth_scale"] = config.get("recording", {}).get("depth_scale")
     return flat
 
 
@@ -224,7 +225,7 @@ def check_consistent(metas: dict[Path, dict]) -> None:
     for path, meta in items[1:]:
         sig = camera_signature(meta)
         if sig != ref:
-            what = ["resolution", "intrinsics", "camera pose", "depth scale", "fps"]
+            what = ["resolution", "intrinsics", "camera pose", "sensor", "fps"]
             diff = [w for w, a, b in zip(what, ref, sig) if a != b]
             raise ShardError(
                 f"Shards {first_path} and {path} differ in {', '.join(diff)} "
@@ -254,15 +255,23 @@ def verify_shard(path: str | Path) -> str | None:
         with h5py.File(path, "r") as f:
             for name, T in meta["trajectories"].items():
                 group = f[name]
-                shapes = {"depth": (T, H, W), "parts": (T, H, W),
+                shapes = {"points": (T, 3, H, W), "parts": (T, H, W), "part_share": (T, H, W),
+                          "part_moments": (T, NUM_PARTS, 4, H, W),
                           "link_poses": (T, NUM_JOINTS, 4, 4), "time": (T,)}
-                for d in FRAME_DATASETS:
+                noisy = ("noisy_points", "noisy_parts", "noisy_part_moments")
+                for name_, base in zip(noisy, ("points", "parts", "part_moments")):
+                    shapes[name_] = shapes[base]
+                for d in FRAME_DATASETS + (noisy if meta.get("noisy_copy") else ()):
                     data = group[d][()]  # decompresses and checks fletcher32
                     want = shapes.get(d, (T, NUM_JOINTS))
                     if data.shape != want:
                         return f"{name}/{d} has shape {data.shape}, expected {want}"
                     if data.dtype.kind == "f" and not np.all(np.isfinite(data)):
                         return f"{name}/{d} holds non-finite values"
+                    if d == "part_moments":
+                        share = data[:, :, 0].sum(axis=1)  # arm share of each block
+                        if share.min(initial=0) < -1e-4 or share.max(initial=0) > 1 + 1e-4:
+                            return f"{name}/part_moments has part shares outside [0, 1]"
                     if d == "parts" and data.max(initial=0) > NUM_PARTS:
                         return f"{name}/parts holds part ids above {NUM_PARTS}"
                     if d == "parts" and not data.any(axis=(1, 2)).all():

@@ -11,10 +11,18 @@ port                                 dir   value
 ``baxter.position_measured``         out   7 joint positions (rad)
 ``baxter.velocity_measured``         out   7 joint velocities (rad/s)
 ``baxter.link_poses_in_camera``      out   (7, 4, 4) poses of links s0..w2 in the camera
-``camera.depth_image``               out   ImageDepth32F, metres (0 near, inf far)
-``camera.label_image``               out   ImageLabel16I, render label = body index
-``camera.point_cloud_image``         out   (3, H, W) float32 XYZ in the camera frame, 0 = none
-``camera.part_image``                out   (H, W) uint8 part ids, 0 background, 1..7 links
+``sensor.depth_image``               out   ImageDepth32F at the sensor's resolution, metres
+                                           (0 near or dropped, inf far), noisy when noise is on
+``sensor.label_image``               out   ImageLabel16I, render label = body index
+``sensor.part_image``                out   (H, W) uint8 part ids at the sensor's resolution
+``camera.point_cloud_image``         out   (3, h, w) float32 XYZ in the camera frame, 0 = none:
+                                           the model's input, the area average of valid
+                                           sensor points (``sim.resize``)
+``camera.depth_image``               out   ImageDepth32F (h, w), z of those points, 0 = none
+``camera.part_image``                out   (h, w) uint8 majority part, 0 background, 1..7 links
+``camera.part_share``                out   (h, w) float32 the majority part's share
+``camera.part_moments``              out   (7, 4, h, w) float32 per-part shares and point
+                                           sums, for exact flow at the model's resolution
 ``camera.pose``                      out   RigidTransform X_WC of the camera
 ``plant.body_poses``                 out   poses of every body in the world
 ``query_object``                     out   SceneGraph's query object
@@ -42,11 +50,12 @@ from pydrake.systems.primitives import (
 )
 from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I, RgbdSensor
 
-from ..config import StationConfig
+from ..config import StationConfig, sensor_camera
 from .baxter_model import NUM_JOINTS, PART_NAMES, RIGHT_ARM_JOINTS, baxter_urdf
-from .camera import RENDERER, depth_to_xyz, drake_camera_config, look_at, scaled_intrinsics
+from .camera import RENDERER, drake_camera_config, look_at, scaled_intrinsics
 from .ground_truth import part_ids_from_labels
 from .noise import NoisyCommandChannel, NoisyDepthImage, jittered_camera_pose
+from .resize import AreaResize
 from .se3 import from_rigid_transform, inverse
 
 MIN_LINK_PIXELS = 5  # a link counts as in view with at least this many pixels
@@ -130,25 +139,6 @@ class VelocityCommandIntegrator(Diagram):
         self._q.SetVectorState(self.GetMutableSubsystemContext(self._q, context), q)
         self._v.SetVectorState(self.GetMutableSubsystemContext(self._v, context),
                                np.zeros(self._n))
-
-
-class DepthToPointCloudImage(LeafSystem):
-    """Depth image -> (3, H, W) XYZ image in the camera frame (the networks' input)."""
-
-    def __init__(self, intrinsics):
-        super().__init__()
-        self._K = intrinsics
-        self._depth = self.DeclareAbstractInputPort(
-            "depth_image", AbstractValue.Make(ImageDepth32F(intrinsics.width, intrinsics.height)))
-        self.DeclareAbstractOutputPort(
-            "point_cloud_image",
-            lambda: AbstractValue.Make(np.zeros((3, intrinsics.height, intrinsics.width),
-                                                np.float32)),
-            self._calc)
-
-    def _calc(self, context, output):
-        depth = self._depth.Eval(context).data[:, :, 0]
-        output.set_value(depth_to_xyz(depth, self._K))
 
 
 class LabelToPartImage(LeafSystem):
@@ -240,7 +230,7 @@ def _add_room(plant, config: StationConfig) -> None:
 
 
 def _camera(config: StationConfig, scene_graph) -> RgbdSensor:
-    c = config.camera
+    c = sensor_camera(config.camera)
     color_camera, depth_camera = drake_camera_config(c).MakeCameras()
     X_WC = RigidTransform(look_at(c.position, c.target, c.up))
     return RgbdSensor(parent_id=scene_graph.world_frame_id(), X_PB=X_WC,
@@ -296,30 +286,35 @@ def _add_command_path(builder, config: StationConfig, plant, instance, noise_see
 
 def _add_camera_path(builder, config: StationConfig, plant, scene_graph, instance,
                      noise_seed: int) -> None:
-    """The depth camera (with depth noise when noise is on), its XYZ and part images, and
-    the links' poses in the camera frame."""
+    """The depth camera at the sensor's resolution (with depth noise when noise is on), its
+    part image, the area resize to the model's images, and the links' poses in the camera
+    frame."""
     scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL")))
     sensor = builder.AddNamedSystem("camera", _camera(config, scene_graph))
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
-    K = scaled_intrinsics(config.camera)
+    K_sensor = scaled_intrinsics(sensor_camera(config.camera))
     depth_port = sensor.depth_image_32F_output_port()
     if config.noise.enabled:
         noisy_depth = builder.AddNamedSystem(
-            "depth_noise", NoisyDepthImage(K, config.noise, config.camera.fps, noise_seed))
+            "depth_noise", NoisyDepthImage(K_sensor, config.noise, config.camera.fps,
+                                           noise_seed))
         builder.Connect(depth_port, noisy_depth.get_input_port())
         depth_port = noisy_depth.get_output_port()
-    builder.ExportOutput(depth_port, "camera.depth_image")
-    builder.ExportOutput(sensor.label_image_output_port(), "camera.label_image")
+    builder.ExportOutput(depth_port, "sensor.depth_image")
+    builder.ExportOutput(sensor.label_image_output_port(), "sensor.label_image")
     builder.ExportOutput(sensor.body_pose_in_world_output_port(), "camera.pose")
 
-    to_xyz = builder.AddNamedSystem("point_cloud_image", DepthToPointCloudImage(K))
-    builder.Connect(depth_port, to_xyz.get_input_port())
-    builder.ExportOutput(to_xyz.get_output_port(), "camera.point_cloud_image")
-
-    to_parts = builder.AddNamedSystem("part_image",
-                                      LabelToPartImage(K, label_to_part_lookup(plant)))
+    to_parts = builder.AddNamedSystem("sensor_part_image",
+                                      LabelToPartImage(K_sensor, label_to_part_lookup(plant)))
     builder.Connect(sensor.label_image_output_port(), to_parts.get_input_port())
-    builder.ExportOutput(to_parts.get_output_port(), "camera.part_image")
+    builder.ExportOutput(to_parts.get_output_port(), "sensor.part_image")
+
+    resize = builder.AddNamedSystem("resize", AreaResize(K_sensor, scaled_intrinsics(config.camera)))
+    builder.Connect(depth_port, resize.GetInputPort("depth_image"))
+    builder.Connect(to_parts.get_output_port(), resize.GetInputPort("part_image"))
+    for name in ("depth_image", "point_cloud_image", "part_image", "part_share",
+                 "part_moments"):
+        builder.ExportOutput(resize.GetOutputPort(name), f"camera.{name}")
 
     link_poses = builder.AddNamedSystem(
         "link_poses", LinkPosesInCamera([b.index() for b in arm_link_bodies(plant, instance)]))

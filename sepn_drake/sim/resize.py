@@ -1,0 +1,129 @@
+"""The sensor-to-model resize: a sensor-resolution depth image becomes the model's input.
+
+A depth camera renders (and is noisy) at its own resolution; the network reads a smaller
+image. ``area_resize`` averages each ``factor`` x ``factor`` block of sensor pixels over
+its *valid* pixels only (a block with none reads as no depth). Averaging the points, not
+the depth, keeps every model pixel a point of the surface's mean: it moves with the
+block-averaged flow of its sensor pixels, so the ground truth stays exact.
+
+Ground truth at the model's resolution:
+
+* ``points`` (3, h, w): the mean of the block's valid sensor points (0 where none);
+* ``parts`` (h, w): the majority part among the valid pixels, ``part_share`` its share;
+* ``part_moments`` (7, 4, h, w): per arm part k (1..7), ``w_k`` = its share of the valid
+  pixels and ``P_k`` = the sum of its points over the valid-pixel count. A pair's flow is
+  then ``sum_k (R_k - I) P_k + w_k t_k`` (``flow_from_part_moments``): the block average
+  of the sensor-resolution flow, exactly, whatever the parts a block mixes.
+
+At ``factor`` 1 this is the one-ray-a-pixel image: points as ``depth_to_xyz``, parts as
+rendered, one-hot moments.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import ImageDepth32F
+
+from .camera import Intrinsics, depth_to_xyz
+from .ground_truth import NUM_PARTS, part_motions
+
+
+def resize_factor(sensor: Intrinsics, model: Intrinsics) -> int:
+    """The integer block size that maps the sensor's image onto the model's."""
+    f = sensor.width // model.width
+    if f < 1 or sensor.width != f * model.width or sensor.height != f * model.height:
+        raise ValueError(
+            f"the sensor's {sensor.height}x{sensor.width} image is not an integer multiple of "
+            f"the model's {model.height}x{model.width} (same factor in both directions); set "
+            "camera.sensor_width / camera.sensor_height to a multiple of camera.width / "
+            "camera.height.")
+    return f
+
+
+def area_resize(depth: np.ndarray, parts: np.ndarray, sensor: Intrinsics, factor: int) -> dict:
+    """Sensor depth (H, W, metres; 0 or inf = none) and part ids (H, W) -> the model's
+    ``points``, ``parts``, ``part_share`` and ``part_moments`` (module docstring)."""
+    H, W = sensor.height, sensor.width
+    h, w = H // factor, W // factor
+    xyz = depth_to_xyz(depth, sensor).reshape(3, -1)  # float32, 0 where no depth
+    valid = xyz[2] > 0
+    rows, cols = np.divmod(np.arange(H * W), W)
+    block = (rows // factor) * w + cols // factor
+    # One bin per (block, part) over the valid pixels: counts and point sums in one pass.
+    key = (block * (NUM_PARTS + 1) + np.asarray(parts, np.int64).ravel())[valid]
+    bins = h * w * (NUM_PARTS + 1)
+    counts = np.bincount(key, minlength=bins).reshape(h, w, NUM_PARTS + 1)
+    sums = np.stack([np.bincount(key, weights=x[valid], minlength=bins) for x in xyz])
+    sums = sums.reshape(3, h, w, NUM_PARTS + 1)
+    n = counts.sum(axis=-1)
+    inv = np.where(n > 0, 1.0 / np.maximum(n, 1), 0.0)
+    points = sums.sum(axis=-1) * inv
+    shares = counts * inv[..., None]  # (h, w, 8)
+    moments = np.concatenate([shares[None, ..., 1:], sums[..., 1:] * inv[..., None]])
+    majority = counts.argmax(axis=-1)
+    return {"points": points.astype(np.float32),
+            "parts": np.where(n > 0, majority, 0).astype(np.uint8),
+            "part_share": shares.max(axis=-1).astype(np.float32),
+            "part_moments": np.ascontiguousarray(moments.transpose(3, 0, 1, 2), np.float32)}
+
+
+def flow_from_part_moments(moments: np.ndarray, poses_t: np.ndarray,
+                           poses_ts: np.ndarray) -> np.ndarray:
+    """(3, h, w) flow t -> t+s of the model's points from frame t's ``part_moments`` and the
+    link poses at t and t+s: the block average of the sensor-resolution flow."""
+    D = part_motions(poses_t, poses_ts)[1:]  # (7, 4, 4), parts 1..7
+    moments = np.asarray(moments, np.float64)
+    w, P = moments[:, 0], moments[:, 1:]
+    A = D[:, :3, :3] - np.eye(3)
+    flow = np.einsum("kij,kjhw->ihw", A, P) + np.einsum("ki,khw->ihw", D[:, :3, 3], w)
+    return flow.astype(np.float32)
+
+
+def move_part_moments(X: np.ndarray, moments: np.ndarray) -> np.ndarray:
+    """Part moments of points moved by the 4x4 transform X (a camera jitter)."""
+    w, P = moments[:, :1], moments[:, 1:]
+    moved = np.einsum("ij,kjhw->kihw", X[:3, :3], P) + X[:3, 3][None, :, None, None] * w
+    return np.concatenate([w, moved], axis=1).astype(np.float32)
+
+
+class AreaResize(LeafSystem):
+    """Sensor depth and part images -> the model's images (``area_resize``).
+
+    Inputs ``depth_image`` (ImageDepth32F) and ``part_image`` ((H, W) uint8) at the sensor's
+    resolution; outputs at the model's: ``point_cloud_image`` (3, h, w), ``depth_image``
+    (ImageDepth32F, z of those points, 0 = none), ``part_image``, ``part_share`` and
+    ``part_moments``. The resize runs once per new sensor image (Drake caches the
+    ``resized`` output the others read).
+    """
+
+    def __init__(self, sensor: Intrinsics, model: Intrinsics):
+        super().__init__()
+        self._sensor, self._factor = sensor, resize_factor(sensor, model)
+        h, w = model.height, model.width
+        self._depth = self.DeclareAbstractInputPort(
+            "depth_image", AbstractValue.Make(ImageDepth32F(sensor.width, sensor.height)))
+        self._parts = self.DeclareAbstractInputPort(
+            "part_image", AbstractValue.Make(np.zeros((sensor.height, sensor.width), np.uint8)))
+        blank = area_resize(np.zeros((sensor.height, sensor.width), np.float32),
+                            np.zeros((sensor.height, sensor.width), np.uint8), sensor,
+                            self._factor)
+        self._resized = self.DeclareAbstractOutputPort(
+            "resized", lambda: AbstractValue.Make(dict(blank)), self._calc)
+        for name in ("point_cloud_image", "part_image", "part_share", "part_moments"):
+            key = {"point_cloud_image": "points", "part_image": "parts"}.get(name, name)
+            self.DeclareAbstractOutputPort(
+                name, lambda key=key: AbstractValue.Make(blank[key].copy()),
+                lambda context, output, key=key: output.set_value(
+                    self._resized.Eval(context)[key]))
+        self.DeclareAbstractOutputPort(
+            "depth_image", lambda: AbstractValue.Make(ImageDepth32F(w, h)), self._calc_depth)
+
+    def _calc(self, context, output):
+        output.set_value(area_resize(self._depth.Eval(context).data[:, :, 0],
+                                     self._parts.Eval(context), self._sensor, self._factor))
+
+    def _calc_depth(self, context, output):
+        output.get_mutable_value().mutable_data[:, :, 0] = \
+            self._resized.Eval(context)["points"][2]
