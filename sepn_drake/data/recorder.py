@@ -17,12 +17,11 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
-from ..config import StationConfig
+from ..config import StationConfig, sensor_camera
 from ..files import fsync_dir
 from ..sim.baxter_model import NUM_JOINTS
-from ..sim.ground_truth import NUM_PARTS
-from ..config import sensor_camera
 from ..sim.camera import scaled_intrinsics
+from ..sim.ground_truth import NUM_PARTS
 from ..sim.noise import noisy_depth
 from ..sim.resize import area_resize, resize_factor
 from ..sim.station import (

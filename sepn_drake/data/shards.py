@@ -23,8 +23,8 @@ from ..sim.ground_truth import NUM_PARTS
 
 FORMAT_VERSION = 2  # 2: model-resolution points and part moments from a sensor-resolution render
 SHARD_GLOB = "shard-*.h5"
-FRAME_DATASETS = ("points", "parts", "part_share", "part_moments", "position", "velocity", "position_commanded", "command",
-                  "command_applied", "link_poses", "time")
+FRAME_DATASETS = ("points", "parts", "part_share", "part_moments", "position", "velocity",
+                  "position_commanded", "command", "command_applied", "link_poses", "time")
 
 
 class ShardError(RuntimeError):

@@ -48,7 +48,7 @@ from pydrake.systems.primitives import (
     Saturation,
     ZeroOrderHold,
 )
-from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I, RgbdSensor
+from pydrake.systems.sensors import ImageLabel16I, RgbdSensor
 
 from ..config import StationConfig, sensor_camera
 from .baxter_model import NUM_JOINTS, PART_NAMES, RIGHT_ARM_JOINTS, baxter_urdf
@@ -292,7 +292,7 @@ def _add_camera_path(builder, config: StationConfig, plant, scene_graph, instanc
     scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL")))
     sensor = builder.AddNamedSystem("camera", _camera(config, scene_graph))
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
-    K_sensor = scaled_intrinsics(sensor_camera(config.camera))
+    K_sensor = sensor_intrinsics(config)
     depth_port = sensor.depth_image_32F_output_port()
     if config.noise.enabled:
         noisy_depth = builder.AddNamedSystem(
@@ -309,7 +309,8 @@ def _add_camera_path(builder, config: StationConfig, plant, scene_graph, instanc
     builder.Connect(sensor.label_image_output_port(), to_parts.get_input_port())
     builder.ExportOutput(to_parts.get_output_port(), "sensor.part_image")
 
-    resize = builder.AddNamedSystem("resize", AreaResize(K_sensor, scaled_intrinsics(config.camera)))
+    resize = builder.AddNamedSystem("resize",
+                                    AreaResize(K_sensor, scaled_intrinsics(config.camera)))
     builder.Connect(depth_port, resize.GetInputPort("depth_image"))
     builder.Connect(to_parts.get_output_port(), resize.GetInputPort("part_image"))
     for name in ("depth_image", "point_cloud_image", "part_image", "part_share",
@@ -412,4 +413,10 @@ def link_pixel_counts(station, station_context, q) -> np.ndarray:
 
 
 def camera_intrinsics(config: StationConfig):
+    """The intrinsics of the model's images (``camera.*`` ports)."""
     return scaled_intrinsics(config.camera)
+
+
+def sensor_intrinsics(config: StationConfig):
+    """The intrinsics of the sensor's images (``sensor.*`` ports)."""
+    return scaled_intrinsics(sensor_camera(config.camera))
