@@ -10,8 +10,8 @@ import sys
 
 from sepn_drake.config import DIAGRAMS_DIR, ConfigError, load_station_config
 from sepn_drake.data.shards import ShardError
+from sepn_drake.learning.checkpoints import CheckpointError
 from sepn_drake.learning.evaluation import evaluate
-from sepn_drake.learning.training import CheckpointError
 
 
 def main() -> None:

@@ -10,7 +10,7 @@ import sys
 from sepn_drake.config import ConfigError
 from sepn_drake.control.sweep import main
 from sepn_drake.control.tasks import TaskError
-from sepn_drake.learning.training import CheckpointError
+from sepn_drake.learning.checkpoints import CheckpointError
 
 if __name__ == "__main__":
     try:

@@ -18,13 +18,9 @@ from pathlib import Path
 from sepn_drake.config import ConfigError
 from sepn_drake.data.dataset import FramePairDataset
 from sepn_drake.data.shards import ShardError
+from sepn_drake.learning.checkpoints import CheckpointError
 from sepn_drake.learning.models import KINDS
-from sepn_drake.learning.training import (
-    CheckpointError,
-    TrainingDiverged,
-    load_train_config,
-    train,
-)
+from sepn_drake.learning.training import TrainingDiverged, load_train_config, train
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_cpu.yaml"
 

@@ -28,8 +28,8 @@ from sepn_drake.control.servo_models import (
     LearnedTransition,
     PointSpaceModel,
 )
+from sepn_drake.learning.checkpoints import load_model
 from sepn_drake.learning.models import ModelConfig, build_model
-from sepn_drake.learning.training import load_model
 from sepn_drake.sim.station import set_arm_positions
 
 

@@ -20,17 +20,15 @@ from sepn_drake.control.tasks import ServoTask, TaskError, check_task, load_task
 from sepn_drake.data.collection import ShardLocks, ViewError, collect
 from sepn_drake.data.dataset import FramePairDataset
 from sepn_drake.data.shards import ShardError, shard_name, verify
-from sepn_drake.learning.models import ModelConfig
-from sepn_drake.learning.training import (
+from sepn_drake.learning.checkpoints import (
     CHECKPOINT_FORMAT,
     CheckpointError,
-    TrainConfig,
     export_checkpoint,
     load_checkpoint,
     load_model,
-    load_train_config,
-    train,
 )
+from sepn_drake.learning.models import ModelConfig
+from sepn_drake.learning.training import TrainConfig, load_train_config, train
 
 # Configs ------------------------------------------------------------------------------------
 

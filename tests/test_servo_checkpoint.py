@@ -9,8 +9,9 @@ from synthetic_data import SyntheticPairs
 from sepn_drake.config import MODELS_DIR
 from sepn_drake.control.closed_loop import run_task
 from sepn_drake.control.tasks import load_tasks
+from sepn_drake.learning.checkpoints import CheckpointMismatch
 from sepn_drake.learning.models import ModelConfig
-from sepn_drake.learning.training import CheckpointMismatch, TrainConfig, train
+from sepn_drake.learning.training import TrainConfig, train
 from sepn_drake.sim.station import camera_intrinsics
 
 
@@ -122,7 +123,7 @@ def test_unknown_model_is_named(sim_config):
 
 
 def test_exported_checkpoint_is_smaller_and_servos(checkpoints, sim_config, tmp_path):
-    from sepn_drake.learning.training import export_checkpoint, load_checkpoint
+    from sepn_drake.learning.checkpoints import export_checkpoint, load_checkpoint
 
     exported = export_checkpoint(checkpoints["sepn"], tmp_path / "shipped.pt")
     assert exported.stat().st_size < checkpoints["sepn"].stat().st_size

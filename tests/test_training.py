@@ -10,15 +10,13 @@ import torch
 from synthetic_data import SyntheticPairs
 
 from sepn_drake.data.dataset import collate
+from sepn_drake.learning.checkpoints import CheckpointMismatch, load_checkpoint, load_model
 from sepn_drake.learning.models import ModelConfig, build_model
 from sepn_drake.learning.training import (
-    CheckpointMismatch,
     IterationBatches,
     TrainConfig,
     TrainingDiverged,
     compute_losses,
-    load_checkpoint,
-    load_model,
     load_train_config,
     train,
 )

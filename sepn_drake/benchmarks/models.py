@@ -19,11 +19,11 @@ import torch
 
 from ..control.runtimes import pose_encoder
 from ..data.dataset import FramePairDataset
+from ..learning.checkpoints import load_model
 from ..learning.models import ModelConfig, build_model
 from ..learning.training import (
     TrainConfig,
     compute_losses,
-    load_model,
     load_train_config,
     train,
 )

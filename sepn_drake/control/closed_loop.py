@@ -27,7 +27,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from ..learning.training import (
+from ..learning.checkpoints import (
     CheckpointError,
     CheckpointMismatch,
     check_checkpoint,

@@ -175,7 +175,7 @@ def main(argv=None) -> None:
             print(f"{key}: {value}")
         print(f"wrote {args.out}/frames.png, diagram.*, replay.html, summary.json")
         return
-    from ..learning.training import CheckpointError  # torch: not needed by --station-only
+    from ..learning.checkpoints import CheckpointError  # torch: not needed by --station-only
 
     try:
         record = run_servo_demo(args.config, args.out, args.model, args.method, args.task,

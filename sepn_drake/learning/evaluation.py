@@ -34,7 +34,7 @@ from ..sim.ground_truth import NUM_PARTS
 from ..sim.station import joint_limits, make_station, set_arm_positions
 from ..visualize import part_image_rgb
 from . import losses
-from .training import load_model
+from .checkpoints import load_model
 
 MAX_DRIFT_STEPS = 30
 
