@@ -1,10 +1,31 @@
-"""The pose path on every installed inference runtime matches eager fp32 PyTorch."""
+"""The pose path on every installed inference runtime matches eager fp32 PyTorch.
+
+The tests marked ``fast_extra`` need the optional runtimes (``pip install -e ".[fast]"``):
+without them they skip, saying so, and ``test_a_missing_runtime_package_is_named`` checks
+the error a user gets instead."""
 
 import pytest
 import torch
 
-from sepn_drake.control.runtimes import RUNTIMES, available, pose_encoder
+from sepn_drake.control import runtimes
+from sepn_drake.control.runtimes import RUNTIMES, available, missing_packages, pose_encoder
 from sepn_drake.learning.models import ModelConfig, build_model
+
+OPTIONAL = ("onnxruntime", "openvino", "openvino_int8")
+
+
+def _require(runtime):
+    """Skips the test where ``runtime``'s packages are missing, naming them and the extra."""
+    missing = missing_packages(runtime)
+    if missing:
+        pytest.skip(f"{runtime} needs {', '.join(missing)}, not installed: "
+                    'pip install -e ".[fast]"')
+
+
+def _fast(runtime):
+    """A parameter for ``runtime``, marked fast_extra where it needs the [fast] extra."""
+    return pytest.param(runtime, marks=pytest.mark.fast_extra) if runtime in OPTIONAL \
+        else runtime
 
 
 def _net(kind, pose_head, size=(32, 48)):
@@ -25,11 +46,10 @@ def _inputs(net, seed=1):
     return points, q
 
 
-@pytest.mark.parametrize("runtime", ["eager", "onnxruntime", "openvino"])
+@pytest.mark.parametrize("runtime", [_fast(r) for r in ("eager", "onnxruntime", "openvino")])
 @pytest.mark.parametrize("kind,pose_head", [("sepn", "fc"), ("sepn_ja", "keypoints")])
 def test_runtime_matches_eager_fp32(runtime, kind, pose_head):
-    if runtime not in available():
-        pytest.skip(f"{runtime} is not installed (pip install 'sepn_drake[fast]')")
+    _require(runtime)
     net = _net(kind, pose_head)
     points, q = _inputs(net)  # not the export's example input
     with torch.no_grad():
@@ -58,6 +78,7 @@ def test_unknown_runtime_and_precision_are_named():
     assert "eager" in available() and set(available()) <= set(RUNTIMES)
 
 
+@pytest.mark.fast_extra
 @pytest.mark.parametrize("runtime", ["onnxruntime", "openvino"])
 def test_servo_model_on_a_runtime_gives_eager_residuals(runtime):
     import copy
@@ -66,8 +87,7 @@ def test_servo_model_on_a_runtime_gives_eager_residuals(runtime):
 
     from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
 
-    if runtime not in available():
-        pytest.skip(f"{runtime} is not installed (pip install 'sepn_drake[fast]')")
+    _require(runtime)
     net = _net("sepn_ja", "fc")
     points, q = _inputs(net, seed=2)
     paths = [LearnedPoses(copy.deepcopy(net), "fp32", runtime=r) for r in ("eager", runtime)]
@@ -83,11 +103,10 @@ def _calibration(net, frames=8):
     return torch.cat([_inputs(net, seed=s)[0] for s in range(10, 10 + frames)]).numpy()
 
 
+@pytest.mark.fast_extra
 @pytest.mark.parametrize("kind,pose_head", [("sepn", "fc"), ("sepn_ja", "keypoints")])
 def test_int8_runtime_runs_int8_convolutions_close_to_eager_fp32(kind, pose_head):
-    if "openvino_int8" not in available():
-        pytest.skip("openvino_int8 needs onnxruntime and openvino (pip install "
-                    "'sepn_drake[fast]')")
+    _require("openvino_int8")
     net = _net(kind, pose_head)
     points, q = _inputs(net)  # not among the calibration clouds
     with torch.no_grad():
@@ -106,6 +125,8 @@ def test_int8_runtime_runs_int8_convolutions_close_to_eager_fp32(kind, pose_head
 
 
 def test_int8_runtime_says_what_calibration_to_pass():
+    """The arguments are checked before the packages: these errors come with or without
+    the [fast] extra."""
     net = _net("sepn", "fc")
     with pytest.raises(ValueError, match=r"calibration=.*\(N, 3, 32, 48\).*calibration_points"):
         pose_encoder(net, "openvino_int8", "fp32")
@@ -115,6 +136,30 @@ def test_int8_runtime_says_what_calibration_to_pass():
         pose_encoder(net, "openvino_int8", "bf16", calibration=_calibration(net, 1))
     with pytest.raises(ValueError, match="calibration is for runtime 'openvino_int8'"):
         pose_encoder(net, "eager", calibration=_calibration(net, 1))
+
+
+@pytest.mark.parametrize("runtime", OPTIONAL)
+def test_a_missing_runtime_package_is_named(runtime, monkeypatch):
+    """Where a runtime's packages are missing, pose_encoder's ImportError names them and the
+    extra that installs them; here with every optional package hidden (so it runs with or
+    without them), and with the packages this machine really lacks."""
+    net = _net("sepn", "fc")
+    calibration = _calibration(net, 1) if runtime == "openvino_int8" else None
+    really_missing = missing_packages(runtime)
+    if really_missing:
+        with pytest.raises(ImportError) as error:
+            pose_encoder(net, runtime, "fp32", calibration=calibration)
+        message = str(error.value)
+        assert all(m in message for m in really_missing), message
+        assert 'pip install -e ".[fast]"' in message
+    monkeypatch.setattr(runtimes, "_installed", lambda module: False)
+    assert available() == ("eager", "compile")
+    needed = runtimes._MODULES[runtime]
+    assert missing_packages(runtime) == needed
+    with pytest.raises(ImportError, match=rf"runtime '{runtime}' needs the package\(s\) "
+                       rf"{', '.join(needed)}, not installed here: "
+                       r'pip install -e "\.\[fast\]"'):
+        pose_encoder(net, runtime, "fp32", calibration=calibration)
 
 
 def test_servo_config_asks_int8_for_calibration_data():

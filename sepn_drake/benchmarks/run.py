@@ -12,7 +12,7 @@ from collections.abc import Callable
 import torch
 
 from ..config import DIAGRAMS_DIR, REPO_ROOT
-from ..control.runtimes import RUNTIMES, available, calibration_points
+from ..control.runtimes import FAST_EXTRA, RUNTIMES, calibration_points, missing_packages
 from ..learning import models as nets
 from . import collect, control, models, station
 
@@ -47,9 +47,16 @@ def _bf16_skip() -> str | None:
 
 
 def _runtime_skip(runtime: str) -> str | None:
-    if runtime in available():
+    missing = missing_packages(runtime)
+    if not missing:
         return None
-    return f"{runtime} is not installed (pip install 'sepn_drake[fast]')"
+    return f"{runtime} is not installed (it needs {', '.join(missing)}: {FAST_EXTRA})"
+
+
+def _skip(*reasons: str | None) -> str | None:
+    """Every reason a row does not run here (None where it runs): a bf16 row on a runtime
+    that is not installed says both."""
+    return "; ".join(r for r in reasons if r) or None
 
 
 def _precisions(runtime: str) -> tuple[tuple[str, str], ...]:
@@ -123,7 +130,7 @@ def _runtime_rows(steps: int, bf16_skip: str | None, data_dir: str | None) -> di
     for runtime in RUNTIMES[1:]:
         for precision, p in _precisions(runtime):
             p = f"_{runtime}{p}"
-            skip = _runtime_skip(runtime) or (bf16_skip if precision == "bf16" else None)
+            skip = _skip(_runtime_skip(runtime), bf16_skip if precision == "bf16" else None)
             table[f"encode_ms_sepn_60x80{p}"] = Row(
                 lambda pr=precision, rt=runtime: models.encode_ms(
                     "narrow", 60, 80, _model_precision(pr), False, 10 * steps, 5, threads=1,
@@ -138,10 +145,10 @@ def _runtime_rows(steps: int, bf16_skip: str | None, data_dir: str | None) -> di
                 lambda pr=precision, rt=runtime: models.pose_error(
                     checkpoint, SIM, rt, _model_precision(pr),
                     _calibration(rt, 60, 80, data_dir)),
-                precision, runtime, skip or missing)
+                precision, runtime, _skip(skip, missing))
     table["pose_error_sepn_60x80_bf16"] = Row(
         lambda: models.pose_error(checkpoint, SIM, "eager", "bf16"), "bf16", "eager",
-        bf16_skip or missing)
+        _skip(bf16_skip, missing))
     return table
 
 
@@ -153,8 +160,7 @@ def _control_rows(quick: bool, bf16_skip: str | None, names) -> dict[str, Row]:
     for runtime in ("eager", "openvino", "onnxruntime", "compile", "openvino_int8"):
         for precision, p in _precisions(runtime):
             p = ("" if runtime == "eager" else f"_{runtime}") + p
-            skip = (_runtime_skip(runtime) if runtime != "eager" else None) or \
-                (bf16_skip if precision == "bf16" else None)
+            skip = _skip(_runtime_skip(runtime), bf16_skip if precision == "bf16" else None)
             rows = {f"control_hz_sepn_60x80{p}": ("60x80", "sepn", "narrow"),
                     f"control_hz_sepn_wide_240x320{p}": ("240x320", "sepn", "wide")}
             if runtime == "eager":

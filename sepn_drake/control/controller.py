@@ -77,7 +77,7 @@ class ServoConfig:
     # SE3-Pose-Nets' pose path (the per-frame encoder call) on "eager" PyTorch, or on
     # "openvino", "onnxruntime" (fp32 only), "openvino_int8" (fp32 only; int8
     # convolutions, needs calibration_data) or "compile" (torch.compile): the runtimes of
-    # sepn_drake.control.runtimes (pip install 'sepn_drake[fast]' for all but compile).
+    # sepn_drake.control.runtimes (pip install -e ".[fast]" for all but compile).
     runtime: str = "eager"
     # Recorded shards (a scripts/collect_data.py directory) at the model's resolution,
     # whose "val" point clouds calibrate the int8 ranges of runtime "openvino_int8"; read

@@ -17,8 +17,9 @@ per-frame network call.
   depth point clouds at the net's resolution (``calibration_points`` reads them from
   recorded shards). Not accurate enough for the 1e-3 pose rule (``docs/benchmarks.md``).
 
-The last three are optional packages (``pip install sepn_drake[fast]``); ``available()``
-says which runtimes this environment has. Both pose heads ("fc", "keypoints") export.
+The last three are optional packages (the ``[fast]`` extra: ``pip install -e ".[fast]"``);
+``available()`` says which runtimes this environment has, and ``pose_encoder`` raises an
+ImportError naming the missing packages and the extra. Both pose heads ("fc", "keypoints") export.
 Every runtime is built for one input shape (batch 1 by default, the servo's), on the
 net's weights at build time: rebuild it after changing them.
 
@@ -43,12 +44,23 @@ from ..learning.models import resolve_precision
 RUNTIMES = ("eager", "compile", "onnxruntime", "openvino", "openvino_int8")
 _MODULES = {"onnxruntime": ("onnxruntime", "onnx"), "openvino": ("openvino",),
             "openvino_int8": ("onnxruntime", "onnx", "openvino")}
+# What installs the optional runtimes' packages (pyproject.toml's [fast] extra).
+FAST_EXTRA = 'pip install -e ".[fast]"'
+
+
+def _installed(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
+
+
+def missing_packages(runtime: str) -> tuple[str, ...]:
+    """The packages ``runtime`` needs that are not installed here (none for eager and
+    compile)."""
+    return tuple(m for m in _MODULES.get(runtime, ()) if not _installed(m))
 
 
 def available() -> tuple[str, ...]:
     """The runtimes whose packages are installed here."""
-    return tuple(r for r in RUNTIMES
-                 if all(importlib.util.find_spec(m) is not None for m in _MODULES.get(r, ())))
+    return tuple(r for r in RUNTIMES if not missing_packages(r))
 
 
 class PosePath(nn.Module):
@@ -87,10 +99,7 @@ def pose_encoder(net, runtime: str = "eager", precision: str = "fp32", batch: in
         raise ValueError(f"runtime {runtime!r} is not one of {RUNTIMES}")
     if precision not in ("fp32", "bf16"):
         raise ValueError(f"precision {precision!r} is not 'fp32' or 'bf16'")
-    if runtime not in available():
-        raise ImportError(f"runtime {runtime!r} needs the package(s) {_MODULES[runtime]}: "
-                          "pip install 'sepn_drake[fast]'")
-    net = net.eval()
+    # The arguments are checked before the packages: a bad call says so on any machine.
     bf16 = precision == "bf16"
     if runtime == "onnxruntime" and bf16:
         raise ValueError("ONNX Runtime runs the pose path in fp32 only")
@@ -101,6 +110,11 @@ def pose_encoder(net, runtime: str = "eager", precision: str = "fp32", batch: in
         calibration = _check_calibration(net, calibration)
     elif calibration is not None:
         raise ValueError(f"calibration is for runtime 'openvino_int8', not {runtime!r}")
+    missing = missing_packages(runtime)
+    if missing:
+        raise ImportError(f"runtime {runtime!r} needs the package(s) {', '.join(missing)}, "
+                          f"not installed here: {FAST_EXTRA} (the optional [fast] extra)")
+    net = net.eval()
     if runtime in ("eager", "compile"):
         return _torch_encoder(net, bf16, runtime == "compile")
     example = _example(net, batch)
