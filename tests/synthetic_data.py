@@ -103,6 +103,7 @@ def write_shard(out_dir, index: int, config, trajectories: int = 2, frames: int 
     X_WC = look_at(c.position, c.target, c.up)
     config.recording.trajectories_per_shard = trajectories
     config.recording.trajectory_frames = frames
+    config.recording.noisy_copy = False  # no noisy copy is written
     path = Path(out_dir) / shard_name(index)
     with ShardWriter(path, shard_metadata(config, K, X_WC, index)) as writer:
         for j in range(trajectories):

@@ -10,7 +10,8 @@ import torch
 from sepn_drake.data.collection import collect
 from sepn_drake.data.dataset import SPLITS, FramePairDataset, trajectory_split
 from sepn_drake.data.shards import ShardError
-from sepn_drake.sim.ground_truth import flow_from_link_poses, visibility_mask
+from sepn_drake.sim.ground_truth import visibility_mask
+from sepn_drake.sim.resize import flow_from_part_moments, move_part_moments
 from sepn_drake.sim.station import set_arm_positions
 
 KEYS = {"points": ((3, 60, 80), torch.float32), "next_points": ((3, 60, 80), torch.float32),
@@ -76,14 +77,15 @@ def test_loader_ground_truth_equals_the_stations(data_dir, station):
             set_arm_positions(station, context, q_k)
             frame[name] = (port("camera.point_cloud_image").Eval(context).copy(),
                            port("camera.part_image").Eval(context).copy(),
-                           port("baxter.link_poses_in_camera").Eval(context).copy())
-        (p_t, ids_t, X_t), (p_ts, ids_ts, X_ts) = frame["t"], frame["ts"]
-        flow = flow_from_link_poses(p_t, ids_t, X_t, X_ts)
+                           port("baxter.link_poses_in_camera").Eval(context).copy(),
+                           port("camera.part_moments").Eval(context).copy())
+        (p_t, ids_t, X_t, m_t), (p_ts, ids_ts, X_ts, _) = frame["t"], frame["ts"]
+        flow = flow_from_part_moments(m_t, X_t, X_ts)
         visible = visibility_mask(p_t, ids_t, flow, p_ts, ids_ts, ds.intrinsics)
         np.testing.assert_allclose(item["poses"], X_t, atol=1e-6)
         np.testing.assert_allclose(item["next_poses"], X_ts, atol=1e-6)
         np.testing.assert_array_equal(item["parts"], ids_t)
-        np.testing.assert_allclose(item["points"], p_t, atol=1e-4)  # 0.1 mm depth steps
+        np.testing.assert_allclose(item["points"], p_t, atol=1e-6)
         np.testing.assert_allclose(item["flow"], flow, atol=1e-5)
         assert (item["visible"].numpy() != visible).mean() < 0.002
         checked_moving += int(np.abs(flow).max() > 1e-3)
@@ -119,26 +121,37 @@ def test_works_with_dataloader_workers(data_dir):
 
 
 def test_depth_noise_augmentation_is_repeatable_and_keeps_ground_truth(data_dir, sim_config):
+    """Noisy pairs read the shards' noisy copy (noise drawn per sensor pixel, then resized)
+    and a camera jitter; the flow stays the links' exact motion of the moved noisy points."""
     from sepn_drake.config import NoiseConfig
 
+    no_jitter = NoiseConfig(enabled=True, camera_position_sigma=0.0, camera_rotation_sigma=0.0)
     clean = FramePairDataset(data_dir, split=None)
     noisy = FramePairDataset(data_dir, split=None, depth_noise=NoiseConfig(enabled=True),
                              noise_fraction=1.0, noise_seed=3)
+    unjittered = FramePairDataset(data_dir, split=None, depth_noise=no_jitter,
+                                  noise_fraction=1.0, noise_seed=3)
     half = FramePairDataset(data_dir, split=None, depth_noise=NoiseConfig(enabled=True),
                             noise_fraction=0.5, noise_seed=3)
-    a, b, c = clean[5], noisy[5], noisy[5]
+    index = 5
+    a, b, c, d = clean[index], noisy[index], noisy[index], unjittered[index]
     torch.testing.assert_close(b["points"], c["points"])  # the same noise on every load
-    has = (a["points"][2] > 0) & (b["points"][2] > 0)
-    dz = (b["points"][2] - a["points"][2])[has]
-    assert 1e-4 < dz.abs().mean() < 1e-2  # millimetres of axial noise
-    assert (b["points"][2] == 0).sum() > (a["points"][2] == 0).sum()  # dropped pixels
+    key, t = clean.locate(index)
+    shard, group = key.split("/")
+    with h5py.File(data_dir / f"{shard}.h5", "r") as f:
+        stored = f[group]["noisy_points"][t]
+        moments = f[group]["noisy_part_moments"][t]
+    np.testing.assert_array_equal(d["points"].numpy(), stored)  # the recorded noisy copy
+    has = (a["points"][2] > 0) & (d["points"][2] > 0)
+    dz = (d["points"][2] - a["points"][2])[has]
+    assert 1e-4 < dz.abs().median() < 1e-2  # millimetres of axial noise
     torch.testing.assert_close(b["control"], a["control"])
     # The camera jitter moves the points and the true link poses together, rigidly: a
     # pixel's point in its link's frame is where it was without the jitter.
     assert (b["poses"] - a["poses"]).abs().max() > 1e-4
-    parts = a["parts"]
+    parts = d["parts"]
     for k in (1, 5):  # s0 and w0
-        pixels = (parts == k) & (a["points"][2] > 0) & (b["points"][2] > 0)
+        pixels = (parts == k) & (d["points"][2] > 0)
         assert pixels.sum() > 3
 
         def in_link(item, k=k, pixels=pixels):
@@ -146,15 +159,22 @@ def test_depth_noise_augmentation_is_repeatable_and_keeps_ground_truth(data_dir,
             p = item["points"][:, pixels].double()
             return X[:3, :3] @ p + X[:3, 3:]
 
-        assert (in_link(b) - in_link(a)).abs().max() < 0.05  # depth noise is mm, not cm
-        clean_jitter = FramePairDataset(
-            data_dir, split=None, noise_fraction=1.0, noise_seed=3,
-            depth_noise=NoiseConfig(enabled=True, depth_sigma_base=0.0,
-                                    depth_sigma_quadratic=0.0, edge_dropout=0.0,
-                                    random_dropout=0.0))[5]
-        torch.testing.assert_close(in_link(clean_jitter), in_link(a), atol=1e-5, rtol=0)
-    # flow is still the links' exact motion of the (moved) points
-    moving = b["visible"] & (b["points"][2] > 0) & (parts > 0)
-    assert moving.sum() > 10
+        torch.testing.assert_close(in_link(b), in_link(d), atol=1e-5, rtol=0)
+    # flow is still the links' exact motion of the (moved) noisy points
+    X = (b["poses"][0].double() @ torch.linalg.inv(d["poses"][0].double())).numpy()
+    expected = flow_from_part_moments(move_part_moments(X, moments), b["poses"].numpy(),
+                                      b["next_poses"].numpy())
+    np.testing.assert_allclose(b["flow"].numpy(), expected, atol=1e-5)
     n_noisy = sum(not torch.equal(half[i]["points"], clean[i]["points"]) for i in range(len(half)))
     assert 0.25 * len(half) < n_noisy < 0.75 * len(half)
+
+
+def test_noise_augmentation_without_a_noisy_copy_is_refused(tmp_path, sim_config):
+    from sepn_drake.config import NoiseConfig
+
+    from synthetic_data import write_shard
+
+    write_shard(tmp_path, 0, sim_config)
+    with pytest.raises(ShardError, match="noisy_copy"):
+        FramePairDataset(tmp_path, split=None, depth_noise=NoiseConfig(enabled=True),
+                         noise_fraction=0.5)

@@ -129,11 +129,13 @@ def test_noisy_recording_keeps_ground_truth_exact(station):
         set_arm_positions(station, context, data["position"][k])
         poses = station.GetOutputPort("baxter.link_poses_in_camera").Eval(context)
         np.testing.assert_allclose(data["link_poses"][k], poses, atol=1e-9)
+        # Labels are exact; only where dropped sensor pixels tip a mixed block's majority
+        # does the model's part image differ.
         parts = station.GetOutputPort("camera.part_image").Eval(context)
-        np.testing.assert_array_equal(data["parts"][k], parts)  # labels are exact
+        assert (data["parts"][k] == parts).mean() > 0.97
         clean = station.GetOutputPort("camera.depth_image").Eval(context).data[:, :, 0]
-        stored = data["depth"][k] * config.recording.depth_scale
-        both = (stored > 0) & np.isfinite(clean) & (clean > 0)
-        error = stored[both] - clean[both]
-        assert 0.0005 < error.std() < 0.01  # noisy, by about sigma_z at ~1 m
-        assert (stored == 0).mean() > (~np.isfinite(clean) | (clean == 0)).mean()
+        stored = data["points"][k][2]
+        both = (stored > 0) & (clean > 0)
+        error = np.abs(stored[both] - clean[both])
+        # Noise drawn per sensor pixel and averaged over 4x4: sub-millimetre in the median.
+        assert 0.0001 < np.median(error) < 0.005

@@ -4,6 +4,7 @@ import copy
 import os
 import resource
 import signal
+import json
 import subprocess
 import sys
 import time
@@ -85,9 +86,12 @@ def test_shard_contents_and_tracking(recorder, tmp_path):
     assert "recording:" in meta["config_yaml"] and meta["package_version"]
     with h5py.File(path, "r") as f:
         g = f["trajectory_0000"]
-        assert set(g) == set(FRAME_DATASETS)
-        assert g["depth"].dtype == np.uint16 and g["depth"].compression == "gzip"
-        assert g["depth"].chunks == (1, 60, 80) and g["depth"].fletcher32
+        noisy = {"noisy_points", "noisy_parts", "noisy_part_moments"}
+        assert set(g) == set(FRAME_DATASETS) | noisy and meta["noisy_copy"]
+        assert g["points"].dtype == np.float32 and g["points"].compression == "gzip"
+        assert g["points"].chunks == (1, 3, 60, 80) and g["points"].fletcher32
+        assert g["part_moments"].shape == (12, 7, 4, 60, 80)
+        assert json.loads(meta["sensor_intrinsics"])["width"] == 320
         np.testing.assert_allclose(np.diff(g["time"][()]), 1 / 30, atol=1e-9)
         qc, u = g["position_commanded"][()], g["command"][()]
         # The integrator turns each frame's command into the next commanded position
@@ -158,7 +162,7 @@ def _truncate(path):
 
 def _flip_depth_chunk(path):
     with h5py.File(path, "r") as f:
-        offset = f["trajectory_0001/depth"].id.get_chunk_info(3).byte_offset
+        offset = f["trajectory_0001/points"].id.get_chunk_info(3).byte_offset
     with open(path, "r+b") as fh:
         fh.seek(offset + 10)
         byte = fh.read(1)

@@ -27,7 +27,7 @@ def _labels(config, decimate, view):
     station = make_station(config)
     context = station.CreateDefaultContext()
     set_arm_positions(station, context, config.arm.initial_positions)
-    label = station.GetOutputPort("camera.label_image").Eval(context).data[:, :, 0].copy()
+    label = station.GetOutputPort("sensor.label_image").Eval(context).data[:, :, 0].copy()
     plant = station.GetSubsystemByName("plant")
     names = {int(plant.get_body(i).index()): plant.get_body(i).name()
              for i in plant.GetBodyIndices(plant.GetModelInstanceByName("baxter"))}

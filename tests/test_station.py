@@ -13,9 +13,10 @@ from sepn_drake.sim.camera import depth_to_xyz
 from sepn_drake.sim.station import joint_limits, make_station, set_arm_positions
 
 PORTS_OUT = ["baxter.position_commanded", "baxter.position_measured",
-             "baxter.velocity_measured", "baxter.link_poses_in_camera", "camera.depth_image",
-             "camera.label_image", "camera.point_cloud_image", "camera.part_image",
-             "camera.pose"]
+             "baxter.velocity_measured", "baxter.link_poses_in_camera", "sensor.depth_image",
+             "sensor.label_image", "sensor.part_image", "camera.depth_image",
+             "camera.point_cloud_image", "camera.part_image", "camera.part_share",
+             "camera.part_moments", "camera.pose"]
 
 
 def _run_constant_command(config, velocity, duration):
@@ -42,7 +43,7 @@ def test_exported_ports(station):
     assert station.GetInputPort("baxter.velocity_command").size() == 7
     for name in PORTS_OUT:
         assert station.HasOutputPort(name), name
-    for name in ("plant", "scene_graph", "camera", "velocity_integrator"):
+    for name in ("plant", "scene_graph", "camera", "resize", "velocity_integrator"):
         assert station.HasSubsystemNamed(name)
 
 
@@ -94,14 +95,23 @@ def test_wrong_length_setting_is_named(tmp_path):
 
 
 def test_point_cloud_and_link_poses_agree_with_the_plant(station, sim_config):
+    from sepn_drake.sim.station import sensor_intrinsics
+
     context = station.CreateDefaultContext()
     set_arm_positions(station, context, sim_config.arm.initial_positions)
-    depth = station.GetOutputPort("camera.depth_image").Eval(context).data[:, :, 0]
+    sensor_depth = station.GetOutputPort("sensor.depth_image").Eval(context).data[:, :, 0]
+    assert sensor_depth.shape == (sim_config.camera.sensor_height,
+                                  sim_config.camera.sensor_width)
     xyz = station.GetOutputPort("camera.point_cloud_image").Eval(context)
     assert xyz.shape == (3, sim_config.camera.height, sim_config.camera.width)
-    from sepn_drake.sim.station import camera_intrinsics
-
-    np.testing.assert_array_equal(xyz, depth_to_xyz(depth, camera_intrinsics(sim_config)))
+    # Each model pixel is the mean of its 4x4 block of sensor points (all valid here: the
+    # room fills the view).
+    sensor_xyz = depth_to_xyz(sensor_depth, sensor_intrinsics(sim_config))
+    assert (sensor_xyz[2] > 0).all()
+    blocks = sensor_xyz.reshape(3, xyz.shape[1], 4, xyz.shape[2], 4).mean(axis=(2, 4))
+    np.testing.assert_allclose(xyz, blocks, atol=1e-6)
+    depth = station.GetOutputPort("camera.depth_image").Eval(context).data[:, :, 0]
+    np.testing.assert_array_equal(depth, xyz[2])
     poses = station.GetOutputPort("baxter.link_poses_in_camera").Eval(context)
     plant = station.GetSubsystemByName("plant")
     plant_context = station.GetSubsystemContext(plant, context)
@@ -124,14 +134,18 @@ def test_noisy_station_perturbs_depth_and_commands_not_ground_truth():
     for name, station in (("clean", clean), ("noisy", noisy)):
         context = station.CreateDefaultContext()
         set_arm_positions(station, context, config.arm.initial_positions)
-        outputs[name] = [station.GetOutputPort(p).Eval(context).copy() if p != "depth"
-                         else station.GetOutputPort("camera.depth_image").Eval(context)
-                         .data[:, :, 0].copy()
-                         for p in ("depth", "camera.part_image", "baxter.link_poses_in_camera")]
-    (d0, p0, T0), (d1, p1, T1) = outputs["clean"], outputs["noisy"]
+        outputs[name] = [station.GetOutputPort(p).Eval(context).data[:, :, 0].copy()
+                         if p.endswith("depth_image") else station.GetOutputPort(p).Eval(context)
+                         .copy() for p in ("sensor.depth_image", "camera.depth_image",
+                                           "sensor.part_image", "baxter.link_poses_in_camera")]
+    (d0, m0, p0, T0), (d1, m1, p1, T1) = outputs["clean"], outputs["noisy"]
     ok = np.isfinite(d0) & (d0 > 0) & (d1 > 0)
-    assert 0.0005 < np.abs(d1 - d0)[ok].mean() < 0.02  # millimetres of axial noise
+    sensor_error = np.abs(d1 - d0)[ok]
+    assert 0.0005 < np.median(sensor_error) < 0.02  # millimetres of axial noise
     assert 0.005 < np.mean((d1 == 0) & (d0 > 0)) < 0.2  # dropped pixels
+    # The noise is the sensor's: the area average of 16 sensor pixels reduces it.
+    model_error = np.abs(m1 - m0)[(m0 > 0) & (m1 > 0)]
+    assert np.median(model_error) < 0.5 * np.median(sensor_error)
     np.testing.assert_array_equal(p0, p1)  # ground truth exact
     np.testing.assert_array_equal(T0, T1)
     # One frame of latency: a step command reaches the integrator a frame later.
