@@ -3,12 +3,18 @@
 
     python scripts/evaluate.py --checkpoints runs/sepn/best.pt ... --data data/sim \
         [--noisy-data data/noisy] [--config diagrams/sim.yaml] --out outputs/eval
+
+Without ``--data`` only the pose resolution near the goals of ``--resolution-tasks`` (a
+development task set, never diagrams/tasks.yaml) is measured; ``--resolution-tasks ''``
+skips it.
 """
 
 import argparse
 import sys
+from pathlib import Path
 
 from sepn_drake.config import DIAGRAMS_DIR, ConfigError, load_station_config
+from sepn_drake.control.tasks import TaskError
 from sepn_drake.data.shards import ShardError
 from sepn_drake.learning.checkpoints import CheckpointError
 from sepn_drake.learning.evaluation import evaluate
@@ -18,24 +24,34 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoints", nargs="+", required=True)
-    parser.add_argument("--data", required=True, help="clean shards (their test split)")
+    parser.add_argument("--data", help="clean shards (their test split)")
     parser.add_argument("--noisy-data", help="noisy shards (their test split)")
     parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"),
                         help="station config for the per-joint sensitivity renders")
     parser.add_argument("--out", default="outputs/eval")
     parser.add_argument("--pairs", type=int, default=800, help="test pairs per measure")
+    parser.add_argument("--resolution-tasks", default=str(DIAGRAMS_DIR / "tasks_dev_seed8.yaml"),
+                        help="development task set whose goals the pose resolution is "
+                        "measured at ('' = skip)")
     args = parser.parse_args()
-    test_sets = {"clean": args.data}
+    test_sets = {"clean": args.data} if args.data else {}
     if args.noisy_data:
         test_sets["noisy"] = args.noisy_data
+    if Path(args.resolution_tasks or ".").resolve() == (DIAGRAMS_DIR / "tasks.yaml").resolve():
+        parser.error("--resolution-tasks: diagrams/tasks.yaml holds the 11 servo tasks, on "
+                     "which nothing is chosen; give a development set")
+    if not test_sets and not args.resolution_tasks:
+        parser.error("nothing to measure: give --data, --resolution-tasks or both")
     try:
         evaluate(args.checkpoints, test_sets, load_station_config(args.config), args.out,
-                 args.pairs)
-    except (CheckpointError, ConfigError, ShardError) as e:  # each names file and fix
+                 args.pairs, args.resolution_tasks)
+    except (CheckpointError, ConfigError, ShardError, TaskError) as e:  # name file and fix
         sys.exit(f"evaluate.py: error: {e}")
-    print(f"wrote {args.out}/table_one.md, prediction_table.md, prediction_table.csv, "
-          "evaluation.json, "
-          "masks.png")
+    written = ["pose_resolution.md", "pose_resolution.json"] if args.resolution_tasks else []
+    if test_sets:
+        written += ["table_one.md", "prediction_table.md", "prediction_table.csv",
+                    "evaluation.json", "masks.png"]
+    print(f"wrote {', '.join(written)} in {args.out}")
 
 
 if __name__ == "__main__":

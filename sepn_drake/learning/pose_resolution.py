@@ -1,0 +1,99 @@
+"""Pose resolution near goals: how precisely a pose space pins the joints where the servo
+stops.
+
+The measure the servo needs, which flow error does not see. At each goal of a development
+task set (never the 11 tasks of ``diagrams/tasks.yaml``), the six controlled joints are
+moved at random by up to ``max_deg`` degrees and the station renders each configuration.
+The pose change is fit linearly in the joint change, dP ~ dq J + b:
+
+- ``linear_share``: the share of the pose change's variance the fit explains (1 for the
+  true link poses at this scale);
+- ``rms_deg``: each joint recovered from the poses through the fit, dq = argmin
+  ||dq J + b - dP||, cross-fitted (fit on one half of the moves, recover the other);
+  the RMS error per joint in degrees.
+
+Both are medians over the goals. A pose space that cannot resolve a joint to a fraction
+of a degree cannot servo it there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..sim.station import joint_limits, make_station, set_arm_positions
+
+CONTROLLED_JOINTS = 6  # w2 is practically invisible in depth (docs/results.md)
+
+
+def render_near_goals(station_config, goals, samples: int = 32, max_deg: float = 1.0,
+                      seed: int = 0, joints: int = CONTROLLED_JOINTS) -> dict:
+    """The station's point clouds at each goal and at ``samples`` random moves of up to
+    ``max_deg`` on the first ``joints`` joints: ``dq`` (G, N, joints) rad, ``points``
+    (G, N + 1, 3, H, W) (index 0 the goal itself), ``joint_angles`` (G, N + 1, 7) and the
+    true link poses ``true_poses`` (G, N + 1, 7, 3, 4)."""
+    if samples < 2 * (joints + 2):
+        raise ValueError(f"samples must be at least {2 * (joints + 2)} (two halves that each "
+                         f"fit {joints + 1} parameters), got {samples}.")
+    station = make_station(station_config)
+    context = station.CreateDefaultContext()
+    lower, upper = joint_limits(station)
+    rng = np.random.default_rng(seed)
+    cloud = station.GetOutputPort("camera.point_cloud_image")
+    links = station.GetOutputPort("baxter.link_poses_in_camera")
+    out = {"dq": [], "points": [], "joint_angles": [], "true_poses": []}
+    for goal in goals:
+        goal = np.asarray(goal, float)
+        dq = np.radians(rng.uniform(-max_deg, max_deg, (samples, joints)))
+        qs = np.tile(goal, (samples + 1, 1))
+        qs[1:, :joints] += dq
+        qs = np.clip(qs, lower, upper)
+        dq = (qs[1:] - qs[0])[:, :joints]  # what the clip left
+        points, poses = [], []
+        for q in qs:
+            set_arm_positions(station, context, q)
+            points.append(cloud.Eval(context).copy())
+            poses.append(links.Eval(context)[:, :3, :].copy())
+        out["dq"].append(dq)
+        out["points"].append(np.stack(points))
+        out["joint_angles"].append(qs.astype(np.float32))
+        out["true_poses"].append(np.stack(poses))
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def resolution_of_poses(dq: np.ndarray, poses: np.ndarray) -> dict:
+    """``linear_share`` and per-joint ``rms_deg`` (module docstring) of pose vectors
+    ``poses`` (G, N + 1, m) (index 0 at the goal) under joint moves ``dq`` (G, N, j)."""
+    shares, rms = [], []
+    for d, p in zip(dq, poses):
+        dp = (p[1:] - p[0]).astype(np.float64)
+        X = np.hstack([d, np.ones((len(d), 1))])
+        coef, *_ = np.linalg.lstsq(X, dp, rcond=None)
+        total = ((dp - dp.mean(axis=0)) ** 2).sum()
+        shares.append(1.0 - ((dp - X @ coef) ** 2).sum() / max(total, 1e-300))
+        half = len(d) // 2
+        folds = (np.arange(half), np.arange(half, len(d)))
+        errors = np.zeros_like(d)
+        for fit, test in (folds, folds[::-1]):
+            coef, *_ = np.linalg.lstsq(X[fit], dp[fit], rcond=None)
+            J, b = coef[:-1], coef[-1]
+            recovered, *_ = np.linalg.lstsq(J.T, (dp[test] - b).T, rcond=None)
+            errors[test] = recovered.T - d[test]
+        rms.append(np.degrees(np.sqrt((errors ** 2).mean(axis=0))))
+    rms = np.median(np.array(rms), axis=0)
+    return {"linear_share": round(float(np.median(shares)), 3),
+            "rms_deg": rms.round(3).tolist(),
+            "worst_rms_deg": round(float(rms.max()), 3)}
+
+
+def pose_resolution(pose_fn, renders: dict) -> dict:
+    """The resolution of the poses ``pose_fn(points (3, H, W), joint_angles (7,))`` ->
+    array, on ``render_near_goals``' renders."""
+    poses = np.array([[np.asarray(pose_fn(p, q)).ravel() for p, q in zip(points, qs)]
+                      for points, qs in zip(renders["points"], renders["joint_angles"])])
+    return resolution_of_poses(renders["dq"], poses)
+
+
+def true_pose_resolution(renders: dict) -> dict:
+    """The same measure on the true link poses: the reference."""
+    poses = renders["true_poses"].reshape(*renders["true_poses"].shape[:2], -1)
+    return resolution_of_poses(renders["dq"], poses)
