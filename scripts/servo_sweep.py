@@ -3,17 +3,21 @@
 
     python scripts/servo_sweep.py --models oracle model.pt --methods gn,backprop \
         --tasks diagrams/tasks.yaml --config diagrams/sim.yaml --out outputs/sweep --workers 2
+
+Rerunning the same command after a crash or kill -9 keeps the finished runs and does the
+rest. ``--shard i/n`` (or RANK / WORLD_SIZE under torchrun) runs every n-th job from i;
+``--out outputs/sweep --merge shard0 shard1 ...`` merges shard folders into one summary.
 """
 
 import sys
 
 from sepn_drake.config import ConfigError
-from sepn_drake.control.sweep import main
+from sepn_drake.control.sweep import SweepError, main
 from sepn_drake.control.tasks import TaskError
 from sepn_drake.learning.checkpoints import CheckpointError
 
 if __name__ == "__main__":
     try:
         main()
-    except (CheckpointError, ConfigError, TaskError, FileNotFoundError) as e:
+    except (CheckpointError, ConfigError, SweepError, TaskError, FileNotFoundError) as e:
         sys.exit(f"servo_sweep.py: error: {e}")

@@ -24,12 +24,15 @@ from ..sim.baxter_model import NUM_JOINTS
 from .runtimes import RUNTIMES
 from .servo_models import point_cloud_problem
 
+# Algorithm 1's two steps: Gauss-Newton and the gradient of the error.
+METHODS = ("gn", "backprop")
+
 
 @dataclasses.dataclass
 class ServoConfig:
     """Constants of the controller (the original's, with thresholds made relative)."""
 
-    # "gn" (Gauss-Newton) or "backprop" (gradient of the error).
+    # "gn" (Gauss-Newton) or "backprop" (gradient of the error): METHODS.
     method: str = "gn"
     # Maximum joint speed (rad/s); the command is u_max * step / ||step||.
     u_max: float = 1.0
@@ -95,7 +98,7 @@ class ServoConfig:
                              "set calibration_data to a directory of recorded shards at the "
                              "model's resolution (--servo runtime=openvino_int8 "
                              "precision=fp32 calibration_data=data/sim).")
-        if self.method not in ("gn", "backprop"):
+        if self.method not in METHODS:
             raise ValueError(f"servo method {self.method!r} is not 'gn' or 'backprop'.")
         if self.monitor_window < 0 or self.threads < 1:
             raise ValueError(f"monitor_window ({self.monitor_window}) must be >= 0 and "

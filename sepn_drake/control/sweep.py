@@ -2,17 +2,32 @@
 
 Behind ``scripts/servo_sweep.py``. Writes to ``--out``:
 - ``runs/<model>__<method>__<task>.csv``: joint errors (degrees) per iteration;
+- ``runs/<model>__<method>__<task>.json``: the run's record (``run_task``'s result and the
+  settings it ran with), written last: a run with one is finished;
 - ``summary.csv``: one row per run (success, iterations, final per-joint errors, reason);
 - ``convergence.png``: mean absolute joint error against iteration, per model and method
   (the paper's Fig. 5/6 analog);
+- ``summary.md``, ``summary.json``: per model and method, successes and iterations;
 - ``replays/*.html``: Meshcat replays, with ``--replays``;
-- ``config.yaml``: the station config used.
+- ``config.yaml``, ``servo_overrides.json``: the station config and ``--servo`` used.
+
+A folder holds one sweep: one station config and one set of ``--servo`` overrides (another
+is refused). Every file is written atomically, so after a crash or ``kill -9`` rerunning the
+same command keeps the finished runs, redoes only the others, and the summary covers them
+all: it is made from every run record in the folder. ``--shard i/n`` (default torchrun's
+RANK/WORLD_SIZE) runs every n-th job from i; shards writing into one folder need nothing
+more (the last to finish writes the whole summary), and ``--merge DIR ...`` copies the runs
+of shard folders written elsewhere into ``--out`` and summarises them.
 """
 
 import argparse
 import csv
+import dataclasses
+import hashlib
+import io
 import json
 import multiprocessing
+import os
 import time
 from pathlib import Path
 
@@ -22,8 +37,16 @@ from pydrake.geometry import StartMeshcat
 from tqdm import tqdm
 
 from ..config import DIAGRAMS_DIR, ConfigError, check_document, dump_yaml, load_station_config
+from ..data.collection import parse_shard_spec
+from ..files import write_atomically
 from ..sim.baxter_model import NUM_JOINTS
 from .tasks import load_tasks
+
+
+class SweepError(ValueError):
+    """A sweep folder cannot be resumed into or merged (other settings, no runs); the
+    message names the folder and what to do."""
+
 
 SUMMARY_FIELDS = ["model", "method", "task", "success", "iterations", "stop_reason",
                   "servo_failed", "initial_mean_error_deg", "final_mean_error_deg",
@@ -72,6 +95,20 @@ def load_results(folder: Path) -> list[dict]:
     return results
 
 
+def _write_text(path: Path, text: str) -> None:
+    write_atomically(path, text.encode())
+
+
+def _errors_csv(result: dict) -> str:
+    buffer = io.StringIO(newline="")
+    writer = csv.writer(buffer)
+    writer.writerow(["iteration", "pose_error"] + [f"err_deg_j{j}" for j in range(NUM_JOINTS)])
+    errors = result["pose_errors"] + [float("nan")]
+    for i, row in enumerate(result["joint_errors_deg"]):
+        writer.writerow([i, errors[i] if i < len(errors) else float("nan"), *row])
+    return buffer.getvalue()
+
+
 def _run_one(job: dict) -> dict:
     from .closed_loop import run_task  # torch: the demo's --station-only imports this module
 
@@ -85,17 +122,102 @@ def _run_one(job: dict) -> dict:
     result["model"] = job["label"]
     out = Path(job["out"])
     name = run_name(job["label"], job["method"], task.name)
-    with open(out / "runs" / f"{name}.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["iteration", "pose_error"]
-                        + [f"err_deg_j{j}" for j in range(NUM_JOINTS)])
-        errors = result["pose_errors"] + [float("nan")]
-        for i, row in enumerate(result["joint_errors_deg"]):
-            writer.writerow([i, errors[i] if i < len(errors) else float("nan"), *row])
+    _write_text(out / "runs" / f"{name}.csv", _errors_csv(result))
     if meshcat is not None:
         (out / "replays").mkdir(exist_ok=True)
-        (out / "replays" / f"{name}.html").write_text(meshcat.StaticHtml())
-    return result
+        _write_text(out / "replays" / f"{name}.html", meshcat.StaticHtml())
+    # Last: the record marks the run finished (a kill -9 before it: the run is redone).
+    record = {**result, "settings": job["settings"]}
+    _write_text(out / "runs" / f"{name}.json", json.dumps(record))
+    return json.loads(json.dumps(record))  # as a kept run reads back (tuples as lists)
+
+
+def _file_digest(spec: str) -> str | None:
+    """sha256 of a checkpoint file (None for 'oracle' and other names): a run is kept only
+    for the same weights."""
+    path = Path(spec)
+    if not path.is_file():
+        return None
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _finished(out: Path, job: dict) -> dict | None:
+    """The record of ``job``'s run where the folder holds it, finished with the same
+    settings (and its replay where one is asked for); else None (to run)."""
+    name = run_name(job["label"], job["method"], job["task"])
+    path = out / "runs" / f"{name}.json"
+    if not path.exists() or (job["replay"] and not (out / "replays" / f"{name}.html").exists()):
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (ValueError, OSError):
+        return None
+    return record if record.get("settings") == job["settings"] else None
+
+
+def run_records(folder: Path) -> list[dict]:
+    """Every finished run in a sweep folder (its ``runs/*.json``), by model, method, task."""
+    records = [json.loads(p.read_text()) for p in sorted((Path(folder) / "runs").glob("*.json"))]
+    return sorted(records, key=lambda r: (r["model"], r["method"], r["task"]))
+
+
+def _sweep_settings(folder: Path) -> tuple[str | None, dict | None]:
+    """A folder's station config (the text of its config.yaml) and --servo overrides."""
+    folder = Path(folder)
+    config = folder / "config.yaml"
+    overrides = folder / "servo_overrides.json"
+    return (config.read_text() if config.exists() else None,
+            json.loads(overrides.read_text()) if overrides.exists() else None)
+
+
+def _check_settings(folder: Path, config_text: str, overrides: dict, what: str) -> None:
+    """Refuses to add runs of other settings to a folder that holds finished runs."""
+    folder = Path(folder)
+    if not list((folder / "runs").glob("*.json")):
+        return
+    there_config, there_overrides = _sweep_settings(folder)
+    differ = []
+    if there_config is not None and there_config != config_text:
+        differ.append("station config (config.yaml)")
+    if there_overrides is not None and there_overrides != json.loads(json.dumps(overrides)):
+        differ.append(f"--servo overrides ({there_overrides} there vs {overrides} here)")
+    if differ:
+        raise SweepError(f"{folder} holds a servo sweep with another {' and '.join(differ)}: "
+                         f"{what} into a new --out folder, or delete {folder} to redo it")
+
+
+def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
+    """summary.csv, summary.md, summary.json and convergence.png of every finished run in
+    the folder ``out``; returns their records. ``wall_s``: the time the command took."""
+    out = Path(out)
+    results = run_records(out)
+    buffer = io.StringIO(newline="")
+    writer = csv.DictWriter(buffer, fieldnames=SUMMARY_FIELDS, extrasaction="ignore")
+    writer.writeheader()
+    for r in results:
+        writer.writerow({**r, "final_joint_error_deg": " ".join(
+            f"{e:.3f}" for e in r["final_joint_error_deg"])})
+    _write_text(out / "summary.csv", buffer.getvalue())
+    figure = out / f"convergence.{os.getpid()}.tmp.png"  # shards may share the folder
+    try:
+        plot_convergence(results, figure)
+        os.replace(figure, out / "convergence.png")
+    finally:
+        figure.unlink(missing_ok=True)
+    _write_text(out / "summary.md", summary_markdown(results))
+    totals = {}
+    for r in results:
+        key = f"{r['model']} {r['method']}"
+        t = totals.setdefault(key, {"success": 0, "runs": 0, "iterations": []})
+        t["success"] += r["success"]
+        t["runs"] += 1
+        t["iterations"].append(r["iterations"])
+    summary = {k: {"success": v["success"], "runs": v["runs"],
+                   "mean_iterations": float(np.mean(v["iterations"]))}
+               for k, v in totals.items()}
+    summary["wall_s"] = wall_s
+    _write_text(out / "summary.json", json.dumps(summary, indent=1))
+    return results
 
 
 def plot_convergence(results: list[dict], path: Path) -> None:
@@ -171,52 +293,82 @@ def parse_overrides(items: list[str]) -> dict:
 
 
 def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
-              replays=False, task_names=None, servo_overrides=None) -> list[dict]:
-
+              replays=False, task_names=None, servo_overrides=None,
+              shard: tuple[int, int] = (0, 1)) -> list[dict]:
+    """Runs this shard's jobs (every (model, method, task), every n-th from i for ``shard``
+    = (i, n)) that ``out_dir`` does not hold finished, then writes the summary of every run
+    in the folder and returns their records."""
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     config = load_station_config(config_path)
-    (out / "config.yaml").write_text(dump_yaml(config))
-    (out / "servo_overrides.json").write_text(json.dumps(servo_overrides or {}))
+    config_text = dump_yaml(config)
+    overrides = servo_overrides or {}
+    _check_settings(out, config_text, overrides, "run it")
+    _write_text(out / "config.yaml", config_text)
+    _write_text(out / "servo_overrides.json", json.dumps(overrides))
     tasks = load_tasks(tasks_path)
     if task_names:
         tasks = [t for t in tasks if t.name in set(task_names)]
+    digests = {m: _file_digest(m) for m in models}
     jobs = [{"model": m, "label": label, "method": method, "task": t.name,
              "tasks": str(tasks_path), "config": str(config_path), "out": str(out),
-             "replay": replays, "servo_overrides": servo_overrides or {}}
+             "replay": replays, "servo_overrides": overrides,
+             # What a finished run must have run with to be kept.
+             "settings": json.loads(json.dumps({
+                 "model": m, "model_sha256": digests[m], "method": method,
+                 "task": dataclasses.asdict(t)}))}
             for m, label in zip(models, model_labels(models), strict=True)
             for method in methods for t in tasks]
-    results = []
+    i, n = shard
+    jobs = jobs[i::n]
+    todo = [job for job in jobs if _finished(out, job) is None]
+    if len(todo) < len(jobs):
+        print(f"{out}: {len(jobs) - len(todo)} of {len(jobs)} runs already finished, kept")
     start = time.perf_counter()
-    if workers > 1:
+    if workers > 1 and len(todo) > 1:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            for r in tqdm(pool.imap_unordered(_run_one, jobs), total=len(jobs), desc="servo"):
-                results.append(r)
+            for _ in tqdm(pool.imap_unordered(_run_one, todo), total=len(todo), desc="servo"):
+                pass
     else:
-        for job in tqdm(jobs, desc="servo"):
-            results.append(_run_one(job))
-    results.sort(key=lambda r: (r["model"], r["method"], r["task"]))
-    with open(out / "summary.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS, extrasaction="ignore")
-        writer.writeheader()
-        for r in results:
-            writer.writerow({**r, "final_joint_error_deg": " ".join(
-                f"{e:.3f}" for e in r["final_joint_error_deg"])})
-    plot_convergence(results, out / "convergence.png")
-    (out / "summary.md").write_text(summary_markdown(results))
-    totals = {}
-    for r in results:
-        key = f"{r['model']} {r['method']}"
-        t = totals.setdefault(key, {"success": 0, "runs": 0, "iterations": []})
-        t["success"] += r["success"]
-        t["runs"] += 1
-        t["iterations"].append(r["iterations"])
-    summary = {k: {"success": v["success"], "runs": v["runs"],
-                   "mean_iterations": float(np.mean(v["iterations"]))}
-               for k, v in totals.items()}
-    summary["wall_s"] = time.perf_counter() - start
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    return results
+        for job in tqdm(todo, desc="servo"):
+            _run_one(job)
+    return write_summary(out, time.perf_counter() - start)
+
+
+def merge_sweeps(folders, out_dir) -> list[dict]:
+    """Copies the finished runs of the sweep ``folders`` (shards of one sweep, say) into
+    ``out_dir`` and writes the summary of every run there; returns their records. The
+    folders must hold runs of one station config and one set of --servo overrides."""
+    out = Path(out_dir)
+    start = time.perf_counter()
+    first = None
+    for folder in map(Path, folders):
+        if not list((folder / "runs").glob("*.json")):
+            raise SweepError(f"{folder} holds no finished servo runs (runs/*.json): pass "
+                             "folders written by scripts/servo_sweep.py")
+        settings = _sweep_settings(folder)
+        if first is None:
+            first = settings
+            (out / "runs").mkdir(parents=True, exist_ok=True)
+            _check_settings(out, *first, "merge them")
+        elif settings != first:
+            raise SweepError(f"{folder} holds a servo sweep with another station config or "
+                             f"--servo overrides than {folders[0]}: they cannot be merged")
+    for folder in map(Path, folders):
+        for record in sorted((folder / "runs").glob("*.json")):
+            name = record.stem
+            pairs = [(folder / "runs" / f"{name}.csv", out / "runs" / f"{name}.csv"),
+                     (folder / "replays" / f"{name}.html", out / "replays" / f"{name}.html"),
+                     (record, out / "runs" / f"{name}.json")]  # the record last
+            for src, dst in pairs:
+                if src.exists() and not (dst.exists() and src.samefile(dst)):
+                    dst.parent.mkdir(exist_ok=True)
+                    write_atomically(dst, src.read_bytes())
+    config_text, overrides = first
+    if config_text is not None:
+        _write_text(out / "config.yaml", config_text)
+    _write_text(out / "servo_overrides.json", json.dumps(overrides or {}))
+    return write_summary(out, time.perf_counter() - start)
 
 
 def main(argv=None) -> None:
@@ -234,19 +386,37 @@ def main(argv=None) -> None:
     parser.add_argument("--servo", nargs="*", metavar="KEY=VALUE",
                         help="ServoConfig overrides (YAML values), e.g. stop_below=1e-6 "
                         "monitor_window=0")
+    parser.add_argument("--shard", default=None,
+                        help="i/n: run every n-th job from i (default RANK/WORLD_SIZE from "
+                             "torchrun, else 0/1)")
+    parser.add_argument("--merge", nargs="+", metavar="DIR",
+                        help="run nothing: copy the finished runs of these sweep folders "
+                             "(shards run elsewhere) into --out and summarise them all")
     args = parser.parse_args(argv)
 
-    try:
-        overrides = parse_overrides(args.servo)
-    except ConfigError as e:
-        parser.error(str(e))
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    results = run_sweep(args.models, methods, args.tasks, args.config, args.out,
-                        args.workers, args.replays, args.task_names, overrides)
+    if args.merge:
+        results = merge_sweeps(args.merge, args.out)
+    else:
+        from .controller import METHODS  # torch: as in _run_one
+
+        try:
+            overrides = parse_overrides(args.servo)
+            shard = parse_shard_spec(args.shard)
+        except (ConfigError, ValueError) as e:
+            parser.error(str(e))
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+        unknown = [m for m in methods if m not in METHODS]
+        if unknown or not methods:
+            what = (f"{', '.join(map(repr, unknown))} is not a method" if unknown
+                    else f"{args.methods!r} names no method")
+            parser.error(f"argument --methods: {what} (choose from {', '.join(METHODS)}, "
+                         "comma-separated)")
+        results = run_sweep(args.models, methods, args.tasks, args.config, args.out,
+                            args.workers, args.replays, args.task_names, overrides, shard)
     summary = json.loads((Path(args.out) / "summary.json").read_text())
     for key, value in summary.items():
         if key != "wall_s":
             print(f"{key}: {value['success']}/{value['runs']} succeeded, "
                   f"{value['mean_iterations']:.1f} iterations on average")
-    print(f"{len(results)} runs in {summary['wall_s']:.1f} s; wrote {args.out}/summary.csv, "
-          "summary.md, convergence.png, runs/")
+    print(f"{len(results)} runs in {args.out} ({summary['wall_s']:.1f} s); wrote "
+          f"{args.out}/summary.csv, summary.md, convergence.png, runs/")
