@@ -359,5 +359,12 @@ def load_station_config(path: str | Path = BASE_STATION_CONFIG) -> StationConfig
     return config
 
 
+def station_config_from_yaml(text: str) -> StationConfig:
+    """The station config a recording holds (a shard's ``config_yaml``)."""
+    config = yaml_load_typed(schema=StationConfig, data=text, defaults=StationConfig())
+    config.validate()
+    return config
+
+
 def dump_yaml(config) -> str:
     return yaml_dump_typed(config)

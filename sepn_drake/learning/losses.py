@@ -139,6 +139,23 @@ def link_pose_loss(poses: torch.Tensor, link_poses: torch.Tensor,
     return link_pose_errors(poses, link_poses, length_scale).mean()
 
 
+def pose_difference_loss(poses: torch.Tensor, next_poses: torch.Tensor,
+                         link_poses: torch.Tensor, next_link_poses: torch.Tensor,
+                         length_scale: float = 0.1) -> torch.Tensor:
+    """Beyond the paper (privileged link poses, a training aid): ties the change of pose
+    channels 1..L between the two frames of a pair to the true links' change, P_{t+s} - P_t
+    against X_{t+s} - X_t, as ``link_pose_errors`` measures poses. The absolute link loss
+    weighs a pose's error once; this one weighs what the servo reads near a goal, how the
+    poses move when the joints move a little.
+    """
+    P, T = link_channels(poses, link_poses)
+    P2, T2 = link_channels(next_poses, next_link_poses)
+    d = (P2 - P) - (T2 - T)
+    rot = d[..., :3].square().sum((-1, -2))
+    trans = d[..., 3].square().sum(-1) / length_scale ** 2
+    return (rot + trans).mean()
+
+
 def mask_label_loss(masks: torch.Tensor, parts: torch.Tensor,
                     points: torch.Tensor) -> torch.Tensor:
     """Beyond the paper: cross-entropy of the masks (B, K, H, W; probabilities over K)

@@ -52,6 +52,7 @@ from .checkpoints import (
     save_checkpoint,
 )
 from .models import ModelConfig, build_model, set_iteration
+from .pose_resolution import CONTROLLED_JOINTS, resolution_of_poses
 
 
 @dataclasses.dataclass
@@ -79,6 +80,9 @@ class TrainConfig:
     # translations measured in units of link_pose_length metres.
     link_pose_weight: float = 0.0
     link_pose_length: float = 0.1
+    # Beyond the paper: weight of the loss tying the change of pose channels 1..7 between a
+    # pair's frames to the links' true change (losses.pose_difference_loss; 0 = off).
+    pose_difference_weight: float = 0.0
     # Beyond the paper: weight of the cross-entropy tying mask channel k to link k's true
     # pixels (losses.mask_label_loss; 0 = off, the paper's self-supervised masks).
     mask_label_weight: float = 0.0
@@ -106,6 +110,14 @@ class TrainConfig:
     val_every: int = 1000
     # Validation frame pairs: val_batches batches spread over the validation split.
     val_batches: int = 20
+    # What best.pt is chosen by: "val_loss", or "pose_resolution" (SE3-Pose-Nets: the mean
+    # over the six controlled joints of the RMS degrees they are recovered to from the
+    # poses near the first resolution_goals goals of resolution_tasks, a development task
+    # set, rendered once by the data's own station; pose_resolution.py).
+    select_by: str = "val_loss"
+    resolution_tasks: str = "diagrams/tasks_dev_seed8.yaml"
+    resolution_goals: int = 8
+    resolution_samples: int = 16
     checkpoint_every: int = 1000
     log_every: int = 10
     seed: int = 0
@@ -130,6 +142,12 @@ class TrainConfig:
         if not 0.0 <= self.depth_noise_fraction <= 1.0:
             raise ValueError(f"depth_noise_fraction must be in [0, 1], got "
                              f"{self.depth_noise_fraction}")
+        if self.select_by not in ("val_loss", "pose_resolution"):
+            raise ValueError(f"select_by must be 'val_loss' or 'pose_resolution', got "
+                             f"{self.select_by!r}")
+        if self.select_by == "pose_resolution" and self.model.kind not in ("sepn", "sepn_ja"):
+            raise ValueError("select_by: pose_resolution needs a model with poses (sepn, "
+                             f"sepn_ja), not {self.model.kind!r}")
         for name in ("iterations", "batch_size", "val_every", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -253,6 +271,12 @@ def compute_losses(out: dict, batch: dict, config: TrainConfig) -> dict:
                                         config.link_pose_length))
             result["loss_link"] = loss_link
             result["loss"] = result["loss"] + config.link_pose_weight * loss_link
+        if config.pose_difference_weight:
+            loss_diff = losses.pose_difference_loss(out["poses"], out["next_poses"],
+                                                    batch["poses"], batch["next_poses"],
+                                                    config.link_pose_length)
+            result["loss_diff"] = loss_diff
+            result["loss"] = result["loss"] + config.pose_difference_weight * loss_diff
     return result
 
 
@@ -488,6 +512,7 @@ class _Run:
         self.start, self.best_val, self.best_it, self.schedule_offset = 0, math.inf, 0, 0
         self.rng_states = None
         self.last_saved = None
+        self.renders = _resolution_renders(config, train_set) if self.lead else None
 
     def resume(self, train_set) -> None:
         """Continues from ``last.pt`` where the run has one, else starts from the weights
@@ -542,7 +567,8 @@ class _Run:
                            self.best_path)
 
 
-LOSS_FIELDS = ["loss", "loss_3d", "loss_pose", "loss_ground", "loss_link", "loss_mask"]
+LOSS_FIELDS = ["loss", "loss_3d", "loss_pose", "loss_ground", "loss_link", "loss_diff",
+               "loss_mask"]
 
 
 class _Logs:
@@ -556,7 +582,10 @@ class _Logs:
                        "pose_var_min", "transition_skill", "masks_used"]
                       + [f"pose_var_{k}" for k in range(config.model.num_parts)]
                       + ["link_trans_cm"]
-                      + [f"link_rot_deg_{j}" for j in range(1, NUM_JOINTS + 1)])
+                      + [f"link_rot_deg_{j}" for j in range(1, NUM_JOINTS + 1)]
+                      + ["pose_resolution_deg", "pose_resolution_worst_deg",
+                         "pose_linear_share"]
+                      + [f"pose_rms_deg_{j}" for j in range(CONTROLLED_JOINTS)])
         keep = start if start > 0 else None
         self.train = CsvLog(out_dir / "train_log.csv", train_fields, keep)
         self.val = CsvLog(out_dir / "val_log.csv", val_fields, keep)
@@ -625,13 +654,58 @@ def _step(run: _Run, net, batch: dict, it: int, groups: dict | None) -> tuple[di
     return terms, grads
 
 
+@torch.no_grad()
+def resolution_metrics(model, renders: dict, config: TrainConfig, device) -> dict:
+    """Pose resolution near goals (``pose_resolution``) of the model's poses on the cached
+    renders: the mean and worst per-joint RMS degrees and the linear share."""
+    was_training = model.training
+    model.eval()
+    poses = []
+    for points, q in zip(renders["points"], renders["joint_angles"]):
+        batch = {"points": torch.from_numpy(points), "joint_angles": torch.from_numpy(q)}
+        batch = _to_device(batch, device, config.channels_last)
+        with _autocast(config, device):
+            p = model.poses(batch["points"],
+                            batch["joint_angles"] if model.config.joint_angles else None)
+        poses.append(p.float().flatten(1).cpu().numpy())
+    model.train(was_training)
+    result = resolution_of_poses(renders["dq"], np.stack(poses))
+    return {"pose_resolution_deg": float(np.mean(result["rms_deg"])),
+            "pose_resolution_worst_deg": result["worst_rms_deg"],
+            "pose_linear_share": result["linear_share"],
+            **{f"pose_rms_deg_{j}": v for j, v in enumerate(result["rms_deg"])}}
+
+
+def _resolution_renders(config: TrainConfig, train_set) -> dict | None:
+    """The near-goal renders best.pt is chosen on, made once by the data's own (clean)
+    station; None when best.pt is chosen by the validation loss."""
+    if config.select_by != "pose_resolution":
+        return None
+    from ..config import station_config_from_yaml
+    from ..control.tasks import load_tasks
+    from .pose_resolution import render_near_goals
+
+    station = station_config_from_yaml(train_set.metadata["config_yaml"])
+    station.model.cache_dir = ""  # this machine's cache, not the recorder's
+    station.noise.enabled = False
+    station.recording.noisy_copy = False
+    path = Path(config.resolution_tasks)
+    goals = [t.goal for t in load_tasks(path if path.is_absolute() else REPO_ROOT / path)]
+    return render_near_goals(station, goals[:config.resolution_goals],
+                             config.resolution_samples)
+
+
 def _validate(run: _Run, val_loader, logs: _Logs | None, done: int) -> None:
-    """Rank 0 validates, logs and keeps the best checkpoint; every rank learns the best."""
+    """Rank 0 validates, logs and keeps the best checkpoint (by ``select_by``); every rank
+    learns the best."""
     if run.lead:
         metrics = validate(run.model, val_loader, run.config, run.device)
+        if run.renders is not None:
+            metrics.update(resolution_metrics(run.model, run.renders, run.config, run.device))
         logs.val_row(done, metrics)
-        if metrics["loss"] < run.best_val:
-            run.best_val, run.best_it = metrics["loss"], done
+        score = metrics["pose_resolution_deg" if run.renders is not None else "loss"]
+        if score < run.best_val:
+            run.best_val, run.best_it = score, done
             save_checkpoint(run.best_path, run.checkpoint(done, metrics))
     if run.world > 1:  # every rank learns the best loss, for its next checkpoint
         shared = [run.best_val, run.best_it]

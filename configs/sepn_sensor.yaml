@@ -1,0 +1,8 @@
+# The depth-only SE3-Pose-Net on the real-sensor camera (issue 17), over
+# configs/train_cpu.yaml: data recorded at 240x320 and area-resized to 60x80
+# (diagrams/sim.yaml), half the training pairs read the recording's noisy copy (noise drawn
+# per sensor pixel, then resized) with a camera jitter, and best.pt is the validation with
+# the finest pose resolution near the goals of a development task set (never the 11), not
+# the lowest loss. Privileged labels at training time: link poses (link_pose_weight).
+depth_noise_fraction: 0.5
+select_by: pose_resolution
