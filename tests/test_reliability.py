@@ -297,6 +297,22 @@ def test_collect_script_names_the_config_of_a_camera_pointing_away(sim_config, t
     assert f"error: {path}: the camera sees too little of the arm" in proc.stderr
 
 
+@pytest.mark.parametrize("below", [False, True])
+def test_collect_script_names_an_out_that_is_a_file(tmp_path, below):
+    """--out naming an existing file (or a path below one): one line naming --out, before
+    anything is recorded; the file is untouched."""
+    path = tmp_path / "data.h5"
+    path.write_text("not a folder")
+    out = path / "sim" if below else path
+    proc = subprocess.run([sys.executable, str(COLLECT), "--out", str(out), "--frames", "10",
+                           "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"error: --out {out}{f': {path}' if below else ''} is a file, not a directory: pass "
+        "the directory for the shards (one that does not exist is made)."]
+    assert path.read_text() == "not a folder"
+
+
 def test_verify_flags_shards_whose_frames_hold_no_arm(tmp_path):
     config = StationConfig()
     config.camera.width = config.camera.height = 32
@@ -430,3 +446,13 @@ def test_servo_sweep_names_a_bad_checkpoint_without_a_traceback(tmp_path):
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert f"servo_sweep.py: error: checkpoint {path} holds io.open" in proc.stderr
     assert not (tmp_path / "ran").exists()
+
+
+def test_servo_sweep_names_an_unknown_method_in_one_line(tmp_path):
+    proc = _script("servo_sweep.py", "--methods", "gn,foo", "--task-names", "task0", "--out",
+                   tmp_path / "sweep")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "servo_sweep.py: error: argument --methods: 'foo' is not a method (choose from gn, "
+        "backprop, comma-separated)")
+    assert not (tmp_path / "sweep").exists()  # refused before anything runs

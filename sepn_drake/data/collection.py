@@ -303,6 +303,15 @@ def _verify_main(out: str) -> int:
     return 1 if bad else 0
 
 
+def _file_in_the_way(out: str) -> Path | None:
+    """The file that ``out`` or the nearest existing folder above it is, or None where the
+    output directory can be made (or exists)."""
+    for path in (Path(out), *Path(out).parents):
+        if path.exists():
+            return None if path.is_dir() else path
+    return None
+
+
 def cli_main(argv=None, doc: str | None = None) -> int:
     parser = _parser(doc)
     args = parser.parse_args(argv)
@@ -310,6 +319,12 @@ def cli_main(argv=None, doc: str | None = None) -> int:
         return _verify_main(args.out)
     if args.frames is None:
         parser.error("--frames is required unless --verify is given.")
+    blocked = _file_in_the_way(args.out)
+    if blocked is not None:
+        where = "" if blocked == Path(args.out) else f": {blocked}"
+        print(f"error: --out {args.out}{where} is a file, not a directory: pass the directory "
+              "for the shards (one that does not exist is made).", file=sys.stderr)
+        return 2
     single_threaded_rendering()
     try:
         config = load_station_config(args.config)
