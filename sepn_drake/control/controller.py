@@ -82,6 +82,14 @@ class ServoConfig:
     # convolutions, needs calibration_data) or "compile" (torch.compile): the runtimes of
     # sepn_drake.control.runtimes (pip install -e ".[fast]" for all but compile).
     runtime: str = "eager"
+    # SE3-Pose-Nets: a PoseFilter between encoder and controller fuses each encoded pose
+    # set with the transition's one-period prediction, weight pose_filter_gain on the
+    # encoder (encoder.PoseFilter); off by default.
+    pose_filter: bool = False
+    pose_filter_gain: float = 0.3
+    # The goal poses: the pose source's output averaged over this many frames of the goal
+    # scene (each with its own sensor noise; closed_loop.goal_poses).
+    goal_frames: int = 1
     # Recorded shards (a scripts/collect_data.py directory) at the model's resolution,
     # whose "val" point clouds calibrate the int8 ranges of runtime "openvino_int8"; read
     # only for that runtime.
@@ -100,6 +108,9 @@ class ServoConfig:
                              "precision=fp32 calibration_data=data/sim).")
         if self.method not in METHODS:
             raise ValueError(f"servo method {self.method!r} is not 'gn' or 'backprop'.")
+        if not 0.0 < self.pose_filter_gain <= 1.0 or self.goal_frames < 1:
+            raise ValueError(f"pose_filter_gain ({self.pose_filter_gain}) must be in (0, 1] "
+                             f"and goal_frames ({self.goal_frames}) >= 1.")
         if self.monitor_window < 0 or self.threads < 1:
             raise ValueError(f"monitor_window ({self.monitor_window}) must be >= 0 and "
                              f"threads ({self.threads}) >= 1.")

@@ -117,6 +117,17 @@ class LearnedTransition:
 
         return _TorchResidual(fn, joints, self.horizon)
 
+    @torch.no_grad()
+    def predict(self, poses, command) -> np.ndarray:
+        """The poses (K, 3, 4) one servo period after ``poses`` under the joint velocities
+        ``command`` (7,): the transition's step, scaled from its horizon to one period as
+        the controller's monitor scales it."""
+        P = torch.as_tensor(np.asarray(poses), dtype=torch.float32)[None]
+        u = torch.as_tensor(np.asarray(command), dtype=torch.float32)[None]
+        moved = se3_torch.compose(self.net.transition(P, u), P)[0].double().numpy()
+        P = P[0].double().numpy()
+        return P + (moved - P) / self.horizon
+
 
 def _cross_matrices(axes: np.ndarray) -> np.ndarray:
     """(n, 3, 3) matrices [a]x with [a]x v = a x v, for the unit axes (n, 3)."""
