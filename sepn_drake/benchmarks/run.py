@@ -93,6 +93,13 @@ def _station_rows(quick: bool) -> dict[str, Row]:
         "render_fps_240x320": Row(lambda: station.render_fps(SIM, 240, 320, n)),
         "station_fps_60x80": Row(lambda: station.station_fps(SIM, 60, 80, n)),
         "station_fps_240x320": Row(lambda: station.station_fps(SIM, 240, 320, n)),
+        # The real-sensor camera: a 240x320 render resized to the model's image.
+        "render_resize_fps_240x320_to_60x80": Row(
+            lambda: station.render_fps(SIM, 60, 80, n, sensor=(240, 320))),
+        "render_resize_fps_240x320_to_120x160": Row(
+            lambda: station.render_fps(SIM, 120, 160, n, sensor=(240, 320))),
+        "station_fps_240x320_to_60x80": Row(
+            lambda: station.station_fps(SIM, 60, 80, n, sensor=(240, 320))),
     }
     frames = 300 if quick else 2400
     table["collect_fps_1worker_60x80"] = Row(lambda: collect.collect_fps(1, SIM, frames))

@@ -7,40 +7,51 @@ from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
 from ..data.sampling import sample_configurations
-from ..sim.ground_truth import flow_from_link_poses, visibility_mask
+from ..sim.ground_truth import visibility_mask
+from ..sim.resize import flow_from_part_moments
 from ..sim.station import camera_intrinsics, joint_limits, make_station, set_arm_positions
 
 
-def _config(config_path, height, width):
+def _config(config_path, height, width, sensor=None):
+    """The config at model resolution height x width, rendered at ``sensor`` (H, W) (None:
+    one ray a model pixel)."""
     config = load_station_config(config_path)
     config.camera.height, config.camera.width = height, width
+    config.camera.sensor_height, config.camera.sensor_width = sensor or (0, 0)
     return config
 
 
-def render_fps(config_path, height: int, width: int, frames: int = 100, seed: int = 0) -> float:
-    """Depth + label renders per second at random configurations (no dynamics)."""
-    config = _config(config_path, height, width)
+def render_fps(config_path, height: int, width: int, frames: int = 100, seed: int = 0,
+               sensor=None) -> float:
+    """Renders per second at random configurations (no dynamics): the sensor's depth and
+    labels, and with a ``sensor`` resolution (H, W) also the resize to the model's
+    height x width images (points, majority parts, part moments)."""
+    config = _config(config_path, height, width, sensor)
     station = make_station(config)
     context = station.CreateDefaultContext()
     lower, upper = joint_limits(station)
     qs = sample_configurations(config.sampling, lower, upper, frames + 5,
                                np.random.default_rng(seed))
-    depth = station.GetOutputPort("camera.depth_image")
-    label = station.GetOutputPort("camera.label_image")
+    names = ["sensor.depth_image", "sensor.label_image"]
+    if sensor is not None:
+        names += ["camera.point_cloud_image", "camera.part_moments"]
+    ports = [station.GetOutputPort(n) for n in names]
     for i, q in enumerate(qs):
         if i == 5:
             start = time.perf_counter()
         set_arm_positions(station, context, q)
-        depth.Eval(context)
-        label.Eval(context)
+        for port in ports:
+            port.Eval(context)
     return frames / (time.perf_counter() - start)
 
 
-def station_fps(config_path, height: int, width: int, frames: int = 100) -> float:
+def station_fps(config_path, height: int, width: int, frames: int = 100,
+                sensor=None) -> float:
     """Frames per second of the whole station at the camera rate: simulate 1/30 s under a
-    velocity command, render depth + labels, read XYZ, parts and link poses, and compute
-    flow and visibility against the previous frame."""
-    config = _config(config_path, height, width)
+    velocity command, render depth + labels (at ``sensor`` (H, W) and resized, where
+    given), read XYZ, parts and link poses, and compute flow and visibility against the
+    previous frame."""
+    config = _config(config_path, height, width, sensor)
     station = make_station(config)
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
@@ -49,7 +60,8 @@ def station_fps(config_path, height: int, width: int, frames: int = 100) -> floa
     K = camera_intrinsics(config)
     dt = 1.0 / config.camera.fps
     ports = [station.GetOutputPort(n) for n in ("camera.point_cloud_image", "camera.part_image",
-                                                "baxter.link_poses_in_camera")]
+                                                "baxter.link_poses_in_camera",
+                                                "camera.part_moments")]
     previous = None
     for i in range(frames + 5):
         if i == 5:
@@ -59,7 +71,7 @@ def station_fps(config_path, height: int, width: int, frames: int = 100) -> floa
         simulator.AdvanceTo(t + dt)
         current = [p.Eval(context).copy() for p in ports]
         if previous is not None:
-            flow = flow_from_link_poses(previous[0], previous[1], previous[2], current[2])
+            flow = flow_from_part_moments(previous[3], previous[2], current[2])
             visibility_mask(previous[0], previous[1], flow, current[0], current[1], K)
         previous = current
     return frames / (time.perf_counter() - start)
