@@ -170,9 +170,9 @@ def test_depth_noise_augmentation_is_repeatable_and_keeps_ground_truth(data_dir,
 
 
 def test_noise_augmentation_without_a_noisy_copy_is_refused(tmp_path, sim_config):
-    from sepn_drake.config import NoiseConfig
-
     from synthetic_data import write_shard
+
+    from sepn_drake.config import NoiseConfig
 
     write_shard(tmp_path, 0, sim_config)
     with pytest.raises(ShardError, match="noisy_copy"):

@@ -1,10 +1,10 @@
 """Recording and shards: determinism, atomic writes, resume, kill -9, --verify, bad input."""
 
 import copy
+import json
 import os
 import resource
 import signal
-import json
 import subprocess
 import sys
 import time
