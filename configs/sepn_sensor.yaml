@@ -6,3 +6,4 @@
 # the lowest loss. Privileged labels at training time: link poses (link_pose_weight).
 depth_noise_fraction: 0.5
 select_by: pose_resolution
+select_from: 8000             # half the run: an early encoder resolves locally, not globally

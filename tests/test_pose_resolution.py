@@ -66,6 +66,11 @@ def test_best_checkpoint_is_chosen_by_pose_resolution(tmp_path, monkeypatch, rng
     best = torch.load(tmp_path / "best.pt", weights_only=True)
     assert best["best_val_loss"] == pytest.approx(min(scores))
     assert best["iteration"] == int(rows[int(np.argmin(scores))]["iteration"])
+    # select_from: no best.pt before it.
+    config.select_from, config.iterations = 6, 6
+    train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path / "late",
+          progress=False)
+    assert torch.load(tmp_path / "late" / "best.pt", weights_only=True)["iteration"] == 6
     with open(tmp_path / "train_log.csv", newline="") as f:
         assert float(next(csv.DictReader(f))["loss_diff"]) > 0
 

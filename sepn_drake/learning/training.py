@@ -115,6 +115,9 @@ class TrainConfig:
     # poses near the first resolution_goals goals of resolution_tasks, a development task
     # set, rendered once by the data's own station; pose_resolution.py).
     select_by: str = "val_loss"
+    # No best.pt before this many iterations: an early encoder can resolve poses locally
+    # (a smooth function of a smooth image) while its pose space is still wrong far out.
+    select_from: int = 0
     resolution_tasks: str = "diagrams/tasks_dev_seed8.yaml"
     resolution_goals: int = 8
     resolution_samples: int = 16
@@ -704,7 +707,7 @@ def _validate(run: _Run, val_loader, logs: _Logs | None, done: int) -> None:
             metrics.update(resolution_metrics(run.model, run.renders, run.config, run.device))
         logs.val_row(done, metrics)
         score = metrics["pose_resolution_deg" if run.renders is not None else "loss"]
-        if score < run.best_val:
+        if score < run.best_val and done >= run.config.select_from:
             run.best_val, run.best_it = score, done
             save_checkpoint(run.best_path, run.checkpoint(done, metrics))
     if run.world > 1:  # every rank learns the best loss, for its next checkpoint
