@@ -53,8 +53,13 @@ def main(argv=None) -> int:
     except (ConfigError, ShardError, ValueError, CheckpointError, TrainingDiverged) as e:
         print(f"train.py: error: {e}", file=sys.stderr)
         return 1
-    print(f"done: {result.iteration} iterations; best validation loss {result.best_val_loss:.6g}"
-          f" at iteration {result.best_iteration} ({result.best}); last: {result.last}")
+    if result.best_iteration:
+        print(f"done: {result.iteration} iterations; best validation score "
+              f"{result.best_val_loss:.6g} ({config.select_by}) at iteration "
+              f"{result.best_iteration} ({result.best}); last: {result.last}")
+    else:
+        print(f"done: {result.iteration} iterations, no best.pt yet (select_from "
+              f"{config.select_from}); last: {result.last}")
     return 0
 
 
