@@ -34,7 +34,7 @@ from ..sim.ground_truth import NUM_PARTS
 from ..sim.station import camera_intrinsics, joint_limits, make_station, set_arm_positions
 from ..visualize import part_image_rgb
 from . import losses
-from .checkpoints import load_model
+from .checkpoints import check_checkpoint, load_model
 from .pose_resolution import pose_resolution, render_near_goals, true_pose_resolution
 
 MAX_DRIFT_STEPS = 30
@@ -312,24 +312,32 @@ TABLE_FIELDS = ["model", "test_set", "iteration", "flow_error", "zero_flow_error
 def resolution_rows(checkpoints: list[str], station_config, tasks_path,
                     precision: str = "auto", samples: int = 32) -> list[dict]:
     """Pose resolution near the goals of the tasks in ``tasks_path`` (``pose_resolution``)
-    for each SE3-Pose-Net checkpoint, as the servo encodes (``LearnedPoses``), and for the
-    true link poses; the renders are shared."""
+    for each SE3-Pose-Net checkpoint made for the station's camera, as the servo encodes
+    (``LearnedPoses``), and for the true link poses; the renders are shared. Every
+    checkpoint is read before anything is rendered."""
     from ..control.servo_models import LearnedPoses
     from ..control.tasks import load_tasks
 
-    goals = [t.goal for t in load_tasks(tasks_path)]
-    renders = render_near_goals(station_config, goals, samples)
     K = camera_intrinsics(station_config)
-    rows = [{"model": "true link poses", "checkpoint": "-", "tasks": str(tasks_path),
-             **true_pose_resolution(renders)}]
+    encoders = {}
     for path in checkpoints:
-        model, checkpoint = load_model(path, resolution=(K.height, K.width), intrinsics=K)
+        model, checkpoint = load_model(path)
         if not hasattr(model, "poses"):
             continue
-        encoder = LearnedPoses(model, precision)
-        rows.append({"model": checkpoint["model_config"]["kind"], "checkpoint": str(path),
-                     "tasks": str(tasks_path), "precision": encoder.precision.name,
-                     **pose_resolution(encoder, renders)})
+        if tuple(checkpoint["resolution"]) != (K.height, K.width):
+            print(f"pose resolution: {path} skipped, trained at {checkpoint['resolution']}, "
+                  f"the station ({station_config.camera.height}x{station_config.camera.width}"
+                  ") gives another image: pass its --config", flush=True)
+            continue
+        check_checkpoint(checkpoint, (K.height, K.width), K, where=str(path))  # same camera
+        encoders[path] = (checkpoint["model_config"]["kind"], LearnedPoses(model, precision))
+    goals = [t.goal for t in load_tasks(tasks_path)]
+    renders = render_near_goals(station_config, goals, samples)
+    rows = [{"model": "true link poses", "checkpoint": "-", "tasks": str(tasks_path),
+             **true_pose_resolution(renders)}]
+    for path, (kind, encoder) in encoders.items():
+        rows.append({"model": kind, "checkpoint": str(path), "tasks": str(tasks_path),
+                     "precision": encoder.precision.name, **pose_resolution(encoder, renders)})
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
