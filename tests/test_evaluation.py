@@ -34,6 +34,10 @@ def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
     config.recording.trajectory_frames = 40
     config.recording.trajectories_per_shard = 8
     config.recording.seed = 3
+    # One ray a pixel and no noisy copy: the sensor path is tested in test_data_*; here the
+    # evaluation is, on a collection made quickly.
+    config.camera.sensor_width = config.camera.sensor_height = 0
+    config.recording.noisy_copy = False
     data = tmp_path / "data"
     collect(config, data, 320, show_progress=False)
     train_config = TrainConfig(model=ModelConfig(kind="sepn", height=60, width=80),
@@ -70,3 +74,20 @@ def test_table_one_puts_test_sets_side_by_side_and_names_the_labels_used():
     assert "| flow | `best.pt` | 6000 | none | 0.400 | 2.000 | 5.0x | 1.000 | 2.000 | 2.0x |" \
         " 0.035 / 0.228 |" == lines[2]
     assert "| link poses |" in lines[3]
+
+
+def test_pose_resolution_rows_rank_checkpoints_on_a_development_set(sim_config, tmp_path):
+    """Without test data, evaluate() measures the pose resolution alone: the true poses'
+    row first, then each SE3-Pose-Net's, with a markdown table."""
+    from sepn_drake.config import MODELS_DIR
+
+    tasks = tmp_path / "dev.yaml"
+    tasks.write_text("tasks:\n- start: [0.75, -0.3, 0.0, 1.3, 0.0, 0.5, 0.0]\n"
+                     "  goal: [0.8, -0.25, 0.1, 1.2, 0.1, 0.4, 0.0]\n")
+    from sepn_drake.learning.evaluation import resolution_rows
+
+    rows = resolution_rows([str(MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt")], sim_config,
+                           tasks, samples=16)
+    assert [r["model"] for r in rows] == ["true link poses", "sepn"]
+    assert rows[0]["worst_rms_deg"] < 0.05 and len(rows[1]["rms_deg"]) == 6
+    assert rows[1]["worst_rms_deg"] > rows[0]["worst_rms_deg"]
