@@ -31,7 +31,7 @@ def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
     from sepn_drake.learning.training import TrainConfig, train
 
     config = copy.deepcopy(sim_config)
-    config.recording.trajectory_frames = 40
+    config.recording.trajectory_frames = 24
     config.recording.trajectories_per_shard = 8
     config.recording.seed = 3
     # One ray a pixel and no noisy copy: the sensor path is tested in test_data_*; here the
@@ -39,7 +39,7 @@ def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
     config.camera.sensor_width = config.camera.sensor_height = 0
     config.recording.noisy_copy = False
     data = tmp_path / "data"
-    collect(config, data, 320, show_progress=False)
+    collect(config, data, 192, show_progress=False)
     train_config = TrainConfig(model=ModelConfig(kind="sepn", height=60, width=80),
                                iterations=2, batch_size=2, val_every=2, val_batches=1,
                                checkpoint_every=2, log_every=1, threads=1)

@@ -268,8 +268,12 @@ COLLECT = REPO_ROOT / "scripts" / "collect_data.py"
 
 
 def small_config(sim_config, **camera):
+    """A tiny collection, one ray a pixel and no noisy copy (quick; the faults tried here
+    do not depend on the sensor)."""
     config = copy.deepcopy(sim_config)
     config.recording.trajectory_frames, config.recording.trajectories_per_shard = 5, 1
+    config.camera.sensor_width = config.camera.sensor_height = 0
+    config.recording.noisy_copy = False
     for key, value in camera.items():
         setattr(config.camera, key, value)
     return config
