@@ -17,17 +17,18 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
-from ..config import StationConfig, sensor_camera
+from ..config import StationConfig
 from ..files import fsync_dir
 from ..sim.baxter_model import NUM_JOINTS
-from ..sim.camera import scaled_intrinsics
 from ..sim.ground_truth import NUM_PARTS
 from ..sim.noise import noisy_depth
 from ..sim.resize import area_resize, resize_factor
 from ..sim.station import (
+    camera_intrinsics,
     command_in_frame,
     jitter_camera,
     make_station,
+    sensor_intrinsics,
     set_arm_positions,
     set_noise_seeds,
 )
@@ -63,8 +64,8 @@ class Recorder:
         self.camera = self.station.GetSubsystemByName("camera")
         self.camera_context = self.camera.GetMyMutableContextFromRoot(self.context)
         self.X_WC = np.asarray(self.camera.GetX_PB(self.camera_context).GetAsMatrix4())
-        self.intrinsics = scaled_intrinsics(config.camera)
-        self.sensor_intrinsics = scaled_intrinsics(sensor_camera(config.camera))
+        self.intrinsics = camera_intrinsics(config)
+        self.sensor_intrinsics = sensor_intrinsics(config)
         self._factor = resize_factor(self.sensor_intrinsics, self.intrinsics)
         self.dt = 1.0 / config.camera.fps
         self.motions = MotionGenerator(config, self.plant, self.plant.GetVelocityUpperLimits(),

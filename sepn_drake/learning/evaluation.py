@@ -337,7 +337,9 @@ def resolution_rows(checkpoints: list[str], station_config, tasks_path,
              **true_pose_resolution(renders)}]
     for path, (kind, encoder) in encoders.items():
         rows.append({"model": kind, "checkpoint": str(path), "tasks": str(tasks_path),
-                     "precision": encoder.precision.name, **pose_resolution(encoder, renders)})
+                     "precision": encoder.precision.name,
+                     **pose_resolution(lambda P, Q, e=encoder: np.stack(
+                         [e(p, q) for p, q in zip(P, Q)]), renders)})
         print(json.dumps(rows[-1]), flush=True)
     return rows
 

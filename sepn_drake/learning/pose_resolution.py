@@ -86,9 +86,9 @@ def resolution_of_poses(dq: np.ndarray, poses: np.ndarray) -> dict:
 
 
 def pose_resolution(pose_fn, renders: dict) -> dict:
-    """The resolution of the poses ``pose_fn(points (3, H, W), joint_angles (7,))`` ->
-    array, on ``render_near_goals``' renders."""
-    poses = np.array([[np.asarray(pose_fn(p, q)).ravel() for p, q in zip(points, qs)]
+    """The resolution of the poses ``pose_fn(points (N, 3, H, W), joint_angles (N, 7))`` ->
+    (N, ...) array, one call per goal, on ``render_near_goals``' renders."""
+    poses = np.array([np.asarray(pose_fn(points, qs)).reshape(len(points), -1)
                       for points, qs in zip(renders["points"], renders["joint_angles"])])
     return resolution_of_poses(renders["dq"], poses)
 

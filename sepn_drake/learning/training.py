@@ -52,7 +52,7 @@ from .checkpoints import (
     save_checkpoint,
 )
 from .models import ModelConfig, build_model, set_iteration
-from .pose_resolution import CONTROLLED_JOINTS, resolution_of_poses
+from .pose_resolution import CONTROLLED_JOINTS, pose_resolution
 
 
 @dataclasses.dataclass
@@ -663,16 +663,17 @@ def resolution_metrics(model, renders: dict, config: TrainConfig, device) -> dic
     renders: the mean and worst per-joint RMS degrees and the linear share."""
     was_training = model.training
     model.eval()
-    poses = []
-    for points, q in zip(renders["points"], renders["joint_angles"]):
-        batch = {"points": torch.from_numpy(points), "joint_angles": torch.from_numpy(q)}
-        batch = _to_device(batch, device, config.channels_last)
+
+    def poses(points, q):
+        batch = _to_device({"points": torch.from_numpy(points),
+                            "joint_angles": torch.from_numpy(q)}, device, config.channels_last)
         with _autocast(config, device):
             p = model.poses(batch["points"],
                             batch["joint_angles"] if model.config.joint_angles else None)
-        poses.append(p.float().flatten(1).cpu().numpy())
+        return p.float().cpu().numpy()
+
+    result = pose_resolution(poses, renders)
     model.train(was_training)
-    result = resolution_of_poses(renders["dq"], np.stack(poses))
     return {"pose_resolution_deg": float(np.mean(result["rms_deg"])),
             "pose_resolution_worst_deg": result["worst_rms_deg"],
             "pose_linear_share": result["linear_share"],
