@@ -104,11 +104,6 @@ class PoseFilter(LeafSystem):
                                    self.input_port_ticket(self._command.get_index()),
                                    self.abstract_state_ticket(self._last)})
 
-    def reset(self, context) -> None:
-        """Forgets the fused poses (a new run)."""
-        context.get_mutable_abstract_state(int(self._last)).set_value(
-            np.full(self._poses.Allocate().get_value().shape, np.nan))
-
     def _calc(self, context, output):
         encoded = np.asarray(self._poses.Eval(context))
         last = context.get_abstract_state(int(self._last)).get_value()
