@@ -2,6 +2,14 @@ import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+import torch  # noqa: E402
+
+# Under pytest-xdist (addopts: -n auto) the workers share the cores: torch's threads in each
+# would otherwise oversubscribe them.
+if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
+    torch.set_num_threads(max(1, (os.cpu_count() or 1)
+                              // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
+
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from scripts_in_process import run_script
 
 from sepn_drake.config import REPO_ROOT, dump_yaml
 from sepn_drake.data.collection import collect, parse_shard_spec
@@ -140,9 +141,9 @@ def test_full_disk_loses_only_the_shard_in_progress(sim_config, tmp_path):
     with EFBIG as a full disk fails with ENOSPC."""
     cfg = _write_config(tiny_config(sim_config, frames=40), tmp_path / "c.yaml")
     out = tmp_path / "data"
-    command = [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out),
-               "--no-progress", "--frames"]
-    first = subprocess.run(command + ["80"], capture_output=True, text=True, timeout=120)
+    args = ["--config", cfg, "--out", out, "--no-progress", "--frames"]
+    command = [sys.executable, str(SCRIPT), *map(str, args)]
+    first = run_script("collect_data.py", *args, "80")
     assert first.returncode == 0, first.stderr
     size = (out / shard_name(0)).stat().st_size
 
@@ -157,7 +158,7 @@ def test_full_disk_loses_only_the_shard_in_progress(sim_config, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["collection.lock", "collection.yaml",
                                                      shard_name(0)]
     assert verify(out) == {}
-    again = subprocess.run(command + ["160"], capture_output=True, text=True, timeout=120)
+    again = run_script("collect_data.py", *args, "160")  # the limit was the process's own
     assert again.returncode == 0 and "1 recorded now" in again.stdout
 
 
@@ -197,8 +198,7 @@ def test_verify_and_loader_name_bad_shards(sim_config, tmp_path):
         for i in range(len(ds)):
             ds[i]
 
-    result = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path), "--verify"],
-                            capture_output=True, text=True, timeout=120)
+    result = run_script("collect_data.py", "--out", tmp_path, "--verify")
     assert result.returncode == 1
     assert f"BAD {truncated}" in result.stdout and f"BAD {flipped}" in result.stdout
     assert "1 of 3 shards good" in result.stdout
@@ -224,9 +224,8 @@ def test_collect_script_smoke(sim_config, tmp_path):
     config = tiny_config(sim_config, frames=5)
     cfg = _write_config(config, tmp_path / "tiny.yaml")
     out = tmp_path / "data"
-    run = [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out)]
-    result = subprocess.run(run + ["--frames", "20", "--workers", "2"], capture_output=True,
-                            text=True, timeout=180)
+    run = ["--config", cfg, "--out", out]
+    result = run_script("collect_data.py", *run, "--frames", "20", "--workers", "2")
     assert result.returncode == 0, result.stderr
     assert "frame/s" in result.stderr  # the progress bar shows the rate
     assert sorted(p.name for p in out.glob("shard-*")) == [shard_name(0), shard_name(1)]
@@ -234,10 +233,9 @@ def test_collect_script_smoke(sim_config, tmp_path):
     (tmp_path / "here").mkdir()
     Recorder(config).record_shard(1, tmp_path / "here")
     _assert_same(_contents(out / shard_name(1)), _contents(tmp_path / "here" / shard_name(1)))
-    verified = subprocess.run(run[:2] + ["--out", str(out), "--verify"], capture_output=True,
-                              text=True, timeout=120)
+    verified = run_script("collect_data.py", "--out", out, "--verify")
     assert verified.returncode == 0 and "2 of 2 shards good" in verified.stdout
-    bad = subprocess.run(run + ["--frames", "0"], capture_output=True, text=True, timeout=120)
+    bad = run_script("collect_data.py", *run, "--frames", "0")
     assert bad.returncode == 2 and "--frames must be positive" in bad.stderr
 
 

@@ -12,6 +12,7 @@ import zipfile
 
 import pytest
 import torch
+from scripts_in_process import run_script
 from synthetic_data import SyntheticPairs, write_shard
 
 from sepn_drake.config import REPO_ROOT, ConfigError, StationConfig, dump_yaml, load_yaml
@@ -111,10 +112,8 @@ def test_nan_in_a_task_names_the_task_and_the_file(tmp_path, station):
 def test_build_and_sim_names_a_nan_task_without_a_traceback(tmp_path):
     path = tmp_path / "tasks.yaml"
     path.write_text(NAN_TASKS)
-    proc = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "build_and_sim.py"),
-                           "--model", "oracle", "--tasks", str(path), "--task", "1",
-                           "--out", str(tmp_path / "out"), "--no-replay"],
-                          capture_output=True, text=True, timeout=120)
+    proc = run_script("build_and_sim.py", "--model", "oracle", "--tasks", path, "--task", "1",
+                      "--out", tmp_path / "out", "--no-replay")
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
     assert f"build_and_sim.py: error: Config file {path}: tasks[1] (broken)" in proc.stderr
@@ -254,9 +253,8 @@ def test_full_disk_while_checkpointing_keeps_the_last_good_one(tmp_path):
 
 def test_build_and_sim_names_a_bad_checkpoint_without_a_traceback(tmp_path):
     path = _bad_checkpoint(tmp_path, "random bytes")
-    proc = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "build_and_sim.py"),
-                           "--model", str(path), "--out", str(tmp_path / "out"),
-                           "--no-replay"], capture_output=True, text=True, timeout=120)
+    proc = run_script("build_and_sim.py", "--model", path, "--out", tmp_path / "out",
+                      "--no-replay")
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
     assert f"build_and_sim.py: error: checkpoint {path} is not a whole" in proc.stderr
@@ -294,9 +292,8 @@ def test_a_camera_pointing_away_is_refused_before_recording(sim_config, tmp_path
 def test_collect_script_names_the_config_of_a_camera_pointing_away(sim_config, tmp_path):
     path = tmp_path / "away.yaml"
     path.write_text(dump_yaml(small_config(sim_config, target=[0.55, -3.0, 0.15])))
-    proc = subprocess.run([sys.executable, str(COLLECT), "--config", str(path), "--out",
-                           str(tmp_path / "data"), "--frames", "10", "--no-progress"],
-                          capture_output=True, text=True, timeout=120)
+    proc = run_script("collect_data.py", "--config", path, "--out", tmp_path / "data",
+                      "--frames", "10", "--no-progress")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert f"error: {path}: the camera sees too little of the arm" in proc.stderr
 
@@ -308,8 +305,7 @@ def test_collect_script_names_an_out_that_is_a_file(tmp_path, below):
     path = tmp_path / "data.h5"
     path.write_text("not a folder")
     out = path / "sim" if below else path
-    proc = subprocess.run([sys.executable, str(COLLECT), "--out", str(out), "--frames", "10",
-                           "--no-progress"], capture_output=True, text=True, timeout=120)
+    proc = run_script("collect_data.py", "--out", out, "--frames", "10", "--no-progress")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines() == [
         f"error: --out {out}{f': {path}' if below else ''} is a file, not a directory: pass "
@@ -325,8 +321,7 @@ def test_verify_flags_shards_whose_frames_hold_no_arm(tmp_path):
     bad = verify(tmp_path)
     assert list(bad) == [empty]
     assert "trajectory_0000: 6 of 6 frames hold no arm pixel" in bad[empty]
-    proc = subprocess.run([sys.executable, str(COLLECT), "--out", str(tmp_path), "--verify"],
-                          capture_output=True, text=True, timeout=120)
+    proc = run_script("collect_data.py", "--out", tmp_path, "--verify")
     assert proc.returncode == 1 and f"BAD {empty}: trajectory_0000: 6 of 6" in proc.stdout
 
 
@@ -416,11 +411,6 @@ def test_checkpoints_of_recorded_data_hold_only_plain_types(synthetic_shards, tm
         assert len(checkpoint["data"]["camera_pose"]) == 4  # an array, stored as lists
 
 
-def _script(name, *args):
-    return subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / name), *map(str, args)],
-                          capture_output=True, text=True, timeout=120)
-
-
 def test_train_script_names_a_bad_last_checkpoint_without_a_traceback(synthetic_shards,
                                                                        tmp_path):
     config = tmp_path / "tiny.yaml"
@@ -428,7 +418,7 @@ def test_train_script_names_a_bad_last_checkpoint_without_a_traceback(synthetic_
     run = tmp_path / "run"
     run.mkdir()
     (run / "last.pt").write_bytes(os.urandom(4096))
-    proc = _script("train.py", "--model", "sepn", "--data", synthetic_shards, "--out", run,
+    proc = run_script("train.py", "--model", "sepn", "--data", synthetic_shards, "--out", run,
                    "--config", config)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert f"train.py: error: checkpoint {run / 'last.pt'} is not a whole" in proc.stderr
@@ -437,7 +427,7 @@ def test_train_script_names_a_bad_last_checkpoint_without_a_traceback(synthetic_
 def test_evaluate_script_names_a_bad_checkpoint_without_a_traceback(synthetic_shards,
                                                                      tmp_path):
     path = _bad_checkpoint(tmp_path, "truncated")
-    proc = _script("evaluate.py", "--checkpoints", path, "--data", synthetic_shards, "--out",
+    proc = run_script("evaluate.py", "--checkpoints", path, "--data", synthetic_shards, "--out",
                    tmp_path / "eval")
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert f"evaluate.py: error: checkpoint {path} is not a whole" in proc.stderr
@@ -445,7 +435,7 @@ def test_evaluate_script_names_a_bad_checkpoint_without_a_traceback(synthetic_sh
 
 def test_servo_sweep_names_a_bad_checkpoint_without_a_traceback(tmp_path):
     path = _bad_checkpoint(tmp_path, "code")
-    proc = _script("servo_sweep.py", "--models", path, "--methods", "gn", "--task-names",
+    proc = run_script("servo_sweep.py", "--models", path, "--methods", "gn", "--task-names",
                    "task0", "--out", tmp_path / "sweep")
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert f"servo_sweep.py: error: checkpoint {path} holds io.open" in proc.stderr
@@ -453,7 +443,7 @@ def test_servo_sweep_names_a_bad_checkpoint_without_a_traceback(tmp_path):
 
 
 def test_servo_sweep_names_an_unknown_method_in_one_line(tmp_path):
-    proc = _script("servo_sweep.py", "--methods", "gn,foo", "--task-names", "task0", "--out",
+    proc = run_script("servo_sweep.py", "--methods", "gn,foo", "--task-names", "task0", "--out",
                    tmp_path / "sweep")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1] == (

@@ -1,4 +1,5 @@
-"""Fast smoke runs of the station's command-line scripts, in subprocesses."""
+"""Fast smoke runs of the station's command-line scripts (in this process:
+``scripts_in_process``; the slow main-job check runs a real one)."""
 
 import csv
 import json
@@ -8,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+from scripts_in_process import run_script
 
 from sepn_drake.benchmarks import run as benchmark_run
 from sepn_drake.config import REPO_ROOT
@@ -17,7 +19,12 @@ from sepn_drake.learning import models
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
 
 
-def _run(*args, timeout=300):
+def _run(script, *args):
+    return run_script(script.removeprefix("scripts/"), *args, env={"MPLBACKEND": "Agg"},
+                      check=True)
+
+
+def _run_process(*args, timeout=600):
     return subprocess.run([sys.executable, *args], cwd=REPO_ROOT, env=ENV, timeout=timeout,
                           capture_output=True, text=True, check=True)
 
@@ -38,7 +45,7 @@ def test_build_and_sim_writes_its_outputs(tmp_path):
 def test_main_job_servos_task0(tmp_path):
     """The whole main job; test_servo_checkpoint's test_shipped_checkpoint_servos_toward_the_goal
     is its fast form."""
-    _run("scripts/build_and_sim.py", "--out", str(tmp_path))
+    _run_process("scripts/build_and_sim.py", "--out", str(tmp_path))
     result = json.loads((tmp_path / "result.json").read_text())
     assert set(result) >= {"task", "model", "method", "success", "iterations",
                            "final_joint_error_deg", "control_hz"}
@@ -127,9 +134,7 @@ def test_servo_sweep_smoke(tmp_path):
     out = _run("scripts/convergence_figure.py", str(tmp_path), "--out",
                str(tmp_path / "fig.png")).stdout
     assert "(2 runs)" in out and (tmp_path / "fig.png").stat().st_size > 0
-    bad = subprocess.run([sys.executable, "scripts/convergence_figure.py", str(tmp_path / "runs"),
-                          "--out", str(tmp_path / "x.png")], cwd=REPO_ROOT, env=ENV,
-                         capture_output=True, text=True)
+    bad = run_script("convergence_figure.py", tmp_path / "runs", "--out", tmp_path / "x.png")
     assert bad.returncode != 0 and "summary.csv not found" in bad.stderr
 
 
@@ -150,10 +155,8 @@ def test_servo_sweep_servos_to_the_goal(tmp_path):
 def test_gpu_benchmark_runs_on_the_cpu(tmp_path):
     out = tmp_path / "gpu.json"
     # One thread: OpenMP threads that compete with other processes run many times slower.
-    subprocess.run([sys.executable, "scripts/gpu_benchmark.py", "--device", "cpu", "--steps",
-                    "1", "--height", "60", "--width", "80", "--channels", "narrow", "--json",
-                    str(out)], cwd=REPO_ROOT, env={**ENV, "OMP_NUM_THREADS": "1"}, timeout=300,
-                   capture_output=True, text=True, check=True)
+    run_script("gpu_benchmark.py", "--device", "cpu", "--steps", "1", "--height", "60",
+               "--width", "80", "--channels", "narrow", "--json", out, check=True)
     result = json.loads(out.read_text())
     measures = {f"{kind}_sepn_narrow_60x80{batch}_{precision}"
                 for kind, batch in (("train_step_ms", "_b16"), ("encode_ms", ""),

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from scripts_in_process import run_script
 from synthetic_data import SyntheticPairs
 
 from sepn_drake.data.dataset import collate
@@ -266,10 +267,8 @@ def test_override_files_hold_only_what_they_change(base, schema_of):
 
 
 def test_train_script_refuses_missing_data(tmp_path):
-    proc = subprocess.run(
-        [sys.executable, str(REPO / "scripts" / "train.py"), "--model", "sepn",
-         "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "run")],
-        capture_output=True, text=True, timeout=120)
+    proc = run_script("train.py", "--model", "sepn", "--data", tmp_path / "nothing", "--out",
+                      tmp_path / "run")
     assert proc.returncode == 1
     assert "train.py: error:" in proc.stderr and "collect_data.py" in proc.stderr
 
