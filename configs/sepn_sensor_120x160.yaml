@@ -7,9 +7,9 @@
 model:
   height: 120
   width: 160
-iterations: 4000
-lr_milestones: [2700, 3500]
+iterations: 3000
+lr_milestones: [2000, 2600]
 depth_noise_fraction: 0.5
 select_by: pose_resolution
-select_from: 2000             # half the run, as configs/sepn_sensor.yaml
+select_from: 1500             # half the run, as configs/sepn_sensor.yaml
 num_workers: 0

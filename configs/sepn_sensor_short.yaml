@@ -1,9 +1,9 @@
 # The 60x80 twin of configs/sepn_sensor_120x160.yaml: the same short schedule on the same
 # motions (the first six shards of diagrams/sim.yaml's recording), the input at 60x80.
 # Privileged labels at training time: link poses (link_pose_weight).
-iterations: 4000
-lr_milestones: [2700, 3500]
+iterations: 3000
+lr_milestones: [2000, 2600]
 depth_noise_fraction: 0.5
 select_by: pose_resolution
-select_from: 2000             # half the run, as configs/sepn_sensor.yaml
+select_from: 1500             # half the run, as configs/sepn_sensor.yaml
 num_workers: 0
