@@ -3,6 +3,7 @@
 import importlib.util
 
 import numpy as np
+import pytest
 
 from sepn_drake.config import MODELS_DIR, REPO_ROOT
 from sepn_drake.control.closed_loop import run_task
@@ -16,13 +17,27 @@ def _example(name):
     return module
 
 
+def _same_as_run_task(sim_config, max_steps):
+    result = _example("servo_to_goal_image").main(["--task", "0", "--max-steps",
+                                                   str(max_steps)])
+    reference = run_task(sim_config, str(MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"),
+                         "gn", load_tasks()[0], servo_overrides={"max_steps": max_steps})
+    np.testing.assert_array_equal(result["errors"], reference["pose_errors"])
+    return result
+
+
+def test_servo_to_goal_image_steps_as_the_servo_diagram_does(sim_config):
+    """Its own diagram, the goal from a second camera: step for step what run_task's
+    diagram (goal fixed on a port) does, the error falling. The fast form of the next."""
+    result = _same_as_run_task(sim_config, 15)
+    assert len(result["errors"]) >= 15
+    assert result["errors"][-1] < 0.7 * result["errors"][0]
+
+
+@pytest.mark.slow
 def test_servo_to_goal_image_converges_as_the_servo_diagram_does(sim_config):
-    """Its own diagram, the goal from a second camera: the depth-only SE3-Pose-Net reaches
-    task 0's goal, step for step as run_task's diagram (goal fixed on a port) does."""
-    result = _example("servo_to_goal_image").main(["--task", "0", "--max-steps", "100"])
+    """... and the depth-only SE3-Pose-Net reaches task 0's goal."""
+    result = _same_as_run_task(sim_config, 100)
     assert result["reason"] == "converged"
     assert result["errors"][-1] < 1e-4 * result["errors"][0]
     assert max(result["joint_error_deg"]) < 1.5
-    reference = run_task(sim_config, str(MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"),
-                         "gn", load_tasks()[0], servo_overrides={"max_steps": 100})
-    np.testing.assert_array_equal(result["errors"], reference["pose_errors"])
