@@ -1,7 +1,9 @@
 """The cached, converted Baxter model: built once, reused, rebuilt on change, checked."""
 
+import dataclasses
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,20 +24,27 @@ def _copy_description(tmp_path):
     return dst
 
 
-def test_cache_is_reused_and_rebuilt_when_settings_change(tmp_path):
-    config = BaxterModelConfig(cache_dir=str(tmp_path), target_triangles=8000,
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """One build of a small model, shared: each build converts every mesh (seconds)."""
+    cache = tmp_path_factory.mktemp("cache")
+    config = BaxterModelConfig(cache_dir=str(cache), target_triangles=8000,
                                min_triangles_per_mesh=100)
-    first = baxter_urdf(config)
+    return config, baxter_urdf(config)
+
+
+def test_cache_is_reused_and_rebuilt_when_settings_change(built):
+    config, first = built
     stamp = first.stat().st_mtime_ns
     again = baxter_urdf(config)
     assert again == first and again.stat().st_mtime_ns == stamp  # reused, not rebuilt
-    other = baxter_urdf(BaxterModelConfig(cache_dir=str(tmp_path), target_triangles=9000))
+    other = baxter_urdf(dataclasses.replace(config, target_triangles=9000))
     assert other.parent != first.parent  # new settings, new build
     manifest = json.loads((first.parent / "manifest.json").read_text())
     # Decimated about 20x (the decimator cannot cut some meshes all the way to budget).
     assert manifest["triangles"] < 20000
     # Atomic builds leave no temporary directories behind.
-    assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+    assert not [p for p in Path(config.cache_dir).iterdir() if ".tmp-" in p.name]
     # Every mesh is an OBJ with normals; no COLLADA reference is left in the URDF.
     text = first.read_text()
     assert ".DAE" not in text and ".obj" in text
@@ -50,10 +59,12 @@ def test_missing_cache_is_named(tmp_path):
         baxter_urdf(config, build_if_missing=False)
 
 
-def test_damaged_cache_file_is_named(tmp_path):
-    config = BaxterModelConfig(cache_dir=str(tmp_path), target_triangles=8000)
-    urdf = baxter_urdf(config)
-    victim = next((urdf.parent / "meshes").rglob("*.obj"))
+def test_damaged_cache_file_is_named(built, tmp_path):
+    """A copy of the shared build, one mesh cut short."""
+    config, urdf = built
+    shutil.copytree(urdf.parent, tmp_path / urdf.parent.name)
+    config = dataclasses.replace(config, cache_dir=str(tmp_path))
+    victim = next((tmp_path / urdf.parent.name / "meshes").rglob("*.obj"))
     victim.write_text(victim.read_text()[:100])
     with pytest.raises(ModelBuildError, match=victim.name):
         baxter_urdf(config)
