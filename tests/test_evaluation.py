@@ -46,7 +46,7 @@ def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
     train(train_config, FramePairDataset(data, "train"), FramePairDataset(data, "val"),
           tmp_path / "run", progress=False)
     rows = evaluate([str(tmp_path / "run" / "best.pt")], {"clean": str(data)}, config,
-                    tmp_path / "eval", pairs=16)
+                    tmp_path / "eval", pairs=16, sensitivity_configurations=2)
     (row,) = rows
     for key in ("flow_error", "zero_flow_error", "mean_iou", "spearman_pose_joint",
                 "spearman_true_pose_joint", "sensitivity"):

@@ -283,7 +283,8 @@ def mask_figure(models: dict, dataset, path: Path, index: int = 0) -> None:
 
 
 def evaluate_checkpoint(path, model, checkpoint: dict, dataset, test_set: str,
-                        station_config, pairs: int = 800) -> dict:
+                        station_config, pairs: int = 800,
+                        sensitivity_configurations: int = 10) -> dict:
     """Every measure of the model of checkpoint ``path`` on one test set, as a row."""
     row = {"model": checkpoint["model_config"]["kind"], "checkpoint": str(path),
            "test_set": test_set,
@@ -299,7 +300,8 @@ def evaluate_checkpoint(path, model, checkpoint: dict, dataset, test_set: str,
         if checkpoint["train_config"].get("link_pose_weight"):
             row.update(link_pose_accuracy(sample))
         if test_set == "clean":
-            row.update(joint_sensitivity(model, station_config, row))
+            row.update(joint_sensitivity(model, station_config, row,
+                                         configurations=sensitivity_configurations))
     return row
 
 
@@ -357,10 +359,12 @@ def resolution_markdown(rows: list[dict]) -> str:
 
 
 def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
-             pairs: int = 800, resolution_tasks=None) -> list[dict]:
+             pairs: int = 800, resolution_tasks=None,
+             sensitivity_configurations: int = 10) -> list[dict]:
     """Runs every measure for every checkpoint on every test set, and the pose resolution
     near the goals of ``resolution_tasks`` (a development task set); writes CSV, markdown,
-    JSON and the mask figure to ``out_dir``."""
+    JSON and the mask figure to ``out_dir``. The joint sensitivity renders 14 images for
+    each of ``sensitivity_configurations`` configurations."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if resolution_tasks:
@@ -376,7 +380,7 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
             model, checkpoint = load_model(path, resolution=dataset.resolution,
                                            intrinsics=dataset.intrinsics)
             row = evaluate_checkpoint(path, model, checkpoint, dataset, name, station_config,
-                                      pairs)
+                                      pairs, sensitivity_configurations)
             if name == "clean" and "matching" in row:
                 loaded[Path(path).stem] = (model, row["matching"])
             rows.append(row)
