@@ -48,7 +48,27 @@ def markdown(results: dict) -> str:
                      f"{row.get('runtime', '')} | {goal(name)} |")
     for name, reason in results.get("skipped", {}).items():
         lines.append(f"| `{name}` | skipped: {reason} | | | {goal(name)} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + _roofline(results)) + "\n"
+
+
+def _roofline(results: dict) -> list[str]:
+    """The roofline table: each timed network row's FLOPs, rate and share of the CPU's
+    peak measured in the same run (at the row's precision and thread count)."""
+    table = results.get("roofline", {})
+    if not table:
+        return []
+    lines = ["", "Peak (the better of a large matmul and a 3x3 convolution): " + "; ".join(
+        f"{p['precision']} {p['threads']} thread(s): matmul {p['matmul']:g}, conv3x3 "
+        f"{p['conv3x3']:g} GFLOP/s" for p in results.get("peaks", {}).values()),
+        "", "| row | GFLOP per pass | GFLOP/s | peak GFLOP/s | share of peak |",
+        "|---|---|---|---|---|"]
+    for name, f in table.items():
+        peak = f"{f['peak_gflops_per_s']:g} ({f['peak_precision']}, {f['threads']} thr)" \
+            if "peak_gflops_per_s" in f else "not measured"
+        share = f"{f['share_of_peak']:.0%}" if "share_of_peak" in f else ""
+        lines.append(f"| `{name}` | {f['gflop']:.4g} | {f['gflops_per_s']:.3g} | {peak} | "
+                     f"{share} |")
+    return lines
 
 
 if __name__ == "__main__":

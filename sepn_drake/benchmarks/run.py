@@ -14,7 +14,7 @@ import torch
 from ..config import DIAGRAMS_DIR, REPO_ROOT
 from ..control.runtimes import FAST_EXTRA, RUNTIMES, calibration_points, missing_packages
 from ..learning import models as nets
-from . import collect, control, models, station
+from . import collect, control, models, roofline, station
 
 SIM = str(DIAGRAMS_DIR / "sim.yaml")
 
@@ -37,6 +37,10 @@ class Row:
     precision: str = "-"
     runtime: str = "-"
     skip: str | None = None
+    # A row timing a network pass in ms: its FLOPs per pass (roofline.py) and the torch
+    # threads it runs on, for its GFLOP/s and share of the peak at that thread count.
+    flops: Callable[[], int] | None = None
+    threads: int = 1
 
 
 def _bf16_skip() -> str | None:
@@ -107,6 +111,25 @@ def _station_rows(quick: bool) -> dict[str, Row]:
     return table
 
 
+_POSE_FLOPS = {"60x80": lambda: roofline.pose_flops("narrow", 60, 80),
+               "240x320": lambda: roofline.pose_flops("wide", 240, 320)}
+_TRAIN_FLOPS = {"60x80": lambda: roofline.train_step_flops("sepn", "narrow", 60, 80, 16),
+                "240x320": lambda: roofline.train_step_flops("sepn", "wide", 240, 320, 16)}
+
+
+def _peak_rows(quick: bool, bf16_skip: str | None) -> dict[str, Row]:
+    """The CPU's measured peak at the model rows' thread count (1), fp32 and bf16: the
+    same cached measurement the roofline fields of the encoder and training rows use."""
+    table = {}
+    for precision in ("fp32", "bf16"):
+        skip = bf16_skip if precision == "bf16" else None
+        for what in ("matmul", "conv3x3"):
+            table[f"peak_gflops_{what}_{precision}"] = Row(
+                lambda pr=precision, w=what: roofline.peak(pr, 1, quick)[w], precision,
+                "eager", skip)
+    return table
+
+
 def _eager_model_rows(steps: int, bf16_skip: str | None) -> dict[str, Row]:
     table = {}
     for precision, last, p in (("fp32", False, ""), ("bf16", True, "_bf16_channels_last")):
@@ -114,17 +137,19 @@ def _eager_model_rows(steps: int, bf16_skip: str | None) -> dict[str, Row]:
         table[f"train_step_ms_sepn_60x80_b16{p}"] = Row(
             lambda pr=precision, cl=last: models.train_step_ms(
                 "sepn", "narrow", 60, 80, 16, pr, cl, steps, 2, threads=1), precision,
-            "eager", skip)
+            "eager", skip, _TRAIN_FLOPS["60x80"])
         table[f"train_step_ms_sepn_wide_240x320_b16{p}"] = Row(
             lambda pr=precision, cl=last: models.train_step_ms(
                 "sepn", "wide", 240, 320, 16, pr, cl, max(2, steps // 5), 1, threads=1),
-            precision, "eager", skip)
+            precision, "eager", skip, _TRAIN_FLOPS["240x320"])
         table[f"encode_ms_sepn_60x80{p}"] = Row(
             lambda pr=precision, cl=last: models.encode_ms(
-                "narrow", 60, 80, pr, cl, 10 * steps, 5, threads=1), precision, "eager", skip)
+                "narrow", 60, 80, pr, cl, 10 * steps, 5, threads=1), precision, "eager", skip,
+            _POSE_FLOPS["60x80"])
         table[f"encode_ms_sepn_wide_240x320{p}"] = Row(
             lambda pr=precision, cl=last: models.encode_ms(
-                "wide", 240, 320, pr, cl, 3 * steps, 3, threads=1), precision, "eager", skip)
+                "wide", 240, 320, pr, cl, 3 * steps, 3, threads=1), precision, "eager", skip,
+            _POSE_FLOPS["240x320"])
     return table
 
 
@@ -142,12 +167,12 @@ def _runtime_rows(steps: int, bf16_skip: str | None, data_dir: str | None) -> di
                 lambda pr=precision, rt=runtime: models.encode_ms(
                     "narrow", 60, 80, _model_precision(pr), False, 10 * steps, 5, threads=1,
                     runtime=rt, calibration=_calibration(rt, 60, 80)),
-                precision, runtime, skip)
+                precision, runtime, skip, _POSE_FLOPS["60x80"])
             table[f"encode_ms_sepn_wide_240x320{p}"] = Row(
                 lambda pr=precision, rt=runtime: models.encode_ms(
                     "wide", 240, 320, _model_precision(pr), False, 3 * steps, 3, threads=1,
                     runtime=rt, calibration=_calibration(rt, 240, 320)),
-                precision, runtime, skip)
+                precision, runtime, skip, _POSE_FLOPS["240x320"])
             table[f"pose_error_sepn_60x80{p}"] = Row(
                 lambda pr=precision, rt=runtime: models.pose_error(
                     checkpoint, SIM, rt, _model_precision(pr),
@@ -199,7 +224,8 @@ def benchmarks(quick: bool, data_dir: str | None = None,
     measure only those), default all."""
     bf16_skip = _bf16_skip()
     steps = 3 if quick else 20
-    table = {**_station_rows(quick), **_eager_model_rows(steps, bf16_skip),
+    table = {**_station_rows(quick), **_peak_rows(quick, bf16_skip),
+             **_eager_model_rows(steps, bf16_skip),
              **_runtime_rows(steps, bf16_skip, data_dir)}
     if data_dir:
         table["data_wait_fraction"] = Row(lambda: models.data_wait_fraction(
@@ -223,7 +249,7 @@ def main(argv=None) -> None:
         parser.error(f"unknown benchmarks {sorted(unknown)}; known: {sorted(table)}")
     results = {"machine": machine_info(), "quick": args.quick,
                "date": time.strftime("%Y-%m-%d %H:%M:%S"), "results": {}, "rows": {},
-               "skipped": {}}
+               "skipped": {}, "roofline": {}, "peaks": {}}
     start = time.perf_counter()
     for name in names:
         row = table[name]
@@ -239,12 +265,29 @@ def main(argv=None) -> None:
                                  "seconds": round(time.perf_counter() - t, 1)}
         print(f"{name}: {value:.4g} [{row.precision}, {row.runtime}, "
               f"{time.perf_counter() - t:.0f} s]", flush=True)
+        if row.flops is not None:
+            _add_roofline(results, name, row, value, args.quick)
     results["seconds"] = round(time.perf_counter() - start, 1)
     _derived(results["results"])
     print(f"total: {results['seconds']:.0f} s (goal <= 600 s)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)
+
+
+def _add_roofline(results: dict, name: str, row: Row, ms: float, quick: bool) -> None:
+    """The roofline fields of a timed network row (results["roofline"][name]), against the
+    peak at its precision and thread count, measured now if this run has not yet (int8
+    rows: no int8 peak is measured, so FLOPs and GFLOP/s only)."""
+    peak = None
+    if row.precision in ("fp32", "bf16"):
+        peak = roofline.peak(row.precision, row.threads, quick)
+        results["peaks"][f"{row.precision}_{row.threads}thread"] = peak
+    fields = roofline.roofline(row.flops(), ms, peak)
+    results["roofline"][name] = fields
+    share = f", {fields['share_of_peak']:.0%} of peak" if peak else ""
+    print(f"  {fields['gflop']:.4g} GFLOP, {fields['gflops_per_s']:.3g} GFLOP/s{share}",
+          flush=True)
 
 
 def _derived(r: dict) -> None:
