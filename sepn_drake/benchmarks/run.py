@@ -218,6 +218,31 @@ def _control_rows(quick: bool, bf16_skip: str | None, names) -> dict[str, Row]:
     return table
 
 
+def _loop_rows(quick: bool) -> dict[str, Row]:
+    """The closed loop as the user sees it, per servo period (control.closed_loop_parts):
+    a 240x320 sensor feeding the 60x80 and the 120x160 model, each part's ms, the loop's
+    rate, the sensor's control rate without simulation (render + resize + step) and the
+    rate where a real camera delivers the image (resize + step). One measurement per
+    resolution, shared by its rows; the servo's default precision ("auto")."""
+    table = {}
+    frames = 5 if quick else 50
+
+    @functools.cache
+    def parts(h, w):
+        return control.closed_loop_parts(SIM, h, w, (240, 320), frames)
+
+    for h, w in ((60, 80), (120, 160)):
+        res = f"240x320_to_{h}x{w}"
+        for part in (*control.LOOP_PARTS, "total"):
+            table[f"loop_ms_{part}_{res}"] = Row(lambda h=h, w=w, p=part: parts(h, w)[p],
+                                                 "auto", "eager")
+        for name, key in (("loop_hz", "total"), ("sensor_control_hz", "sensor"),
+                          ("real_camera_control_hz", "real_camera")):
+            table[f"{name}_{res}"] = Row(lambda h=h, w=w, k=key: 1000 / parts(h, w)[k],
+                                         "auto", "eager")
+    return table
+
+
 def benchmarks(quick: bool, data_dir: str | None = None,
                names: list[str] | None = None) -> dict[str, Row]:
     """name -> Row. ``names``: the rows that will run (the interleaved control groups
@@ -232,6 +257,7 @@ def benchmarks(quick: bool, data_dir: str | None = None,
             data_dir, str(REPO_ROOT / "configs" / "train_cpu.yaml"), "sepn", 60), "auto",
             "eager")
     table.update(_control_rows(quick, bf16_skip, names))
+    table.update(_loop_rows(quick))
     return table
 
 

@@ -1,4 +1,5 @@
-"""The roofline fields of the benchmark: FLOPs per pass, achieved rate, share of the peak."""
+"""Benchmark rows of issue 20: the roofline fields (FLOPs per pass, achieved rate, share of
+the peak) and the closed loop's per-part breakdown."""
 
 import json
 
@@ -50,3 +51,17 @@ def test_train_step_flops_extrapolate_exactly_in_the_batch():
     with torch.no_grad():
         forward = roofline.count_flops(lambda: model(batch))
     assert 2.0 < direct / forward < 3.5
+
+
+def test_closed_loop_breakdown_rows_add_up(tmp_path):
+    out = tmp_path / "bench.json"
+    res = "240x320_to_60x80"
+    parts = [f"loop_ms_{p}_{res}" for p in ("simulate", "render", "resize", "encoder",
+                                             "controller", "total")]
+    rates = [f"{n}_{res}" for n in ("loop_hz", "sensor_control_hz", "real_camera_control_hz")]
+    benchmark_run.main(["--quick", "--only", *parts, *rates, "--json", str(out)])
+    r = json.loads(out.read_text())["results"]
+    assert all(r[p] > 0 for p in parts)
+    assert r[f"loop_hz_{res}"] == pytest.approx(1000 / r[f"loop_ms_total_{res}"], rel=1e-2)
+    # The loop without simulation, and without rendering too, runs faster than the whole.
+    assert r[f"loop_hz_{res}"] < r[f"sensor_control_hz_{res}"] < r[f"real_camera_control_hz_{res}"]
