@@ -1,7 +1,8 @@
 """Batched, differentiable SE(3) in torch.
 
 Transforms are (..., 3, 4) matrices [R | t] (the models' working form) or (..., 4, 4)
-homogeneous matrices; a 6-D pose is [t (3), axis-angle (3)]. Rotation conversions come
+homogeneous matrices; a 6-D pose is [t (3), axis-angle (3)]. Axis-angle to rotation is
+Rodrigues' formula here (``axis_angle_to_rotation``); the other rotation conversions come
 from ``roma`` (unit-quaternion based, stable near 0 and pi); the numpy counterparts for
 4x4 arrays are in ``sepn_drake.sim.se3``.
 """
