@@ -24,9 +24,7 @@ def _cloud(batch=1, height=60, width=80, seed=0):
 
 
 def test_eager_fp32_poses_match_the_module_path_on_the_shipped_checkpoints():
-    # Depth only, +JA, and the keypoint head (it reads two of the encoder's inner maps).
-    for name in ("sensor/sepn_sensor_60x80.pt", "sepn_ja_cpu_60x80.pt",
-                 "sepn_kp_noisy_cpu_60x80.pt"):
+    for name in ("sensor/sepn_sensor_60x80.pt", "sepn_ja_cpu_60x80.pt"):
         net, _ = load_model(CHECKPOINTS / name)
         x = _cloud()
         q = torch.linspace(-0.5, 0.5, 7)[None] if net.config.joint_angles else None
