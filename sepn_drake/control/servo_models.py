@@ -51,9 +51,7 @@ class _TorchResidual:
         self._joints = joints
 
     def __call__(self, U):
-        # inference_mode, not no_grad: ~10% off the servo step (no autograd bookkeeping
-        # at all); nothing it makes leaves as a tensor.
-        with torch.inference_mode():
+        with torch.no_grad():
             return self._fn(_full_controls(U, self._joints)).double().numpy()
 
     def gradient(self, scale):
@@ -87,7 +85,7 @@ class LearnedPoses:
         self._encode = pose_encoder(self.net, runtime, self.precision.name,
                                     calibration=calibration)
 
-    @torch.inference_mode()  # as _TorchResidual: the poses leave as numpy
+    @torch.no_grad()
     def __call__(self, points, joint_angles=None) -> np.ndarray:
         points = torch.as_tensor(np.asarray(points))[None].float()
         q = None
@@ -112,13 +110,12 @@ class LearnedTransition:
         transition = self.net.transition
         # The poses' branch of the transition, once for every control the step tries (the
         # finite-difference batch, the monitor's): the residuals differentiate in u only.
-        # D P as one matmul with P's homogeneous form (se3_torch.compose takes six ops).
         with torch.no_grad():
             embedded = transition.embed_poses(P)
-            P_h = se3_torch.to_homogeneous(P.float())
 
         def fn(controls):
-            return (transition.deltas(embedded, controls) @ P_h - goal).flatten(1)
+            return (se3_torch.compose(transition.deltas(embedded, controls), P)
+                    - goal).flatten(1)
 
         return _TorchResidual(fn, joints, self.horizon)
 
