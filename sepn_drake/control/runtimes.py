@@ -4,9 +4,7 @@ per-frame network call.
 ``pose_encoder(net, runtime, precision)`` returns ``f(points, joint_angles=None)`` ->
 (B, K, 3, 4) float32 poses, the same as ``net.poses`` under the servo's precision:
 
-- ``"eager"``: plain PyTorch (the fallback; always available). In fp32 the encoder runs
-  as ``FoldedEncoder`` (BatchNorm folded into the convolutions, functional calls): the
-  same poses to ~1e-6, without the per-module overhead that dominated the 60x80 step.
+- ``"eager"``: plain PyTorch (the fallback; always available).
 - ``"compile"``: ``torch.compile`` (inductor; needs a C compiler at the first call).
 - ``"onnxruntime"``: exported to ONNX, run by ONNX Runtime (fp32 only).
 - ``"openvino"``: converted by OpenVINO from the PyTorch module (fp32, or bf16 where
@@ -40,7 +38,6 @@ import tempfile
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from ..learning.models import resolve_precision
 
@@ -182,53 +179,10 @@ class Precision:
         return points.contiguous(memory_format=torch.channels_last) if self.bf16 else points
 
 
-class FoldedEncoder:
-    """An eval-mode net's encoder for fp32 inference, on its weights at build time: each
-    block Conv -> MaxPool -> BatchNorm -> PReLU as three functional calls. Where every
-    BatchNorm scale of a block is positive it commutes with the max-pool, so scale and
-    shift go into the convolution's weights and bias; otherwise it stays one affine op
-    after the pool. It runs channels-last: torch's channels-first max-pool is scalar code,
-    5-6x slower there (the 60x80 net's pools cost half as much as its convolutions).
-    Returns every block's output, as ``Encoder`` does."""
-
-    def __init__(self, encoder: nn.Module):
-        self.blocks = []
-        with torch.no_grad():
-            for conv, pool, bn, prelu in encoder.blocks:
-                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
-                shift = bn.bias - bn.running_mean * scale
-                if pool.kernel_size != 2 or pool.stride != 2 or conv.bias is not None:
-                    raise ValueError("FoldedEncoder expects Encoder's blocks (bias-free "
-                                     "convolution, 2x2 max-pool)")
-                if bool((scale > 0).all()):  # max(a x + b) = a max(x) + b for a > 0
-                    fold = (conv.weight * scale[:, None, None, None], shift, None)
-                else:
-                    fold = (conv.weight, None, (scale[:, None, None], shift[:, None, None]))
-                weight, bias, affine = fold
-                self.blocks.append((weight.contiguous(memory_format=torch.channels_last),
-                                    bias, conv.padding, affine,
-                                    prelu.weight.detach().clone()))
-
-    def __call__(self, x: torch.Tensor) -> list[torch.Tensor]:
-        x = x.contiguous(memory_format=torch.channels_last)
-        features = []
-        for weight, bias, padding, affine, slope in self.blocks:
-            x = F.max_pool2d(F.conv2d(x, weight, bias, 1, padding), 2)
-            if affine is not None:
-                x = torch.addcmul(affine[1], x, affine[0])
-            x = F.prelu(x, slope)
-            features.append(x)
-        return features
-
-
 def _torch_encoder(net, bf16: bool, compiled: bool):
     precision = Precision(net, "bf16" if bf16 else "fp32")
-    folded = None if bf16 or compiled else FoldedEncoder(net.encoder)
 
     def run(points, joint_angles=None):
-        if folded is not None:
-            net.check_input(points)
-            return net._poses(folded(points), points, joint_angles)
         with precision():
             return net.poses(precision.layout(points), joint_angles).float()
 

@@ -35,11 +35,10 @@ def point_cloud_problem(points: np.ndarray) -> str:
 
 
 def _full_controls(U, joints) -> torch.Tensor:
-    # In numpy: on a (7, 7) array its ops cost a microsecond, torch's index_put tens.
-    U = np.asarray(U)
-    full = np.zeros((len(U), NUM_JOINTS), np.float32)
-    full[:, joints] = U
-    return torch.from_numpy(full)
+    U = torch.as_tensor(np.asarray(U), dtype=torch.float32)
+    full = torch.zeros(len(U), NUM_JOINTS)
+    full[:, torch.as_tensor(joints)] = U
+    return full
 
 
 class _TorchResidual:
@@ -80,10 +79,10 @@ class LearnedPoses:
         self.joint_angles = net.config.joint_angles
         self.num_poses = net.config.num_parts
         self.image_shape = (net.config.height, net.config.width)
-        # Every runtime, eager included, is built on the net's weights now (eager fp32
-        # folds BatchNorm into its convolutions): build a new LearnedPoses after training.
-        self._encode = pose_encoder(self.net, runtime, self.precision.name,
-                                    calibration=calibration)
+        self._encode = None
+        if runtime != "eager":
+            self._encode = pose_encoder(self.net, runtime, self.precision.name,
+                                        calibration=calibration)
 
     @torch.no_grad()
     def __call__(self, points, joint_angles=None) -> np.ndarray:
@@ -91,7 +90,10 @@ class LearnedPoses:
         q = None
         if self.joint_angles:
             q = torch.as_tensor(np.asarray(joint_angles))[None].float()
-        return self._encode(points, q)[0].numpy()
+        if self._encode is not None:
+            return self._encode(points, q)[0].numpy()
+        with self.precision():  # only the encoder: the transition runs outside autocast
+            return self.net.poses(self.precision.layout(points), q).float()[0].numpy()
 
 
 class LearnedTransition:
@@ -107,15 +109,11 @@ class LearnedTransition:
     def residuals(self, poses, goal_poses, joints):
         P = torch.as_tensor(poses)[None]
         goal = torch.as_tensor(goal_poses)
-        transition = self.net.transition
-        # The poses' branch of the transition, once for every control the step tries (the
-        # finite-difference batch, the monitor's): the residuals differentiate in u only.
-        with torch.no_grad():
-            embedded = transition.embed_poses(P)
 
         def fn(controls):
-            return (se3_torch.compose(transition.deltas(embedded, controls), P)
-                    - goal).flatten(1)
+            batch = P.expand(len(controls), -1, -1, -1)
+            predicted = se3_torch.compose(self.net.transition(batch, controls), batch)
+            return (predicted - goal).flatten(1)
 
         return _TorchResidual(fn, joints, self.horizon)
 
