@@ -37,6 +37,7 @@ from ..learning.checkpoints import (
 from ..sim.station import camera_intrinsics, jitter_camera, make_station, set_arm_positions
 from .controller import PointSpaceController, PoseController, ServoConfig
 from .encoder import PoseEncoder, PoseFilter, TruePoses, average_poses
+from .mpc import PoseMPC, box_depth
 from .runtimes import calibration_points
 from .servo_models import (
     KinematicTransition,
@@ -152,7 +153,8 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
     out = station.GetOutputPort
     if model.net is None or model.net.config.family == "sepn":
         source, transition = _pose_source(builder, station, model, config)
-        controller = builder.AddNamedSystem("controller", PoseController(transition, config))
+        system = PoseMPC if config.method == "mpc" else PoseController
+        controller = builder.AddNamedSystem("controller", system(transition, config))
         poses = source.get_output_port()
         if config.pose_filter:
             if model.net is None:
@@ -166,6 +168,10 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
             poses = fuse.GetOutputPort("poses")
         builder.Connect(poses, controller.GetInputPort("poses"))
         return controller, controller.GetInputPort("goal_poses"), source.get_output_port()
+    if config.method == "mpc":
+        raise ValueError(f"servo method 'mpc' plans over an SE3-Pose-Net's transition or the "
+                         f"oracle's; {model.name} is a point-space "
+                         f"{model.net.config.family} model: use --methods gn or backprop.")
     controller = builder.AddNamedSystem(
         "controller", PointSpaceController(PointSpaceModel(model.net, config.precision),
                                            config))
@@ -240,6 +246,8 @@ class ServoRun:
             simulator.get_context())
         self.steps = 0
         self.errors: list[float] = []
+        self.compute_ms: list[float] = []
+        self.commands: list[np.ndarray] = []  # the joint velocities each step commanded
         self.surprise: list[tuple] = []
 
     @property
@@ -253,6 +261,9 @@ class ServoRun:
         state = self.state
         if state.iterations > len(self.errors):
             self.errors.append(state.error)
+            if not state.done:  # a step that computed a command
+                self.compute_ms.append(state.compute_ms)
+                self.commands.append(state.command)
         if state.surprise_count > len(self.surprise):
             self.surprise.append(state.surprise)
 
@@ -296,19 +307,55 @@ def _fix_goal(loop: ServoLoop, context, target_q: np.ndarray, start,
     loop.goal_input.FixValue(context, goal)
 
 
+def true_link_origins(station, station_context, history: np.ndarray) -> np.ndarray:
+    """(T, 7, 3): the links' true origins in the camera frame at each of the joint positions
+    (T, 7), from the station's kinematics in a copy of its context (its camera pose kept)."""
+    context = station.CreateDefaultContext()
+    context.SetTimeStateAndParametersFrom(station_context)
+    port = station.GetOutputPort("baxter.link_poses_in_camera")
+    origins = []
+    for q in history:
+        set_arm_positions(station, context, q)
+        origins.append(np.array(port.Eval(context)[:, :3, 3]))
+    return np.asarray(origins)
+
+
+def _keepout_record(station, station_context, history, boxes) -> dict:
+    """The steps at which a true link origin was inside a keep-out box (the box itself, no
+    margin), and the origins' path where there are boxes."""
+    if not boxes:
+        return {"keepout_violations": 0}
+    origins = true_link_origins(station, station_context, history)
+    inside = (box_depth(origins, np.asarray(boxes, float)) > 0).any(axis=(1, 2))
+    return {"keepout_violations": int(inside.sum()), "keepout_boxes": boxes,
+            "keepout_min_depth_m": float(-box_depth(origins, np.asarray(boxes)).max()),
+            "link_origins": origins.round(4).tolist()}
+
+
 def _record(run: ServoRun, model: ServoModel, method: str, task: ServoTask,
             config: ServoConfig, target_q, noisy: bool, wall: float) -> dict:
     station = run.loop.station
-    q_final = station.GetOutputPort("baxter.position_measured").Eval(
-        station.GetMyContextFromRoot(run.simulator.get_context()))
+    station_context = station.GetMyContextFromRoot(run.simulator.get_context())
+    q_final = station.GetOutputPort("baxter.position_measured").Eval(station_context)
     history = np.vstack([run.joint_positions(), q_final])
     joint_errors_deg = np.degrees(np.abs(history - np.asarray(task.goal)))
     final = joint_errors_deg[-1]
     joints = config.controlled_joints
     state = run.state
+    keepout = _keepout_record(station, station_context, history, config.keepout_boxes)
+    commands = np.asarray(run.commands).reshape(-1, len(task.start))
     return {
         "task": task.name, "model": model.name, "method": method, "model_inputs": model.reads,
-        "success": bool(np.all(final[joints] < SUCCESS_DEG)),
+        # A run that entered a keep-out box failed, wherever it ended.
+        "success": bool(np.all(final[joints] < SUCCESS_DEG)
+                        and keepout["keepout_violations"] == 0),
+        "reached_goal": bool(np.all(final[joints] < SUCCESS_DEG)),
+        **keepout,
+        "compute_ms_mean": float(np.mean(run.compute_ms)) if run.compute_ms else float("nan"),
+        "compute_ms_max": float(np.max(run.compute_ms)) if run.compute_ms else float("nan"),
+        # The commands' largest joint speed (rad/s) and change from one step to the next.
+        "max_joint_speed": float(np.abs(commands).max(initial=0.0)),
+        "max_speed_change": float(np.abs(np.diff(commands, axis=0)).max(initial=0.0)),
         "iterations": state.iterations, "stop_reason": state.reason,
         "servo_failed": bool(state.failed),
         "model_surprise": [list(x) for x in run.surprise],
@@ -334,6 +381,8 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
     step; ``on_built(diagram)`` with the loop's Diagram before it runs (to draw it, say)."""
     model = load_servo_model(model_name, station_config)
     config = servo_config_for(model, method, **(servo_overrides or {}))
+    # A task's keep-out boxes join the config's: the planner avoids them, every run counts them.
+    config.keepout_boxes = [*config.keepout_boxes, *task.keepout]
     seed = zlib.crc32(task.name.encode())  # each task its own, repeatable, sensor noise
     loop = build_servo_diagram(station_config, model, config, meshcat, noise_seed=seed)
     check_task(loop.station, task)

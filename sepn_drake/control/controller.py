@@ -15,6 +15,7 @@ The algorithm is split from the Drake plumbing so it can be tested on its own:
 """
 
 import dataclasses
+import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -24,8 +25,9 @@ from ..sim.baxter_model import NUM_JOINTS
 from .runtimes import RUNTIMES
 from .servo_models import point_cloud_problem
 
-# Algorithm 1's two steps: Gauss-Newton and the gradient of the error.
-METHODS = ("gn", "backprop")
+# Algorithm 1's two steps, Gauss-Newton and the gradient of the error, and the
+# receding-horizon planner over the transition (PoseMPC, sepn_drake.control.mpc).
+METHODS = ("gn", "backprop", "mpc")
 
 
 @dataclasses.dataclass
@@ -94,6 +96,35 @@ class ServoConfig:
     # whose "val" point clouds calibrate the int8 ranges of runtime "openvino_int8"; read
     # only for that runtime.
     calibration_data: str = ""
+    # PoseMPC (method "mpc", sepn_drake.control.mpc): every period it plans mpc_horizon
+    # periods of controls over the transition with mpc_planner "mppi" (sampling) or
+    # "ilqr", mpc_iterations planner iterations (warm-started from last period's plan), and
+    # commands the plan's first control.
+    mpc_planner: str = "mppi"
+    mpc_horizon: int = 15
+    mpc_iterations: int = 2
+    # MPPI: mpc_samples rollouts per iteration, with noise of std mpc_noise x u_max (x the
+    # Gauss-Newton speed where that is less: near the goal) and temperature
+    # mpc_temperature x (median - best rollout cost); mpc_seed seeds each period's noise.
+    mpc_samples: int = 64
+    mpc_noise: float = 0.3
+    mpc_temperature: float = 0.1
+    mpc_seed: int = 0
+    # The plan's cost: the pose error at each planned step over the current one (weight 1,
+    # the last step 1 + mpc_terminal), plus mpc_smoothness x ||u_t - u_{t-1}||^2 / u_max^2.
+    mpc_terminal: float = 1.0
+    mpc_smoothness: float = 0.05
+    # "joint": every joint's speed within u_max (the joints' velocity limit); "norm": the
+    # command's norm within u_max, as Gauss-Newton's. A plan is scaled, not clipped, to fit.
+    mpc_velocity_limit: str = "joint"
+    # Keep-out boxes in the camera frame, [x_min, y_min, z_min, x_max, y_max, z_max] (m),
+    # that no pose's origin (for the oracle: no link's origin) may enter. PoseMPC costs a
+    # pose within keepout_margin of a box keepout_weight x (depth / margin)^2; every
+    # method's run counts the steps a true link origin was inside one as violations
+    # (closed_loop.run_task, which adds the task's own boxes).
+    keepout_boxes: list[list[float]] = dataclasses.field(default_factory=list)
+    keepout_margin: float = 0.03
+    keepout_weight: float = 1000.0
 
     def validate(self) -> None:
         if self.precision not in ("auto", "fp32", "bf16"):
@@ -107,18 +138,47 @@ class ServoConfig:
                              "model's resolution (--servo runtime=openvino_int8 "
                              "precision=fp32 calibration_data=data/sim).")
         if self.method not in METHODS:
-            raise ValueError(f"servo method {self.method!r} is not 'gn' or 'backprop'.")
+            raise ValueError(f"servo method {self.method!r} is not one of {METHODS}.")
         if not 0.0 < self.pose_filter_gain <= 1.0 or self.goal_frames < 1:
             raise ValueError(f"pose_filter_gain ({self.pose_filter_gain}) must be in (0, 1] "
                              f"and goal_frames ({self.goal_frames}) >= 1.")
         if self.monitor_window < 0 or self.threads < 1:
             raise ValueError(f"monitor_window ({self.monitor_window}) must be >= 0 and "
                              f"threads ({self.threads}) >= 1.")
+        self._validate_mpc()
         bad = [j for j in self.controlled_joints if not 0 <= j < NUM_JOINTS]
         if bad or not self.controlled_joints:
             raise ValueError(f"controlled_joints {self.controlled_joints} must be a non-empty "
                              f"subset of 0..{NUM_JOINTS - 1}.")
 
+
+    def _validate_mpc(self) -> None:
+        """The PoseMPC settings (checked for every method: a sweep's overrides are shared)."""
+        if self.mpc_planner not in ("mppi", "ilqr"):
+            raise ValueError(f"servo mpc_planner {self.mpc_planner!r} is not 'mppi' or "
+                             "'ilqr'.")
+        if self.mpc_velocity_limit not in ("joint", "norm"):
+            raise ValueError(f"servo mpc_velocity_limit {self.mpc_velocity_limit!r} is not "
+                             "'joint' or 'norm'.")
+        for name in ("mpc_horizon", "mpc_iterations", "mpc_samples"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"servo {name} ({getattr(self, name)}) must be >= 1.")
+        if self.mpc_planner == "mppi" and self.mpc_samples < 4:
+            raise ValueError(f"servo mpc_samples ({self.mpc_samples}) must be >= 4: MPPI "
+                             "keeps three of its rollouts for the last plan, Gauss-Newton "
+                             "and standing still.")
+        for name in ("mpc_noise", "mpc_temperature", "keepout_margin"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"servo {name} ({getattr(self, name)}) must be > 0.")
+        for name in ("mpc_terminal", "mpc_smoothness", "keepout_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"servo {name} ({getattr(self, name)}) must be >= 0.")
+        for i, box in enumerate(self.keepout_boxes):
+            if len(box) != 6 or not np.all(np.isfinite(box)) or \
+                    not np.all(np.less(box[:3], box[3:])):
+                raise ValueError(f"servo keepout_boxes[{i}] = {box} must be [x_min, y_min, "
+                                 "z_min, x_max, y_max, z_max] in the camera frame (m), each "
+                                 "min below its max.")
 
 # ----------------------------------------------------------------------------------------
 # The step
@@ -172,6 +232,11 @@ class ServoState:
     surprise_count: int = 0
     recent_surprise: tuple = ()
     first_motion: float = float("nan")
+    # A planner's (PoseMPC) control sequence (horizon, len(joints)), its next step's warm
+    # start; None for the one-step methods.
+    plan: object = None
+    # Milliseconds the latest step took to compute its command (planning included).
+    compute_ms: float = float("nan")
     done: bool = False
     failed: bool = False
     reason: str = ""
@@ -192,11 +257,8 @@ class ServoLogic:
         if state.done:
             return dataclasses.replace(state, command=np.zeros(NUM_JOINTS))
         s = dataclasses.replace(state)
-        gradient = J = None
-        if c.method == "backprop" and hasattr(residuals, "gradient"):
-            r0, gradient = residuals.gradient(c.error_scale)  # by backpropagation
-        else:
-            r0, J = finite_difference_jacobian(residuals, len(self.joints), c.fd_eps)
+        started = time.perf_counter()
+        r0, J, gradient = self._linearise(residuals)
         error = error_of(r0, c.error_scale)
         if not np.isfinite(error):
             return self.stop(s, "non-finite error", failed=True)
@@ -213,7 +275,8 @@ class ServoLogic:
             return self.stop(s, *stop)
         if error < c.decay_below * s.first_error:
             s.step_size *= c.decay
-        s.command = self._command(s, r0, J, gradient)
+        s.command = self._command(s, r0, J, gradient, residuals)
+        s.compute_ms = 1e3 * (time.perf_counter() - started)
         # A model trained on frame pairs h periods apart predicts h periods ahead
         # (``residuals.horizon``; None: residuals not comparable step to step).
         horizon = getattr(residuals, "horizon", 1.0)
@@ -242,7 +305,16 @@ class ServoLogic:
             return "maximum steps", False
         return None
 
-    def _command(self, s: ServoState, r0, J, gradient) -> np.ndarray:
+    def _linearise(self, residuals) -> tuple:
+        """r(0) and either the finite-difference Jacobian J or the error's gradient."""
+        c = self.config
+        if c.method == "backprop" and hasattr(residuals, "gradient"):
+            r0, gradient = residuals.gradient(c.error_scale)  # by backpropagation
+            return r0, None, gradient
+        r0, J = finite_difference_jacobian(residuals, len(self.joints), c.fd_eps)
+        return r0, J, None
+
+    def _command(self, s: ServoState, r0, J, gradient, residuals) -> np.ndarray:
         c = self.config
         if c.method == "gn":
             direction = gauss_newton_step(r0, J, c.damping)
@@ -306,9 +378,9 @@ class _Controller(LeafSystem):
     Once done, the state is latched: zero velocity, the inputs no longer read. A subclass
     declares its inputs and forms the residual from them (``_residuals``)."""
 
-    def __init__(self, config: ServoConfig):
+    def __init__(self, config: ServoConfig, logic: ServoLogic | None = None):
         super().__init__()
-        self._logic = ServoLogic(config)
+        self._logic = logic or ServoLogic(config)
         self._state = self.DeclareAbstractState(AbstractValue.Make(ServoState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
         outputs = {"joint_velocities": (NUM_JOINTS, lambda s: s.command),
@@ -347,10 +419,11 @@ class PoseController(_Controller):
     """Algorithm 1 in pose space. Inputs ``poses`` and ``goal_poses``: (K, 3, 4) arrays in
     the camera frame, from a ``PoseEncoder`` (the goal's from a goal point cloud), a
     ``TruePoses`` source (the oracle) or any other source. ``transition`` predicts them one
-    period ahead (``LearnedTransition``, ``KinematicTransition``)."""
+    period ahead (``LearnedTransition``, ``KinematicTransition``). ``logic``: the step
+    (default ``ServoLogic``; ``mpc.PoseMPC`` passes its planner)."""
 
-    def __init__(self, transition, config: ServoConfig):
-        super().__init__(config)
+    def __init__(self, transition, config: ServoConfig, logic: ServoLogic | None = None):
+        super().__init__(config, logic)
         self._transition = transition
         self._shape = (transition.num_poses, 3, 4)
         blank = AbstractValue.Make(np.zeros(self._shape))
@@ -358,17 +431,22 @@ class PoseController(_Controller):
         self._goal = self.DeclareAbstractInputPort("goal_poses", blank)
 
     def _residuals(self, context):
+        poses, goal = self._inputs(context)
+        return self._transition.residuals(poses, goal, self._logic.joints)
+
+    def _inputs(self, context) -> tuple:
+        """The poses and goal poses, checked."""
         poses, goal = self._poses.Eval(context), self._goal.Eval(context)
         for name, value in (("poses", poses), ("goal_poses", goal)):
             if np.shape(value) != self._shape:
-                raise ValueError(f"PoseController input {name} has shape {np.shape(value)}, "
+                raise ValueError(f"{type(self).__name__} input {name} has shape {np.shape(value)}, "
                                  f"but its transition works on {self._shape}: connect the "
                                  "pose source of the same model.")
             if not np.all(np.isfinite(value)):
                 raise BadObservation(f"{name} hold NaN or infinite values (a PoseEncoder "
                                      "gives NaN for a point cloud with NaN, infinity or no "
                                      "depth)")
-        return self._transition.residuals(poses, goal, self._logic.joints)
+        return poses, goal
 
 
 class PointSpaceController(_Controller):

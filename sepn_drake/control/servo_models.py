@@ -117,15 +117,20 @@ class LearnedTransition:
 
         return _TorchResidual(fn, joints, self.horizon)
 
-    @torch.no_grad()
     def predict(self, poses, command) -> np.ndarray:
         """The poses (K, 3, 4) one servo period after ``poses`` under the joint velocities
         ``command`` (7,): the transition's step, scaled from its horizon to one period as
         the controller's monitor scales it."""
-        P = torch.as_tensor(np.asarray(poses), dtype=torch.float32)[None]
-        u = torch.as_tensor(np.asarray(command), dtype=torch.float32)[None]
-        moved = se3_torch.compose(self.net.transition(P, u), P)[0].double().numpy()
-        P = P[0].double().numpy()
+        return self.predict_batch(np.asarray(poses)[None], np.asarray(command)[None])[0]
+
+    @torch.no_grad()
+    def predict_batch(self, poses, controls) -> np.ndarray:
+        """``predict`` for a batch: poses (B, K, 3, 4) and controls (B, 7) -> (B, K, 3, 4),
+        float64, in ONE call of the transition net (the planner's rollouts)."""
+        P = torch.as_tensor(np.asarray(poses), dtype=torch.float32)
+        u = torch.as_tensor(np.asarray(controls), dtype=torch.float32)
+        moved = se3_torch.compose(self.net.transition(P, u), P).double().numpy()
+        P = P.double().numpy()
         return P + (moved - P) / self.horizon
 
 
@@ -174,16 +179,26 @@ class KinematicTransition:
 
     def predict(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """(B, 7, 3, 4) link poses after one period of each of the (B, 7) controls."""
-        P = np.concatenate([poses, np.tile([0.0, 0.0, 0.0, 1.0], (len(poses), 1, 1))], 1)
+        controls = np.asarray(controls, float)
+        return self.predict_batch(np.broadcast_to(poses, (len(controls), *np.shape(poses))),
+                                  controls)
+
+    def predict_batch(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """(B, 7, 3, 4) link poses one period after each of the (B, 7, 3, 4) poses under
+        its (B, 7) controls (the planner's rollouts)."""
+        poses = np.asarray(poses, float)
+        bottom = np.broadcast_to([0.0, 0.0, 0.0, 1.0], (*poses.shape[:2], 1, 4))
+        P = np.concatenate([poses, bottom], -2)
         angles = (np.asarray(controls, float) * self._dt)[..., None, None]
         T = np.tile(np.eye(4), (*angles.shape[:2], 1, 1))
         T[..., :3, :3] += np.sin(angles) * self._K + (1 - np.cos(angles)) * self._K2
         T = self._X_BM @ T @ self._X_MB
-        relative = np.concatenate([P[:1], se3.inverse(P[:-1]) @ P[1:]])  # P_{k-1}^-1 P_k
+        # P_{k-1}^-1 P_k, per batch entry.
+        relative = np.concatenate([P[:, :1], se3.inverse(P[:, :-1]) @ P[:, 1:]], 1)
         out = np.empty(T.shape)
-        out[:, 0] = relative[0] @ T[:, 0]
-        for k in range(1, len(P)):
-            out[:, k] = out[:, k - 1] @ relative[k] @ T[:, k]
+        out[:, 0] = relative[:, 0] @ T[:, 0]
+        for k in range(1, P.shape[1]):
+            out[:, k] = out[:, k - 1] @ relative[:, k] @ T[:, k]
         return out[:, :, :3, :]
 
     def residuals(self, poses, goal_poses, joints):

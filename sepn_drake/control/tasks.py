@@ -22,6 +22,9 @@ class ServoTask:
     name: str = ""
     start: list[float] = dataclasses.field(default_factory=list)
     goal: list[float] = dataclasses.field(default_factory=list)
+    # Keep-out boxes in the camera frame, [x_min, y_min, z_min, x_max, y_max, z_max] (m),
+    # that no link origin may enter on the way (ServoConfig.keepout_boxes).
+    keepout: list[list[float]] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass

@@ -1,0 +1,312 @@
+"""PoseMPC: receding-horizon planning over the learned (or true) transition, in pose space.
+
+The paper's future work: "long-term planning using model based techniques such as iterative
+LQG to leverage the full strength of the latent pose space". Every servo period the planner
+plans ``mpc_horizon`` periods of controls by rolling the transition forward in batch, and
+commands the plan's first control; the rest warm-starts the next period's plan.
+
+- ``PlanCost``: the cost of a batch of pose trajectories and control sequences: the pose
+  error at each planned step (over the current error, so the weights mean the same in
+  every pose space and at every distance to the goal), the control's change from step to
+  step (smoothness) and keep-out boxes on the poses' origins;
+- ``mppi``: sampling (model-predictive path integral), every rollout of an iteration in one
+  batched transition call per planned step;
+- ``ilqr``: iterative LQR, linearisations by finite differences through the transition (one
+  batched call for every step of the horizon), the line search's rollouts batched;
+- ``MPCLogic``: ``ServoLogic`` (the same stop rules, thresholds, model monitor and state)
+  with the planner for its command; no Drake in here;
+- ``PoseMPC``: the LeafSystem, ``PoseController``'s ports (``poses``, ``goal_poses`` in;
+  ``joint_velocities``, ``error``, ``done``, ``failed`` out).
+
+Controls are limited to ``u_max`` per joint (``mpc_velocity_limit: joint``) or in norm
+(``norm``, Gauss-Newton's rule), by scaling a control vector down, so its direction stays.
+"""
+
+import numpy as np
+
+from ..sim.baxter_model import NUM_JOINTS
+from .controller import PoseController, ServoConfig, ServoLogic, ServoState, gauss_newton_step
+
+# MPPI's noise is correlated from step to step (an AR(1) process with this coefficient), so
+# that its rollouts are smooth motions rather than jitter that the smoothness cost rejects.
+NOISE_CORRELATION = 0.8
+# iLQR's line search: the step fractions tried, in one batched rollout (0: keep the plan).
+LINE_SEARCH = (1.0, 0.5, 0.25, 0.1, 0.0)
+
+
+def limit_controls(U: np.ndarray, u_max: float, mode: str) -> np.ndarray:
+    """Each control vector (last axis) scaled down to fit the velocity limit: every joint
+    within u_max ("joint") or the norm within u_max ("norm")."""
+    U = np.asarray(U, float)
+    size = np.abs(U).max(-1, keepdims=True) if mode == "joint" \
+        else np.linalg.norm(U, axis=-1, keepdims=True)
+    return U * np.minimum(1.0, u_max / np.maximum(size, 1e-300))
+
+
+def box_depth(points: np.ndarray, boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """How deep each point (..., 3) is inside each box (nb, 6) grown by ``margin``: (...,
+    nb), positive inside (the distance to the nearest face), negative outside."""
+    p = np.asarray(points)[..., None, :]
+    lo, hi = boxes[:, :3] - margin, boxes[:, 3:] + margin
+    return np.minimum(p - lo, hi - p).min(-1)
+
+
+class PlanCost:
+    """The cost of planned trajectories, batched: poses X (B, H, K, 3, 4) after each of the
+    controls U (B, H, n). ``goal`` (K, 3, 4); ``reference``: the current residual's mean
+    square (the pose error is measured relative to it); ``previous``: the control commanded
+    last period (n,), where the smoothness term starts."""
+
+    def __init__(self, config: ServoConfig, goal, reference: float, previous):
+        c = config
+        self.goal = np.asarray(goal, float)
+        self.reference = max(float(reference), 1e-300)
+        self.previous = np.asarray(previous, float)
+        self.weights = np.ones(c.mpc_horizon)
+        self.weights[-1] += c.mpc_terminal
+        self.smoothness = c.mpc_smoothness / c.u_max**2
+        self.boxes = np.asarray(c.keepout_boxes, float).reshape(-1, 6)
+        self.margin, self.keepout = c.keepout_margin, c.keepout_weight
+
+    def __call__(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        tracking = np.mean(np.square(X - self.goal), axis=(-3, -2, -1)) / self.reference
+        steps = np.diff(np.concatenate([np.broadcast_to(self.previous, U[:, :1].shape), U],
+                                       1), axis=1)
+        cost = tracking @ self.weights + self.smoothness * np.square(steps).sum((1, 2))
+        if len(self.boxes):
+            depth = box_depth(X[..., :3, 3], self.boxes, self.margin)
+            cost += self.keepout * np.square(np.maximum(depth, 0) / self.margin).sum((1, 2, 3))
+        return cost
+
+    def state_derivatives(self, x: np.ndarray, t: int) -> tuple:
+        """Gradient and Gauss-Newton Hessian of step t's pose terms at the flattened poses
+        x (K * 12,): (g (nx,), H (nx, nx))."""
+        goal = self.goal.reshape(-1)
+        a = self.weights[t] / (goal.size * self.reference)
+        g = 2 * a * (x - goal)
+        H = 2 * a * np.eye(x.size)
+        if len(self.boxes):
+            p = x.reshape(-1, 3, 4)[:, :, 3]  # the origins (K, 3)
+            lo, hi = self.boxes[:, :3] - self.margin, self.boxes[:, 3:] + self.margin
+            for k, b in zip(*np.nonzero(box_depth(p, self.boxes, self.margin) > 0),
+                            strict=True):
+                # The nearest face: d = s (p_axis - face), s = +1 from below, -1 from above.
+                below, above = p[k] - lo[b], hi[b] - p[k]
+                axis = int(np.argmin(np.minimum(below, above)))
+                s = 1.0 if below[axis] < above[axis] else -1.0
+                d = min(below[axis], above[axis])
+                i = k * 12 + axis * 4 + 3
+                g[i] += 2 * self.keepout * d * s / self.margin**2
+                H[i, i] += 2 * self.keepout / self.margin**2
+        return g, H
+
+
+class Rollouts:
+    """The transition's batch step over the controlled joints: poses (B, K, 3, 4) and
+    controls (B, n) -> the poses one period later (``predict_batch`` of a
+    ``LearnedTransition`` or ``KinematicTransition``)."""
+
+    def __init__(self, transition, joints):
+        self._transition = transition
+        self.joints = np.asarray(joints)
+
+    def step(self, poses, controls) -> np.ndarray:
+        full = np.zeros((len(controls), NUM_JOINTS))
+        full[:, self.joints] = controls
+        return self._transition.predict_batch(poses, full)
+
+    def trajectories(self, poses, U) -> np.ndarray:
+        """X (B, H, K, 3, 4): the poses after each control of the sequences U (B, H, n),
+        from the same poses (K, 3, 4): one batched call per planned step."""
+        B, H = U.shape[:2]
+        x = np.broadcast_to(np.asarray(poses, float), (B, *np.shape(poses)))
+        X = np.empty((B, H, *np.shape(poses)))
+        for t in range(H):
+            x = X[:, t] = self.step(x, U[:, t])
+        return X
+
+
+def gauss_newton_plan(rollouts: Rollouts, poses, goal, config: ServoConfig) -> np.ndarray:
+    """(H, n): Gauss-Newton's controls over the horizon, as the servo would command them
+    (each from a finite-difference Jacobian, ONE batched call per step) but scaled to the
+    planner's velocity limit: the plan a planner starts from and has to beat."""
+    c = config
+    n = len(rollouts.joints)
+    controls = np.vstack([np.zeros((1, n)), c.fd_eps * np.eye(n)])
+    x = np.asarray(poses, float)
+    plan = np.empty((c.mpc_horizon, n))
+    for t in range(c.mpc_horizon):
+        moved = rollouts.step(np.broadcast_to(x, (n + 1, *x.shape)), controls)
+        r = (moved - goal).reshape(n + 1, -1)
+        step = gauss_newton_step(r[0], (r[1:] - r[0]) / c.fd_eps, c.damping)
+        plan[t] = limit_controls(step, c.u_max, c.mpc_velocity_limit)
+        x = rollouts.step(x[None], plan[t][None])[0]
+    return plan
+
+
+def mppi(rollouts: Rollouts, poses, cost: PlanCost, plan, seeds, config: ServoConfig,
+         sigma: float, rng) -> np.ndarray:
+    """MPPI: ``mpc_iterations`` times, ``mpc_samples`` noisy copies of ``plan`` (H, n),
+    rolled out in batch and averaged with weights exp(-cost / temperature); ``seeds``
+    (S, H, n) replace the first noisy rollouts (the last plan, Gauss-Newton's...). The
+    result is the average or the best rollout, whichever costs less: an average of noisy
+    rollouts blurs the controls that change the cost least (the wrist roll)."""
+    c = config
+    N = c.mpc_samples
+    best, best_cost = plan, np.inf
+    for _ in range(c.mpc_iterations):
+        white = rng.standard_normal((N, *plan.shape))
+        noise = np.empty_like(white)
+        noise[:, 0] = white[:, 0]
+        for t in range(1, len(plan)):
+            noise[:, t] = (NOISE_CORRELATION * noise[:, t - 1]
+                           + np.sqrt(1 - NOISE_CORRELATION**2) * white[:, t])
+        U = limit_controls(plan + sigma * noise, c.u_max, c.mpc_velocity_limit)
+        U[:len(seeds)] = seeds
+        S = cost(rollouts.trajectories(poses, U), U)
+        if S.min() < best_cost:
+            best, best_cost = U[np.argmin(S)], S.min()
+        temperature = c.mpc_temperature * max(np.median(S) - S.min(), 1e-12)
+        w = np.exp(-(S - S.min()) / temperature)
+        plan = np.tensordot(w / w.sum(), U, 1)
+        seeds = plan[None]
+    average = cost(rollouts.trajectories(poses, plan[None]), plan[None])[0]
+    return plan if average <= best_cost else best
+
+
+def _linearise(rollouts: Rollouts, X0: np.ndarray, U: np.ndarray, eps: float) -> tuple:
+    """f_x (H, nx, nx) and f_u (H, nx, n) of the step at each (x_t, u_t) of a trajectory
+    (X0: the poses before each control, (H, K, 3, 4)), by forward differences from ONE
+    batched call."""
+    H, n = U.shape
+    shape = X0.shape[1:]
+    nx = int(np.prod(shape))
+    x = X0.reshape(H, 1, nx)
+    dx = np.concatenate([np.zeros((1, nx)), eps * np.eye(nx), np.zeros((n, nx))])
+    du = np.concatenate([np.zeros((1 + nx, n)), eps * np.eye(n)])
+    poses = (x + dx).reshape(-1, *shape)
+    controls = (U[:, None] + du).reshape(-1, n)
+    y = rollouts.step(poses, controls).reshape(H, 1 + nx + n, nx)
+    J = (y[:, 1:] - y[:, :1]) / eps
+    return np.swapaxes(J[:, :nx], 1, 2), np.swapaxes(J[:, nx:], 1, 2)
+
+
+def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: ServoConfig) -> np.ndarray:
+    """iLQR from ``plan`` (H, n), ``mpc_iterations`` times: finite-difference
+    linearisations, a backward Riccati pass on the state [poses, last control] (the
+    smoothness term couples consecutive controls), a batched line search."""
+    c = config
+    H, n = plan.shape
+    nx = int(np.prod(np.shape(poses)))
+    nz = nx + n
+    lam = cost.smoothness
+    X = rollouts.trajectories(poses, plan[None])[0]
+    for _ in range(c.mpc_iterations):
+        before = np.concatenate([np.asarray(poses, float)[None], X[:-1]])
+        fx, fu = _linearise(rollouts, before, plan, c.fd_eps)
+        # z_t = [x_t, u_{t-1}]; z_{t+1} = [f(x_t, u_t), u_t].
+        Vz, Vzz = np.zeros(nz), np.zeros((nz, nz))
+        Vz[:nx], Vzz[:nx, :nx] = cost.state_derivatives(X[-1].reshape(-1), H - 1)
+        k_ff, K_fb = np.zeros((H, n)), np.zeros((H, n, nz))
+        for t in range(H - 1, -1, -1):
+            A = np.zeros((nz, nz))
+            A[:nx, :nx] = fx[t]
+            B = np.vstack([fu[t], np.eye(n)])
+            previous = cost.previous if t == 0 else plan[t - 1]
+            du = plan[t] - previous
+            # Smoothness lam ||u_t - u_{t-1}||^2: derivatives in u_t and in z's u_{t-1}.
+            lz, lzz = np.zeros(nz), np.zeros((nz, nz))
+            lz[nx:], lzz[nx:, nx:] = -2 * lam * du, 2 * lam * np.eye(n)
+            if t > 0:  # x_t's pose terms (x_0 is where the arm is: a constant)
+                lz[:nx], lzz[:nx, :nx] = cost.state_derivatives(before[t].reshape(-1), t - 1)
+            lu, luu = 2 * lam * du, 2 * lam * np.eye(n)
+            luz = np.zeros((n, nz))
+            luz[:, nx:] = -2 * lam * np.eye(n)
+            Qz, Qu = lz + A.T @ Vz, lu + B.T @ Vz
+            Qzz, Quu = lzz + A.T @ Vzz @ A, luu + B.T @ Vzz @ B + 1e-9 * np.eye(n)
+            Quz = luz + B.T @ Vzz @ A
+            k_ff[t] = -np.linalg.solve(Quu, Qu)
+            K_fb[t] = -np.linalg.solve(Quu, Quz)
+            Vz = Qz + K_fb[t].T @ Quu @ k_ff[t] + K_fb[t].T @ Qu + Quz.T @ k_ff[t]
+            Vzz = Qzz + K_fb[t].T @ Quu @ K_fb[t] + K_fb[t].T @ Quz + Quz.T @ K_fb[t]
+            Vzz = 0.5 * (Vzz + Vzz.T)
+        # The line search: every step fraction rolled out together.
+        alphas = np.asarray(LINE_SEARCH)[:, None]
+        x = np.broadcast_to(np.asarray(poses, float), (len(alphas), *np.shape(poses)))
+        last = np.broadcast_to(cost.previous, (len(alphas), n))
+        U = np.empty((len(alphas), H, n))
+        Xs = np.empty((len(alphas), *X.shape))
+        for t in range(H):
+            z = np.concatenate([x.reshape(len(alphas), -1), last], 1)
+            z_nominal = np.concatenate([before[t].reshape(-1),
+                                        cost.previous if t == 0 else plan[t - 1]])
+            u = plan[t] + alphas * k_ff[t] + (z - z_nominal) @ K_fb[t].T
+            U[:, t] = last = limit_controls(u, c.u_max, c.mpc_velocity_limit)
+            x = Xs[:, t] = rollouts.step(x, last)
+        best = int(np.argmin(cost(Xs, U)))
+        plan, X = U[best], Xs[best]
+    return plan
+
+
+class MPCLogic(ServoLogic):
+    """``ServoLogic`` with a planner for its command: its stop rules, thresholds, step
+    count and model monitor are the servo's. The plan is kept in ``ServoState.plan``."""
+
+    def __init__(self, config: ServoConfig, transition):
+        super().__init__(config)
+        self._rollouts = Rollouts(transition, self.joints)
+
+    def _command(self, s: ServoState, r0, J, gradient, residuals) -> np.ndarray:
+        c = self.config
+        # Gauss-Newton's one-period step says how far the goal is; its plan seeds the planner.
+        gn = gauss_newton_step(r0, J, c.damping)
+        gn_plan = gauss_newton_plan(self._rollouts, residuals.poses, residuals.goal, c)
+        if s.plan is None:
+            plan = gn_plan
+        else:  # last period's plan, one step on
+            plan = np.concatenate([s.plan[1:], s.plan[-1:]])
+        previous = s.command[self.joints]
+        cost = PlanCost(c, residuals.goal, np.mean(np.square(r0)), previous)
+        if c.mpc_planner == "mppi":
+            sigma = c.mpc_noise * min(c.u_max, float(np.linalg.norm(gn)))
+            rng = np.random.default_rng([c.mpc_seed, s.iterations])
+            seeds = np.stack([plan, gn_plan, np.zeros_like(plan)])
+            plan = mppi(self._rollouts, residuals.poses, cost, plan, seeds, c, sigma, rng)
+        else:
+            plan = ilqr(self._rollouts, residuals.poses, cost, plan, c)
+        s.plan = plan
+        u = np.zeros(NUM_JOINTS)
+        u[self.joints] = plan[0]
+        return u
+
+
+class PoseProblem:
+    """The residual function r(U) with the poses and goal it was formed from: what a
+    planner needs beyond one step."""
+
+    def __init__(self, residuals, poses, goal):
+        self.residuals, self.poses, self.goal = residuals, poses, goal
+        self.horizon = getattr(residuals, "horizon", 1.0)
+
+    def __call__(self, U):
+        return self.residuals(U)
+
+
+class PoseMPC(PoseController):
+    """The receding-horizon planner as a controller: ``PoseController``'s ports (inputs
+    ``poses`` and ``goal_poses``, (K, 3, 4) in the camera frame; outputs
+    ``joint_velocities`` (7), ``error``, ``done``, ``failed``) and stop rules, with
+    ``MPCLogic``'s command. ``transition`` needs ``predict_batch`` (``LearnedTransition``,
+    ``KinematicTransition``)."""
+
+    def __init__(self, transition, config: ServoConfig):
+        if not hasattr(transition, "predict_batch"):
+            raise TypeError(f"PoseMPC plans by rolling its transition forward: "
+                            f"{type(transition).__name__} has no predict_batch(poses, "
+                            "controls); use a LearnedTransition or KinematicTransition.")
+        super().__init__(transition, config, MPCLogic(config, transition))
+
+    def _residuals(self, context):
+        poses, goal = self._inputs(context)
+        return PoseProblem(self._transition.residuals(poses, goal, self._logic.joints),
+                           np.asarray(poses, float), np.asarray(goal, float))
