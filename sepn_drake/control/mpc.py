@@ -32,6 +32,11 @@ from .controller import PoseController, ServoConfig, ServoLogic, ServoState, gau
 NOISE_CORRELATION = 0.8
 # iLQR's line search: the step fractions tried, in one batched rollout (0: keep the plan).
 LINE_SEARCH = (1.0, 0.5, 0.25, 0.1, 0.0)
+# iLQR's value-function regularisation (Tassa et al. 2012), x the largest diagonal entry of
+# V_zz: without it the pose space's redundant directions (K x 12 entries for 7 joints) give
+# feedback gains that blow the line search's rollouts up (measured: every step fraction
+# costlier than the plan; 1e-3 and above keep them stable).
+REGULARISATION = 1e-3
 
 
 def limit_controls(U: np.ndarray, u_max: float, mode: str) -> np.ndarray:
@@ -41,6 +46,15 @@ def limit_controls(U: np.ndarray, u_max: float, mode: str) -> np.ndarray:
     size = np.abs(U).max(-1, keepdims=True) if mode == "joint" \
         else np.linalg.norm(U, axis=-1, keepdims=True)
     return U * np.minimum(1.0, u_max / np.maximum(size, 1e-300))
+
+
+def project_controls(U: np.ndarray, u_max: float, mode: str) -> np.ndarray:
+    """The nearest controls within the velocity limit: clipped per joint ("joint") or
+    scaled ("norm"). iLQR's forward pass projects: scaling a whole vector because one joint
+    is at its limit would undo the step on every other joint."""
+    if mode == "joint":
+        return np.clip(U, -u_max, u_max)
+    return limit_controls(U, u_max, mode)
 
 
 def box_depth(points: np.ndarray, boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:
@@ -223,10 +237,19 @@ def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: ServoConfig) -
             luz = np.zeros((n, nz))
             luz[:, nx:] = -2 * lam * np.eye(n)
             Qz, Qu = lz + A.T @ Vz, lu + B.T @ Vz
-            Qzz, Quu = lzz + A.T @ Vzz @ A, luu + B.T @ Vzz @ B + 1e-9 * np.eye(n)
-            Quz = luz + B.T @ Vzz @ A
-            k_ff[t] = -np.linalg.solve(Quu, Qu)
-            K_fb[t] = -np.linalg.solve(Quu, Quz)
+            Qzz = lzz + A.T @ Vzz @ A
+            Vreg = Vzz + REGULARISATION * np.abs(np.diag(Vzz)).max() * np.eye(nz)
+            Quu, Quz = luu + B.T @ Vreg @ B + 1e-9 * np.eye(n), luz + B.T @ Vreg @ A
+            # Box-DDP's clamping: a joint at its limit that the step would push further out
+            # is held there (no feedforward, no feedback); the others solve the rest.
+            free = np.ones(n, bool)
+            if c.mpc_velocity_limit == "joint":
+                free = ~((np.abs(plan[t]) >= c.u_max - 1e-9) & (Qu * plan[t] < 0))
+            k_ff[t], K_fb[t] = 0.0, 0.0
+            if free.any():
+                Qff = Quu[np.ix_(free, free)]
+                k_ff[t, free] = -np.linalg.solve(Qff, Qu[free])
+                K_fb[t, free] = -np.linalg.solve(Qff, Quz[free])
             Vz = Qz + K_fb[t].T @ Quu @ k_ff[t] + K_fb[t].T @ Qu + Quz.T @ k_ff[t]
             Vzz = Qzz + K_fb[t].T @ Quu @ K_fb[t] + K_fb[t].T @ Quz + Quz.T @ K_fb[t]
             Vzz = 0.5 * (Vzz + Vzz.T)
@@ -241,7 +264,7 @@ def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: ServoConfig) -
             z_nominal = np.concatenate([before[t].reshape(-1),
                                         cost.previous if t == 0 else plan[t - 1]])
             u = plan[t] + alphas * k_ff[t] + (z - z_nominal) @ K_fb[t].T
-            U[:, t] = last = limit_controls(u, c.u_max, c.mpc_velocity_limit)
+            U[:, t] = last = project_controls(u, c.u_max, c.mpc_velocity_limit)
             x = Xs[:, t] = rollouts.step(x, last)
         best = int(np.argmin(cost(Xs, U)))
         plan, X = U[best], Xs[best]
