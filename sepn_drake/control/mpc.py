@@ -22,6 +22,8 @@ Controls are limited to ``u_max`` per joint (``mpc_velocity_limit: joint``) or i
 (``norm``, Gauss-Newton's rule), by scaling a control vector down, so its direction stays.
 """
 
+import dataclasses
+
 import numpy as np
 
 from ..sim.baxter_model import NUM_JOINTS
@@ -280,7 +282,11 @@ class MPCLogic(ServoLogic):
         self._rollouts = Rollouts(transition, self.joints)
 
     def _command(self, s: ServoState, r0, J, gradient, residuals) -> np.ndarray:
-        c = self.config
+        # The servo's step-size decay near the goal limits the plan's speed as it limits
+        # Gauss-Newton's: the arm follows its command with a lag, and a plan that reaches
+        # the goal in one period (Gauss-Newton's own step) then overshoots (measured: the
+        # error wandered at 1e-3 e0 for 130 steps on a development keep-out task).
+        c = dataclasses.replace(self.config, u_max=self.config.u_max * s.step_size)
         # Gauss-Newton's one-period step says how far the goal is; its plan seeds the planner.
         gn = gauss_newton_step(r0, J, c.damping)
         gn_plan = gauss_newton_plan(self._rollouts, residuals.poses, residuals.goal, c)

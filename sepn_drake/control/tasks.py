@@ -14,6 +14,8 @@ from ..sim.station import (
     joint_limits,
     link_pixel_counts,
     make_station,
+    set_arm_positions,
+    station_plant,
 )
 
 
@@ -78,19 +80,40 @@ def check_task(station, task: ServoTask) -> None:
                             "configuration in view.")
 
 
+def _sampling_box(station, sampling_config) -> tuple:
+    """The data distribution's box within the joint limits: (lo, hi, centre)."""
+    lower, upper = joint_limits(station)
+    center = np.asarray(sampling_config.center)
+    half = np.asarray(sampling_config.half_range)
+    return np.maximum(center - half, lower), np.minimum(center + half, upper), center
+
+
+def _task_set(station, n: int, seed: int, draw) -> TaskSet:
+    """n tasks from ``draw()`` -> (start, goal) or None, kept where every link is well in
+    view at both ends."""
+    context = station.CreateDefaultContext()
+    tasks = []
+    while len(tasks) < n:
+        ends = draw()
+        if ends is not None and all(
+                (link_pixel_counts(station, context, q) >= 3 * MIN_LINK_PIXELS).all()
+                for q in ends):
+            tasks.append(ServoTask(name=f"task{len(tasks)}",
+                                   start=np.round(ends[0], 4).tolist(),
+                                   goal=np.round(ends[1], 4).tolist()))
+    errors = [np.degrees(np.abs(np.subtract(t.goal, t.start))).mean() for t in tasks]
+    return TaskSet(seed=seed, mean_error_deg=round(float(np.mean(errors)), 2), tasks=tasks)
+
+
 def generate_tasks(station, sampling_config, n: int = 11, seed: int = 2018,
                    min_deg: float = 20.0, max_deg: float = 40.0) -> TaskSet:
     """Tasks whose goals differ from their starts by 20-40 degrees on every joint, both ends
     inside the data distribution's box and every link in view."""
 
     rng = np.random.default_rng(seed)
-    lower, upper = joint_limits(station)
-    center = np.asarray(sampling_config.center)
-    half = np.asarray(sampling_config.half_range)
-    lo, hi = np.maximum(center - half, lower), np.minimum(center + half, upper)
-    context = station.CreateDefaultContext()
-    tasks = []
-    while len(tasks) < n:
+    lo, hi, _ = _sampling_box(station, sampling_config)
+
+    def draw():
         offset = np.radians(rng.uniform(min_deg, max_deg, 7))
         start = np.empty(7)
         goal = np.empty(7)
@@ -99,31 +122,122 @@ def generate_tasks(station, sampling_config, n: int = 11, seed: int = 2018,
             d = min(offset[j], 0.9 * width)
             s = lo[j] + rng.random() * (width - d)
             start[j], goal[j] = (s, s + d) if rng.random() < 0.5 else (s + d, s)
-        ok = all((link_pixel_counts(station, context, q) >= 3 * MIN_LINK_PIXELS).all()
-                 for q in (start, goal))
-        if ok:
-            tasks.append(ServoTask(name=f"task{len(tasks)}", start=start.round(4).tolist(),
-                                   goal=goal.round(4).tolist()))
+        return start, goal
+
+    return _task_set(station, n, seed, draw)
+
+
+def generate_far_tasks(station, sampling_config, n: int = 11, seed: int = 21,
+                       min_frac: float = 0.35, max_frac: float = 0.9) -> TaskSet:
+    """Far tasks: on every joint start and goal on opposite sides of the data box's centre,
+    each min_frac-max_frac of the way from the centre to the box's edge (about 43 degrees
+    per joint on average against the 11's 30)."""
+    rng = np.random.default_rng(seed)
+    lo, hi, center = _sampling_box(station, sampling_config)
+
+    def draw():
+        side = rng.choice([-1.0, 1.0], 7)
+        a, b = rng.uniform(min_frac, max_frac, (2, 7))
+        reach = np.where(side > 0, hi - center, center - lo)  # towards the start's side
+        back = np.where(side > 0, center - lo, hi - center)
+        return center + side * a * reach, center - side * b * back
+
+    return _task_set(station, n, seed, draw)
+
+
+def gauss_newton_path(station, task: ServoTask, rate_hz: float = 30.0) -> np.ndarray:
+    """(T, 7, 3): the links' origins in the camera frame along the oracle Gauss-Newton
+    servo's path from ``task.start`` to ``task.goal`` (all seven joints, the default
+    ServoConfig), each step's velocity integrated over one period within the joint
+    limits, as the station's integrator does."""
+    from .controller import ServoConfig, ServoLogic, ServoState  # torch: see sweep.py
+    from .servo_models import KinematicTransition
+
+    config = ServoConfig(method="gn", controlled_joints=list(range(7)), rate_hz=rate_hz)
+    logic = ServoLogic(config)
+    transition = KinematicTransition(station_plant(station), 1.0 / rate_hz)
+    lower, upper = joint_limits(station)
+    context = station.CreateDefaultContext()
+    port = station.GetOutputPort("baxter.link_poses_in_camera")
+
+    def poses(q):
+        set_arm_positions(station, context, q)
+        return np.array(port.Eval(context)[:, :3, :])
+
+    goal = poses(task.goal)
+    q, state = np.asarray(task.start, float), ServoState()
+    path = []
+    while not state.done:
+        P = poses(q)
+        path.append(P[:, :, 3])
+        state = logic.step(state, transition.residuals(P, goal, logic.joints))
+        q = np.clip(q + state.command / rate_hz, lower, upper)
+    return np.asarray(path)
+
+
+def generate_keepout_tasks(station, sampling_config, n: int = 11, seed: int = 21,
+                           half_size: float = 0.04, clearance: float = 0.06) -> TaskSet:
+    """Keep-out tasks: tasks of ``generate_tasks``'s kind, each with a cube (half side
+    ``half_size``, m, camera frame) centred where the oracle Gauss-Newton servo's path of
+    the link that travels furthest (of e1..w2) is half way: start and goal lie on
+    opposite sides of a region Gauss-Newton crosses. A task whose start or goal has a link
+    origin within ``clearance`` of its cube is replaced by the next."""
+    from .mpc import box_depth
+
+    candidates = _keepout_candidates(station, sampling_config, seed)
+    tasks = []
+    while len(tasks) < n:
+        task = next(candidates)
+        path = gauss_newton_path(station, task)
+        steps = np.linalg.norm(np.diff(path, axis=0), axis=-1)  # (T - 1, 7)
+        link = 3 + int(np.argmax(steps[:, 3:].sum(0)))
+        arc = np.concatenate([[0.0], np.cumsum(steps[:, link])])
+        centre = path[int(np.searchsorted(arc, arc[-1] / 2)), link]
+        box = np.concatenate([centre - half_size, centre + half_size])
+        ends = path[[0, -1]].reshape(-1, 3)
+        if (box_depth(ends, box[None], clearance) > 0).any():
+            continue
+        tasks.append(ServoTask(name=f"task{len(tasks)}", start=task.start, goal=task.goal,
+                               keepout=[box.round(4).tolist()]))
     errors = [np.degrees(np.abs(np.subtract(t.goal, t.start))).mean() for t in tasks]
     return TaskSet(seed=seed, mean_error_deg=round(float(np.mean(errors)), 2), tasks=tasks)
 
 
-def main() -> None:
-    """Writes diagrams/tasks.yaml (deterministic for a seed)."""
+def _keepout_candidates(station, sampling_config, seed: int):
+    """generate_tasks's tasks for ``seed``, one at a time, without end."""
+    batch = 0
+    while True:
+        yield from generate_tasks(station, sampling_config, 11, seed * 1000 + batch).tasks
+        batch += 1
 
+
+FAMILIES = {
+    "standard": (generate_tasks, "every joint differs by\n# 20-40 degrees, both ends inside "
+                 "the data distribution and in view."),
+    "far": (generate_far_tasks, "far tasks: on every joint\n# start and goal on opposite "
+            "sides of the data box's centre, 35-90% of the way to its edge, in view."),
+    "keepout": (generate_keepout_tasks, "keep-out tasks: standard\n# tasks, each with a cube "
+                "(8 cm, camera frame) on the oracle Gauss-Newton path\n# of its furthest-"
+                "travelling link, half way: no link origin may enter it."),
+}
+
+
+def main() -> None:
+    """Writes diagrams/tasks.yaml (deterministic for a seed), or a far or keep-out family."""
 
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"))
     parser.add_argument("--out", default=str(DIAGRAMS_DIR / "tasks.yaml"))
+    parser.add_argument("--family", choices=sorted(FAMILIES), default="standard")
     parser.add_argument("--seed", type=int, default=2018)
     parser.add_argument("-n", type=int, default=11)
     args = parser.parse_args()
     config = load_station_config(args.config)
-    task_set = generate_tasks(make_station(config), config.sampling, args.n, args.seed)
+    generate, what = FAMILIES[args.family]
+    task_set = generate(make_station(config), config.sampling, args.n, args.seed)
     header = ("# The servoing tasks: start and goal right-arm joint positions (rad, s0..w2).\n"
-              "# Made by `python -m sepn_drake.control.tasks` (seed below); "
-              "every joint differs by\n"
-              "# 20-40 degrees, both ends inside the data distribution and in view.\n")
+              f"# Made by `python -m sepn_drake.control.tasks --family {args.family}` (seed "
+              f"below); {what}\n")
     Path(args.out).write_text(header + dump_yaml(task_set))
     print(f"wrote {args.out}: {len(task_set.tasks)} tasks, mean initial error "
           f"{task_set.mean_error_deg} deg per joint")
