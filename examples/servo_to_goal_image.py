@@ -4,10 +4,12 @@
 The goal is what a second camera sees: a second station, its arm at the goal
 configuration, rendered once (any (3, H, W) point cloud of the scene would do, such as
 a recorded frame). Two PoseEncoders of one SE3-Pose-Net turn the live point cloud and
-the goal point cloud into poses; a PoseController sends joint velocities to the
-station's velocity integrator until the live poses reach the goal poses.
+the goal point cloud into poses; a PoseController (Gauss-Newton) or a PoseMPC (the
+planner, ``--method mpc``: the same ports) sends joint velocities to the station's
+velocity integrator until the live poses reach the goal poses.
 
-    python examples/servo_to_goal_image.py [--model CKPT] [--task 0] [--max-steps 200]
+    python examples/servo_to_goal_image.py [--model CKPT] [--method gn|mpc] [--task 0] \
+        [--max-steps 200]
 
 A +JA model's goal encoder also reads joint angles: here those of the goal
 configuration, from a constant source.
@@ -31,6 +33,7 @@ from sepn_drake.control.closed_loop import (
 )
 from sepn_drake.control.controller import PoseController
 from sepn_drake.control.encoder import PoseEncoder
+from sepn_drake.control.mpc import PoseMPC
 from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
 from sepn_drake.control.tasks import load_tasks
 from sepn_drake.sim.station import make_station, set_arm_positions
@@ -56,8 +59,8 @@ def build(station_config, model, servo_config, goal_cloud, q_goal):
     goal_image = builder.AddNamedSystem(
         "goal_image", ConstantValueSource(AbstractValue.Make(goal_cloud)))
     transition = LearnedTransition(model.net, model.horizon(1.0 / servo_config.rate_hz))
-    controller = builder.AddNamedSystem("controller", PoseController(transition,
-                                                                     servo_config))
+    system = PoseMPC if servo_config.method == "mpc" else PoseController
+    controller = builder.AddNamedSystem("controller", system(transition, servo_config))
     builder.Connect(station.GetOutputPort("camera.point_cloud_image"),
                     encoder.GetInputPort("point_cloud"))
     builder.Connect(goal_image.get_output_port(), goal_encoder.GetInputPort("point_cloud"))
@@ -79,6 +82,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--model", default=str(DEPTH_ONLY), help="an SE3-Pose-Net checkpoint")
     parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"))
     parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks.yaml"))
+    parser.add_argument("--method", default="gn", choices=["gn", "backprop", "mpc"])
     parser.add_argument("--task", type=int, default=0, help="start and goal: this task's")
     parser.add_argument("--max-steps", type=int, default=200)
     args = parser.parse_args(argv)
@@ -86,7 +90,7 @@ def main(argv=None) -> dict:
     model = load_servo_model(args.model, config)
     if model.net is None or model.net.config.family != "sepn":
         parser.error(f"--model {args.model} is not an SE3-Pose-Net checkpoint")
-    servo_config = servo_config_for(model, "gn", max_steps=args.max_steps)
+    servo_config = servo_config_for(model, args.method, max_steps=args.max_steps)
     task = load_tasks(args.tasks)[args.task]
     q_goal = goal_configuration(task, servo_config)  # w2 held for a six-joint servo
     diagram, station, controller = build(config, model, servo_config,

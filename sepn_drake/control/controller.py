@@ -101,13 +101,13 @@ class ServoConfig:
     # "ilqr", mpc_iterations planner iterations (warm-started from last period's plan), and
     # commands the plan's first control.
     mpc_planner: str = "mppi"
-    mpc_horizon: int = 15
+    mpc_horizon: int = 25
     mpc_iterations: int = 2
     # MPPI: mpc_samples rollouts per iteration, with noise of std mpc_noise x u_max (x the
     # Gauss-Newton speed where that is less: near the goal) and temperature
     # mpc_temperature x (median - best rollout cost); mpc_seed seeds each period's noise.
     mpc_samples: int = 64
-    mpc_noise: float = 0.3
+    mpc_noise: float = 0.5
     mpc_temperature: float = 0.1
     mpc_seed: int = 0
     # The plan's cost: the pose error at each planned step over the current one (weight 1,
@@ -276,6 +276,8 @@ class ServoLogic:
         if error < c.decay_below * s.first_error:
             s.step_size *= c.decay
         s.command = self._command(s, r0, J, gradient, residuals)
+        if not np.all(np.isfinite(s.command)):  # never send the station NaN
+            return self.stop(s, "non-finite command", failed=True)
         s.compute_ms = 1e3 * (time.perf_counter() - started)
         # A model trained on frame pairs h periods apart predicts h periods ahead
         # (``residuals.horizon``; None: residuals not comparable step to step).

@@ -159,7 +159,8 @@ def main(argv=None) -> None:
     parser.add_argument("--model", default=str(SHIPPED_MODEL),
                         help="a checkpoint (.pt; default: the SE3-Pose-Net + joint angles "
                         "shipped in models/checkpoints) or 'oracle' (true link poses)")
-    parser.add_argument("--method", default="gn", choices=["gn", "backprop"])
+    # controller.METHODS, spelt out: importing it loads torch, which --station-only avoids.
+    parser.add_argument("--method", default="gn", choices=["gn", "backprop", "mpc"])
     parser.add_argument("--task", type=int, default=0, help="index into the tasks file")
     parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks.yaml"))
     parser.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")

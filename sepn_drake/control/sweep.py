@@ -50,7 +50,8 @@ class SweepError(ValueError):
 
 SUMMARY_FIELDS = ["model", "method", "task", "success", "iterations", "stop_reason",
                   "servo_failed", "initial_mean_error_deg", "final_mean_error_deg",
-                  "final_joint_error_deg", "control_hz", "wall_s"]
+                  "final_joint_error_deg", "keepout_violations", "compute_ms_mean",
+                  "control_hz", "wall_s"]
 
 
 def model_label(spec: str) -> str:
@@ -208,12 +209,19 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
     totals = {}
     for r in results:
         key = f"{r['model']} {r['method']}"
-        t = totals.setdefault(key, {"success": 0, "runs": 0, "iterations": []})
+        t = totals.setdefault(key, {"success": 0, "runs": 0, "iterations": [],
+                                    "violating_runs": 0, "compute_ms": []})
         t["success"] += r["success"]
         t["runs"] += 1
         t["iterations"].append(r["iterations"])
+        # Records of runs made before keep-out boxes and step timing were recorded lack them.
+        t["violating_runs"] += r.get("keepout_violations", 0) > 0
+        t["compute_ms"].append(r.get("compute_ms_mean", float("nan")))
     summary = {k: {"success": v["success"], "runs": v["runs"],
-                   "mean_iterations": float(np.mean(v["iterations"]))}
+                   "mean_iterations": float(np.mean(v["iterations"])),
+                   "violating_runs": v["violating_runs"],
+                   "mean_compute_ms": float(np.mean(ms)) if (ms := [
+                       x for x in v["compute_ms"] if np.isfinite(x)]) else float("nan")}
                for k, v in totals.items()}
     summary["wall_s"] = wall_s
     _write_text(out / "summary.json", json.dumps(summary, indent=1))
@@ -256,7 +264,8 @@ def summary_markdown(results: list[dict]) -> str:
     controlled joints, and per joint s0..w2 averaged over tasks; uncontrolled joints in
     parentheses)."""
     lines = ["| model | method | success | mean iterations | final mean error (deg) | "
-             "final error per joint s0..w2 (deg) |", "|---|---|---|---|---|---|"]
+             "final error per joint s0..w2 (deg) | runs into a keep-out box | "
+             "step compute (ms) |", "|---|---|---|---|---|---|---|---|"]
     groups = {}
     for r in results:
         groups.setdefault((r["model"], r["method"]), []).append(r)
@@ -268,8 +277,17 @@ def summary_markdown(results: list[dict]) -> str:
         lines.append(
             f"| {model} | {method} | {sum(r['success'] for r in rs)}/{len(rs)} | "
             f"{np.mean([r['iterations'] for r in rs]):.1f} | "
-            f"{np.mean([r['final_mean_error_deg'] for r in rs]):.1f} | {joints} |")
+            f"{np.mean([r['final_mean_error_deg'] for r in rs]):.1f} | {joints} | "
+            f"{sum(r.get('keepout_violations', 0) > 0 for r in rs)} | "
+            f"{_mean_ms(rs)} |")
     return "\n".join(lines) + "\n"
+
+
+def _mean_ms(records) -> str:
+    """The runs' mean step compute time, or n/a for records made before it was kept."""
+    ms = [r["compute_ms_mean"] for r in records
+          if np.isfinite(r.get("compute_ms_mean", float("nan")))]
+    return f"{np.mean(ms):.1f}" if ms else "n/a"
 
 
 def parse_overrides(items: list[str]) -> dict:
@@ -290,6 +308,15 @@ def parse_overrides(items: list[str]) -> dict:
     check_document(yaml_load(data=data), ServoConfig, "--servo")
     typed = yaml_load_typed(schema=ServoConfig, data=data, defaults=ServoConfig())
     return {key: getattr(typed, key) for key in yaml_load(data=data)}
+
+
+def _task_settings(task) -> dict:
+    """A task as a run's settings record it; a task without keep-out boxes as before they
+    existed, so that older sweep folders resume."""
+    settings = dataclasses.asdict(task)
+    if not settings["keepout"]:
+        del settings["keepout"]
+    return settings
 
 
 def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
@@ -316,7 +343,7 @@ def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
              # What a finished run must have run with to be kept.
              "settings": json.loads(json.dumps({
                  "model": m, "model_sha256": digests[m], "method": method,
-                 "task": dataclasses.asdict(t)}))}
+                 "task": _task_settings(t)}))}
             for m, label in zip(models, model_labels(models), strict=True)
             for method in methods for t in tasks]
     i, n = shard
@@ -376,7 +403,8 @@ def main(argv=None) -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--models", nargs="+", default=["oracle"],
                         help="'oracle' or checkpoint files (.pt)")
-    parser.add_argument("--methods", default="gn,backprop", help="comma-separated: gn,backprop")
+    parser.add_argument("--methods", default="gn,backprop",
+                        help="comma-separated: gn,backprop,mpc")
     parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks.yaml"))
     parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"))
     parser.add_argument("--out", default="outputs/sweep")
@@ -417,6 +445,8 @@ def main(argv=None) -> None:
     for key, value in summary.items():
         if key != "wall_s":
             print(f"{key}: {value['success']}/{value['runs']} succeeded, "
-                  f"{value['mean_iterations']:.1f} iterations on average")
+                  f"{value['mean_iterations']:.1f} iterations on average, "
+                  f"{value['violating_runs']} entered a keep-out box, "
+                  f"{value['mean_compute_ms']:.1f} ms a step")
     print(f"{len(results)} runs in {args.out} ({summary['wall_s']:.1f} s); wrote "
           f"{args.out}/summary.csv, summary.md, convergence.png, runs/")
