@@ -115,8 +115,11 @@ class ServoConfig:
     mpc_terminal: float = 1.0
     mpc_smoothness: float = 0.05
     # "joint": every joint's speed within u_max (the joints' velocity limit); "norm": the
-    # command's norm within u_max, as Gauss-Newton's. A plan is scaled, not clipped, to fit.
+    # command's norm within u_max, as Gauss-Newton's.
     mpc_velocity_limit: str = "joint"
+    # Smooth controls: no joint's command changes by more than mpc_max_accel / rate_hz from
+    # one period to the next (rad/s^2; 10: full speed from rest in 3 periods).
+    mpc_max_accel: float = 10.0
     # Keep-out boxes in the camera frame, [x_min, y_min, z_min, x_max, y_max, z_max] (m),
     # that no pose's origin (for the oracle: no link's origin) may enter. PoseMPC costs a
     # pose within keepout_margin of a box keepout_weight x (depth / margin)^2; every
@@ -167,7 +170,7 @@ class ServoConfig:
             raise ValueError(f"servo mpc_samples ({self.mpc_samples}) must be >= 4: MPPI "
                              "keeps three of its rollouts for the last plan, Gauss-Newton "
                              "and standing still.")
-        for name in ("mpc_noise", "mpc_temperature", "keepout_margin"):
+        for name in ("mpc_noise", "mpc_temperature", "mpc_max_accel", "keepout_margin"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"servo {name} ({getattr(self, name)}) must be > 0.")
         for name in ("mpc_terminal", "mpc_smoothness", "keepout_weight"):

@@ -19,7 +19,8 @@ commands the plan's first control; the rest warm-starts the next period's plan.
   ``joint_velocities``, ``error``, ``done``, ``failed`` out).
 
 Controls are limited to ``u_max`` per joint (``mpc_velocity_limit: joint``) or in norm
-(``norm``, Gauss-Newton's rule), by scaling a control vector down, so its direction stays.
+(``norm``, Gauss-Newton's rule), and in how much each joint's command changes from one
+period to the next (``mpc_max_accel``): every plan the planners roll out is feasible.
 """
 
 import dataclasses
@@ -57,6 +58,21 @@ def project_controls(U: np.ndarray, u_max: float, mode: str) -> np.ndarray:
     if mode == "joint":
         return np.clip(U, -u_max, u_max)
     return limit_controls(U, u_max, mode)
+
+
+def feasible_plans(U: np.ndarray, previous, config: ServoConfig) -> np.ndarray:
+    """Control sequences (B, H, n) made feasible step by step: each control within
+    mpc_max_accel / rate_hz of the one before (the first of ``previous``, the last
+    command) on every joint, then within the velocity limit (projected). Both sets are
+    convex: an average of feasible plans (MPPI's) is feasible."""
+    c = config
+    change = c.mpc_max_accel / c.rate_hz
+    out = np.empty_like(np.asarray(U, float))
+    last = np.broadcast_to(np.asarray(previous, float), out[:, 0].shape)
+    for t in range(out.shape[1]):
+        u = np.clip(U[:, t], last - change, last + change)
+        out[:, t] = last = project_controls(u, c.u_max, c.mpc_velocity_limit)
+    return out
 
 
 def box_depth(points: np.ndarray, boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:
@@ -177,8 +193,9 @@ def mppi(rollouts: Rollouts, poses, cost: PlanCost, plan, seeds, config: ServoCo
         for t in range(1, len(plan)):
             noise[:, t] = (NOISE_CORRELATION * noise[:, t - 1]
                            + np.sqrt(1 - NOISE_CORRELATION**2) * white[:, t])
-        U = limit_controls(plan + sigma * noise, c.u_max, c.mpc_velocity_limit)
+        U = plan + sigma * noise
         U[:len(seeds)] = seeds
+        U = feasible_plans(U, cost.previous, c)
         S = cost(rollouts.trajectories(poses, U), U)
         if S.min() < best_cost:
             best, best_cost = U[np.argmin(S)], S.min()
@@ -266,7 +283,7 @@ def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: ServoConfig) -
             z_nominal = np.concatenate([before[t].reshape(-1),
                                         cost.previous if t == 0 else plan[t - 1]])
             u = plan[t] + alphas * k_ff[t] + (z - z_nominal) @ K_fb[t].T
-            U[:, t] = last = project_controls(u, c.u_max, c.mpc_velocity_limit)
+            U[:, t] = last = feasible_plans(u[:, None], last, c)[:, 0]
             x = Xs[:, t] = rollouts.step(x, last)
         best = int(np.argmin(cost(Xs, U)))
         plan, X = U[best], Xs[best]

@@ -1,0 +1,255 @@
+"""PoseMPC: its planners on a toy transition, its limits, smoothness and keep-out boxes, its
+settings' errors, and the real servo diagram with the oracle (``--methods mpc``)."""
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
+
+from sepn_drake.config import DIAGRAMS_DIR
+from sepn_drake.control import closed_loop, sweep
+from sepn_drake.control.closed_loop import run_task
+from sepn_drake.control.controller import ServoConfig, ServoLogic, ServoState
+from sepn_drake.control.mpc import (
+    MPCLogic,
+    PlanCost,
+    PoseMPC,
+    PoseProblem,
+    Rollouts,
+    box_depth,
+    limit_controls,
+)
+from sepn_drake.control.tasks import ServoTask, load_tasks
+
+DT = 1.0 / 30.0
+
+
+class PointTransition:
+    """A toy transition: one pose, identity rotation, whose origin moves by the first three
+    controls x dt (m/s), exactly. What the planner sees is what happens."""
+
+    num_poses = 1
+    horizon = 1.0
+
+    def predict_batch(self, poses, controls):
+        out = np.array(poses, float, copy=True)
+        out[:, 0, :, 3] += DT * np.asarray(controls, float)[:, :3]
+        return out
+
+    def residuals(self, poses, goal_poses, joints):
+        def r(U):
+            full = np.zeros((len(U), 7))
+            full[:, joints] = U
+            moved = self.predict_batch(np.broadcast_to(poses, (len(U), *np.shape(poses))),
+                                       full)
+            return (moved - goal_poses).reshape(len(U), -1)
+
+        return r
+
+
+def _pose(p):
+    P = np.zeros((1, 3, 4))
+    P[0, :, :3] = np.eye(3)
+    P[0, :, 3] = p
+    return P
+
+
+def _servo(config, start, goal, steps=150):
+    """Servos the toy with ``config``'s method; returns the final state, the commands and
+    the origin's path (the true poses: the toy's prediction is exact)."""
+    transition = PointTransition()
+    logic = MPCLogic(config, transition) if config.method == "mpc" else ServoLogic(config)
+    P, G = _pose(start), _pose(goal)
+    state, commands, path = ServoState(), [], [P[0, :, 3]]
+    for _ in range(steps):
+        r = transition.residuals(P, G, logic.joints)
+        state = logic.step(state, PoseProblem(r, P, G))
+        if state.done:
+            break
+        commands.append(state.command[:3])
+        P = transition.predict_batch(P[None], state.command[None])[0]
+        path.append(P[0, :, 3])
+    return state, np.asarray(commands), np.asarray(path)
+
+
+def _config(**kw):
+    return ServoConfig(method="mpc", controlled_joints=[0, 1, 2], monitor_window=0,
+                       mpc_horizon=15, mpc_samples=32, **kw)
+
+
+START, GOAL = [0.0, 0.0, 1.0], [0.3, 0.1, 1.0]
+
+
+@pytest.mark.parametrize("planner", ["mppi", "ilqr"])
+def test_planner_reaches_the_goal_of_a_toy(planner):
+    state, commands, path = _servo(_config(mpc_planner=planner), START, GOAL)
+    assert state.reason == "converged" and not state.failed
+    assert np.linalg.norm(path[-1] - GOAL) < 1e-2 * np.linalg.norm(np.subtract(GOAL, START))
+    assert state.plan.shape == (15, 3)
+
+
+@pytest.mark.parametrize("mode", ["joint", "norm"])
+def test_commands_respect_the_velocity_limit(mode):
+    config = _config(u_max=0.5, mpc_velocity_limit=mode)
+    _, commands, _ = _servo(config, START, [1.0, -0.8, 1.5], steps=40)
+    size = np.abs(commands).max(1) if mode == "joint" else np.linalg.norm(commands, axis=1)
+    assert size.max() <= 0.5 + 1e-9
+    assert size.max() > 0.4  # the goal is far: the planner goes at (near) the limit
+    np.testing.assert_allclose(limit_controls([[2.0, -1.0]], 1.0, "joint"), [[1.0, -0.5]])
+
+
+@pytest.mark.parametrize("planner", ["mppi", "ilqr"])
+def test_commands_change_smoothly(planner):
+    config = _config(mpc_planner=planner, mpc_max_accel=6.0)
+    _, commands, _ = _servo(config, START, GOAL, steps=40)
+    changes = np.abs(np.diff(commands, axis=0, prepend=0.0))  # from rest
+    assert changes.max() <= 6.0 * DT + 1e-9
+
+
+def test_smoothness_weight_smooths_ilqrs_commands():
+    def largest_change(weight):  # from rest: the arm starts still
+        config = _config(mpc_planner="ilqr", mpc_smoothness=weight, mpc_max_accel=1e3)
+        _, commands, _ = _servo(config, START, GOAL, steps=40)
+        return np.abs(np.diff(commands, axis=0, prepend=0.0)).max()
+
+    assert largest_change(5.0) < 0.6 * largest_change(0.0)
+
+
+def test_mpc_keeps_out_of_a_box_that_gauss_newton_crosses():
+    # A cube half way along the straight line from start to goal.
+    box = [0.13, 0.02, 0.97, 0.17, 0.08, 1.03]
+    gn_config = ServoConfig(controlled_joints=[0, 1, 2], monitor_window=0)
+    _, _, gn_path = _servo(gn_config, START, GOAL)
+    assert (box_depth(gn_path, np.asarray([box])) > 0).any()  # the box is in GN's way
+    state, _, path = _servo(_config(keepout_boxes=[box]), START, GOAL)
+    assert state.reason == "converged"
+    assert (box_depth(path, np.asarray([box])) < 0).all()
+
+
+def test_plan_cost_gradient_matches_finite_differences():
+    config = _config(keepout_boxes=[[0.0, 0.0, 0.9, 0.2, 0.2, 1.1]])
+    goal = _pose(GOAL)
+    cost = PlanCost(config, goal, 0.01, np.zeros(3))
+    x = _pose([0.05, 0.16, 1.0]).reshape(-1)  # inside the box, near a face
+    g, _ = cost.state_derivatives(x, 3)
+
+    def c(x):  # step 3's pose terms alone: the others do not depend on x
+        X = np.broadcast_to(goal, (1, config.mpc_horizon, 1, 3, 4)).copy()
+        X[0, 3] = x.reshape(1, 3, 4)
+        return cost(X, np.zeros((1, config.mpc_horizon, 3)))[0]
+
+    numeric = np.array([(c(x + 1e-6 * e) - c(x - 1e-6 * e)) / 2e-6 for e in np.eye(x.size)])
+    np.testing.assert_allclose(g, numeric, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("setting, value, message", [
+    ("mpc_planner", "cem", "mpc_planner 'cem' is not 'mppi' or 'ilqr'"),
+    ("mpc_horizon", 0, r"mpc_horizon \(0\) must be >= 1"),
+    ("mpc_samples", 2, r"mpc_samples \(2\) must be >= 4"),
+    ("mpc_noise", 0.0, r"mpc_noise \(0.0\) must be > 0"),
+    ("mpc_max_accel", -1.0, r"mpc_max_accel \(-1.0\) must be > 0"),
+    ("mpc_smoothness", -1.0, r"mpc_smoothness \(-1.0\) must be >= 0"),
+    ("mpc_velocity_limit", "box", "mpc_velocity_limit 'box' is not 'joint' or 'norm'"),
+    ("keepout_boxes", [[0, 0, 0, 1, 1]], r"keepout_boxes\[0\] .* must be \[x_min"),
+    ("keepout_boxes", [[0, 0, 0, -1, 1, 1]], r"keepout_boxes\[0\] .* each min below"),
+    ("method", "ilqr", "servo method 'ilqr' is not one of"),
+])
+def test_settings_are_checked_by_name(setting, value, message):
+    with pytest.raises(ValueError, match=message):
+        ServoConfig(**{"method": "mpc", setting: value}).validate()
+
+
+def test_pose_mpc_has_the_controllers_ports_in_a_fresh_diagram():
+    builder = DiagramBuilder()
+    config = _config()
+    controller = builder.AddSystem(PoseMPC(PointTransition(), config))
+    for port, p in (("poses", START), ("goal_poses", GOAL)):
+        source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(_pose(p))))
+        builder.Connect(source.get_output_port(), controller.GetInputPort(port))
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.05)
+    ctx = controller.GetMyContextFromRoot(simulator.get_context())
+    assert [controller.get_input_port(i).get_name()
+            for i in range(controller.num_input_ports())] == ["poses", "goal_poses"]
+    assert [controller.get_output_port(i).get_name()
+            for i in range(controller.num_output_ports())] == \
+        ["joint_velocities", "error", "done", "failed"]
+    u = controller.GetOutputPort("joint_velocities").Eval(ctx)
+    assert np.all(np.abs(u) <= 1.0 + 1e-12) and np.linalg.norm(u) > 0 and u[3:].sum() == 0
+    assert controller.state(ctx).iterations == 2
+    with pytest.raises(TypeError, match="predict_batch"):
+        PoseMPC(object(), config)
+
+
+def test_rollouts_are_the_kinematic_transitions_steps(station):
+    from sepn_drake.control.servo_models import KinematicTransition
+    from sepn_drake.sim.station import set_arm_positions, station_plant
+
+    transition = KinematicTransition(station_plant(station), DT)
+    context = station.CreateDefaultContext()
+    set_arm_positions(station, context, load_tasks()[0].start)
+    P = station.GetOutputPort("baxter.link_poses_in_camera").Eval(context)[:, :3]
+    U = np.random.default_rng(0).uniform(-1, 1, (3, 4, 7))
+    X = Rollouts(transition, range(7)).trajectories(P, U)
+    x = P
+    for t in range(4):  # one rollout, step by step, through the single-pose predict
+        x = transition.predict(x, U[1, t][None])[0]
+    np.testing.assert_allclose(X[1, -1], x, atol=1e-12)
+
+
+def _keepout_task():
+    task = load_tasks(DIAGRAMS_DIR / "tasks_keepout_dev_seed8.yaml")[0]
+    assert task.keepout  # the family's tasks carry their box
+    return task
+
+
+def test_oracle_runs_count_keepout_violations_with_the_true_link_poses(sim_config):
+    """Gauss-Newton crosses the task's box: its run fails on the violations however close it
+    ends (a short run: the box is half way)."""
+    task = _keepout_task()
+    result = run_task(sim_config, "oracle", "gn", task, servo_overrides={"max_steps": 30})
+    assert result["keepout_violations"] > 0 and not result["success"]
+    assert result["keepout_boxes"] == task.keepout
+    assert np.shape(result["link_origins"])[1:] == (7, 3)
+    assert result["compute_ms_mean"] > 0
+
+
+@pytest.mark.slow
+def test_oracle_mpc_servos_a_keepout_task_without_violation(sim_config):
+    result = run_task(sim_config, "oracle", "mpc", _keepout_task())
+    assert result["success"] and result["keepout_violations"] == 0
+    assert result["max_joint_speed"] <= 1.0 + 1e-9
+
+
+def test_the_sweep_accepts_method_mpc(monkeypatch, tmp_path):
+    calls = []
+
+    def fake_run_task(config, model, method, task, servo_overrides=None, meshcat=None):
+        calls.append((method, task.name, servo_overrides))
+        return {"task": task.name, "model": model, "method": method, "success": True,
+                "iterations": 1, "stop_reason": "converged", "servo_failed": False,
+                "final_joint_error_deg": [0.0] * 7, "initial_mean_error_deg": 1.0,
+                "final_mean_error_deg": 0.0, "pose_errors": [1.0],
+                "joint_errors_deg": [[1.0] * 7, [0.0] * 7], "controlled_joints": [0],
+                "keepout_violations": 0, "compute_ms_mean": 2.0,
+                "control_hz": 30.0, "wall_s": 0.1}
+
+    monkeypatch.setattr(closed_loop, "run_task", fake_run_task)
+    monkeypatch.delenv("RANK", raising=False)
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    sweep.main(["--models", "oracle", "--methods", "gn,mpc", "--task-names", "task0",
+                "--servo", "mpc_planner=ilqr", "--out", str(tmp_path)])
+    assert [c[:2] for c in calls] == [("gn", "task0"), ("mpc", "task0")]
+    assert calls[0][2] == {"mpc_planner": "ilqr"}
+    assert "| oracle | mpc | 1/1 |" in (tmp_path / "summary.md").read_text()
+    with pytest.raises(SystemExit):
+        sweep.main(["--models", "oracle", "--methods", "mpcc", "--out", str(tmp_path)])
+
+
+def test_keepout_tasks_load_and_other_tasks_have_none():
+    assert load_tasks()[0].keepout == []
+    assert all(len(box) == 6 for box in _keepout_task().keepout)
+    assert ServoTask().keepout == []
+
