@@ -18,7 +18,7 @@ a residual that can be differentiated also offers ``r.gradient(scale)`` for back
 import numpy as np
 import torch
 
-from ..sim import se3, se3_torch
+from ..sim import se3_torch
 from ..sim.baxter_model import NUM_JOINTS, RIGHT_ARM_JOINTS
 from ..sim.ground_truth import flow_from_link_poses
 from ..sim.station import arm_instance, arm_link_bodies
@@ -171,11 +171,14 @@ class KinematicTransition:
             axes.append(joint.revolute_axis())
             X_BM.append(joint.frame_on_child().GetFixedPoseInBodyFrame().GetAsMatrix4())
             parent = body
-        # Rodrigues: R(a, t) = I + sin t [a]x + (1 - cos t) [a]x^2.
-        self._K = _cross_matrices(np.asarray(axes, float))
+        # Rodrigues in the parent body's frame: X_BM R(a, t) X_MB = [R', (I - R') p_BM]
+        # with R' = I + sin t [a']x + (1 - cos t) [a']x^2, a' = R_BM a (3x4 maths: the
+        # planner's rollouts call this hundreds of times a period).
+        X_BM = np.asarray(X_BM)
+        axes_B = np.einsum("kij,kj->ki", X_BM[:, :3, :3], np.asarray(axes, float))
+        self._K = _cross_matrices(axes_B)
         self._K2 = self._K @ self._K
-        self._X_BM = np.asarray(X_BM)
-        self._X_MB = se3.inverse(self._X_BM)
+        self._p_BM = X_BM[:, :3, 3]
 
     def predict(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """(B, 7, 3, 4) link poses after one period of each of the (B, 7) controls."""
@@ -187,19 +190,24 @@ class KinematicTransition:
         """(B, 7, 3, 4) link poses one period after each of the (B, 7, 3, 4) poses under
         its (B, 7) controls (the planner's rollouts)."""
         poses = np.asarray(poses, float)
-        bottom = np.broadcast_to([0.0, 0.0, 0.0, 1.0], (*poses.shape[:2], 1, 4))
-        P = np.concatenate([poses, bottom], -2)
+        R, p = poses[..., :3], poses[..., 3]
         angles = (np.asarray(controls, float) * self._dt)[..., None, None]
-        T = np.tile(np.eye(4), (*angles.shape[:2], 1, 1))
-        T[..., :3, :3] += np.sin(angles) * self._K + (1 - np.cos(angles)) * self._K2
-        T = self._X_BM @ T @ self._X_MB
-        # P_{k-1}^-1 P_k, per batch entry.
-        relative = np.concatenate([P[:, :1], se3.inverse(P[:, :-1]) @ P[:, 1:]], 1)
-        out = np.empty(T.shape)
-        out[:, 0] = relative[:, 0] @ T[:, 0]
-        for k in range(1, P.shape[1]):
-            out[:, k] = out[:, k - 1] @ relative[:, k] @ T[:, k]
-        return out[:, :, :3, :]
+        R_T = np.eye(3) + np.sin(angles) * self._K + (1 - np.cos(angles)) * self._K2
+        p_T = self._p_BM - (R_T @ self._p_BM[:, :, None])[..., 0]
+        # M_k = P_{k-1}^-1 P_k T_k (P_{-1} = I: the mount does not move).
+        R_rel, p_rel = R.copy(), p.copy()
+        R_back = np.swapaxes(R[:, :-1], -1, -2)
+        R_rel[:, 1:] = R_back @ R[:, 1:]
+        p_rel[:, 1:] = (R_back @ (p[:, 1:] - p[:, :-1])[..., None])[..., 0]
+        R_M = R_rel @ R_T
+        p_M = (R_rel @ p_T[..., None])[..., 0] + p_rel
+        out = np.empty(poses.shape)
+        out[:, 0, :, :3], out[:, 0, :, 3] = R_M[:, 0], p_M[:, 0]
+        for k in range(1, poses.shape[1]):  # P'_k = P'_{k-1} M_k
+            R_prev = out[:, k - 1, :, :3]
+            out[:, k, :, :3] = R_prev @ R_M[:, k]
+            out[:, k, :, 3] = (R_prev @ p_M[:, k, :, None])[..., 0] + out[:, k - 1, :, 3]
+        return out
 
     def residuals(self, poses, goal_poses, joints):
         def r(U):
