@@ -33,9 +33,9 @@ class PointTransition:
     num_poses = 1
     horizon = 1.0
 
-    def predict_batch(self, poses, controls):
+    def predict_batch(self, poses, controls, periods=1.0):
         out = np.array(poses, float, copy=True)
-        out[:, 0, :, 3] += DT * np.asarray(controls, float)[:, :3]
+        out[:, 0, :, 3] += periods * DT * np.asarray(controls, float)[:, :3]
         return out
 
     def residuals(self, poses, goal_poses, joints):

@@ -97,11 +97,13 @@ class ServoConfig:
     # only for that runtime.
     calibration_data: str = ""
     # PoseMPC (method "mpc", sepn_drake.control.mpc): every period it plans mpc_horizon
-    # periods of controls over the transition with mpc_planner "mppi" (sampling) or
-    # "ilqr", mpc_iterations planner iterations (warm-started from last period's plan), and
-    # commands the plan's first control.
+    # controls, each held mpc_step periods (move blocking: mpc_horizon x mpc_step periods
+    # ahead in mpc_horizon transition calls per rollout), over the transition with
+    # mpc_planner "mppi" (sampling) or "ilqr", mpc_iterations planner iterations
+    # (warm-started from last period's plan), and commands the plan's first control.
     mpc_planner: str = "mppi"
     mpc_horizon: int = 25
+    mpc_step: int = 1
     mpc_iterations: int = 2
     # MPPI: mpc_samples rollouts per iteration, with noise of std mpc_noise x u_max (x the
     # Gauss-Newton speed where that is less: near the goal) and temperature
@@ -163,7 +165,7 @@ class ServoConfig:
         if self.mpc_velocity_limit not in ("joint", "norm"):
             raise ValueError(f"servo mpc_velocity_limit {self.mpc_velocity_limit!r} is not "
                              "'joint' or 'norm'.")
-        for name in ("mpc_horizon", "mpc_iterations", "mpc_samples"):
+        for name in ("mpc_horizon", "mpc_step", "mpc_iterations", "mpc_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"servo {name} ({getattr(self, name)}) must be >= 1.")
         if self.mpc_planner == "mppi" and self.mpc_samples < 4:

@@ -60,17 +60,21 @@ def project_controls(U: np.ndarray, u_max: float, mode: str) -> np.ndarray:
     return limit_controls(U, u_max, mode)
 
 
-def feasible_plans(U: np.ndarray, previous, config: ServoConfig) -> np.ndarray:
+def feasible_plans(U: np.ndarray, previous, config: ServoConfig, first: int = 0) -> np.ndarray:
     """Control sequences (B, H, n) made feasible step by step: each control within
     mpc_max_accel / rate_hz of the one before (the first of ``previous``, the last
     command) on every joint, then within the velocity limit (projected). Both sets are
-    convex: an average of feasible plans (MPPI's) is feasible."""
+    convex: an average of feasible plans (MPPI's) is feasible. ``first``: the plan's step
+    that U[:, 0] is."""
     c = config
     change = c.mpc_max_accel / c.rate_hz
     out = np.empty_like(np.asarray(U, float))
     last = np.broadcast_to(np.asarray(previous, float), out[:, 0].shape)
     for t in range(out.shape[1]):
-        u = np.clip(U[:, t], last - change, last + change)
+        # The first control follows the last command by one period; the others are
+        # mpc_step periods apart.
+        most = change if t + first == 0 else change * c.mpc_step
+        u = np.clip(U[:, t], last - most, last + most)
         out[:, t] = last = project_controls(u, c.u_max, c.mpc_velocity_limit)
     return out
 
@@ -89,8 +93,12 @@ class PlanCost:
     square (the pose error is measured relative to it); ``previous``: the control commanded
     last period (n,), where the smoothness term starts."""
 
-    def __init__(self, config: ServoConfig, goal, reference: float, previous):
+    def __init__(self, config: ServoConfig, goal, reference: float, previous, start=None):
         c = config
+        # Keep-out is checked at every period between the planned steps too (mpc_step > 1),
+        # from ``start`` (the current poses): a link must not jump a box.
+        self.start = None if start is None else np.asarray(start, float)[:, :3, 3]
+        self.substeps = c.mpc_step
         self.goal = np.asarray(goal, float)
         self.reference = max(float(reference), 1e-300)
         self.previous = np.asarray(previous, float)
@@ -106,7 +114,14 @@ class PlanCost:
                                        1), axis=1)
         cost = tracking @ self.weights + self.smoothness * np.square(steps).sum((1, 2))
         if len(self.boxes):
-            depth = box_depth(X[..., :3, 3], self.boxes, self.margin)
+            origins = X[..., :3, 3]
+            if self.substeps > 1 and self.start is not None:
+                before = np.concatenate([np.broadcast_to(self.start, origins[:, :1].shape),
+                                         origins[:, :-1]], 1)
+                f = np.arange(1, self.substeps + 1)[:, None, None, None, None] / self.substeps
+                origins = before + f * (origins - before)  # (substeps, B, H, K, 3)
+                origins = np.moveaxis(origins, 0, 2).reshape(len(X), -1, *origins.shape[-2:])
+            depth = box_depth(origins, self.boxes, self.margin)
             cost += self.keepout * np.square(np.maximum(depth, 0) / self.margin).sum((1, 2, 3))
         return cost
 
@@ -135,17 +150,18 @@ class PlanCost:
 
 class Rollouts:
     """The transition's batch step over the controlled joints: poses (B, K, 3, 4) and
-    controls (B, n) -> the poses one period later (``predict_batch`` of a
+    controls (B, n) -> the poses ``periods`` periods later (``predict_batch`` of a
     ``LearnedTransition`` or ``KinematicTransition``)."""
 
-    def __init__(self, transition, joints):
+    def __init__(self, transition, joints, periods: int = 1):
         self._transition = transition
         self.joints = np.asarray(joints)
+        self.periods = periods
 
     def step(self, poses, controls) -> np.ndarray:
         full = np.zeros((len(controls), NUM_JOINTS))
         full[:, self.joints] = controls
-        return self._transition.predict_batch(poses, full)
+        return self._transition.predict_batch(poses, full, self.periods)
 
     def trajectories(self, poses, U) -> np.ndarray:
         """X (B, H, K, 3, 4): the poses after each control of the sequences U (B, H, n),
@@ -283,7 +299,7 @@ def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: ServoConfig) -
             z_nominal = np.concatenate([before[t].reshape(-1),
                                         cost.previous if t == 0 else plan[t - 1]])
             u = plan[t] + alphas * k_ff[t] + (z - z_nominal) @ K_fb[t].T
-            U[:, t] = last = feasible_plans(u[:, None], last, c)[:, 0]
+            U[:, t] = last = feasible_plans(u[:, None], last, c, t)[:, 0]
             x = Xs[:, t] = rollouts.step(x, last)
         best = int(np.argmin(cost(Xs, U)))
         plan, X = U[best], Xs[best]
@@ -296,7 +312,7 @@ class MPCLogic(ServoLogic):
 
     def __init__(self, config: ServoConfig, transition):
         super().__init__(config)
-        self._rollouts = Rollouts(transition, self.joints)
+        self._rollouts = Rollouts(transition, self.joints, config.mpc_step)
 
     def _command(self, s: ServoState, r0, J, gradient, residuals) -> np.ndarray:
         # The servo's step-size decay near the goal limits the plan's speed as it limits
@@ -309,10 +325,10 @@ class MPCLogic(ServoLogic):
         gn_plan = gauss_newton_plan(self._rollouts, residuals.poses, residuals.goal, c)
         if s.plan is None:
             plan = gn_plan
-        else:  # last period's plan, one step on
-            plan = np.concatenate([s.plan[1:], s.plan[-1:]])
+        else:  # last period's plan, one period on (1 / mpc_step of a planned step)
+            plan = s.plan + (np.concatenate([s.plan[1:], s.plan[-1:]]) - s.plan) / c.mpc_step
         previous = s.command[self.joints]
-        cost = PlanCost(c, residuals.goal, np.mean(np.square(r0)), previous)
+        cost = PlanCost(c, residuals.goal, np.mean(np.square(r0)), previous, residuals.poses)
         if c.mpc_planner == "mppi":
             sigma = c.mpc_noise * min(c.u_max, float(np.linalg.norm(gn)))
             rng = np.random.default_rng([c.mpc_seed, s.iterations])

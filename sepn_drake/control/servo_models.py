@@ -124,14 +124,15 @@ class LearnedTransition:
         return self.predict_batch(np.asarray(poses)[None], np.asarray(command)[None])[0]
 
     @torch.no_grad()
-    def predict_batch(self, poses, controls) -> np.ndarray:
+    def predict_batch(self, poses, controls, periods: float = 1.0) -> np.ndarray:
         """``predict`` for a batch: poses (B, K, 3, 4) and controls (B, 7) -> (B, K, 3, 4),
-        float64, in ONE call of the transition net (the planner's rollouts)."""
+        float64, ``periods`` servo periods ahead, in ONE call of the transition net (the
+        planner's rollouts)."""
         P = torch.as_tensor(np.asarray(poses), dtype=torch.float32)
         u = torch.as_tensor(np.asarray(controls), dtype=torch.float32)
         moved = se3_torch.compose(self.net.transition(P, u), P).double().numpy()
         P = P.double().numpy()
-        return P + (moved - P) / self.horizon
+        return P + (moved - P) * (periods / self.horizon)
 
 
 def _cross_matrices(axes: np.ndarray) -> np.ndarray:
@@ -186,12 +187,13 @@ class KinematicTransition:
         return self.predict_batch(np.broadcast_to(poses, (len(controls), *np.shape(poses))),
                                   controls)
 
-    def predict_batch(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        """(B, 7, 3, 4) link poses one period after each of the (B, 7, 3, 4) poses under
-        its (B, 7) controls (the planner's rollouts)."""
+    def predict_batch(self, poses: np.ndarray, controls: np.ndarray,
+                      periods: float = 1.0) -> np.ndarray:
+        """(B, 7, 3, 4) link poses ``periods`` periods after each of the (B, 7, 3, 4) poses
+        under its (B, 7) controls (the planner's rollouts)."""
         poses = np.asarray(poses, float)
         R, p = poses[..., :3], poses[..., 3]
-        angles = (np.asarray(controls, float) * self._dt)[..., None, None]
+        angles = (np.asarray(controls, float) * self._dt * periods)[..., None, None]
         R_T = np.eye(3) + np.sin(angles) * self._K + (1 - np.cos(angles)) * self._K2
         p_T = self._p_BM - (R_T @ self._p_BM[:, :, None])[..., 0]
         # M_k = P_{k-1}^-1 P_k T_k (P_{-1} = I: the mount does not move).
