@@ -128,10 +128,12 @@ def test_mpc_keeps_out_of_a_box_that_gauss_newton_crosses():
     assert (box_depth(path, np.asarray([box])) < 0).all()
 
 
-def test_plan_cost_gradient_matches_finite_differences():
+@pytest.mark.parametrize("metric", [False, True])
+def test_plan_cost_gradient_matches_finite_differences(metric):
     config = _config(keepout_boxes=[[0.0, 0.0, 0.9, 0.2, 0.2, 1.1]])
     goal = _pose(GOAL)
-    cost = PlanCost(config, goal, 0.01, np.zeros(3))
+    M = np.random.default_rng(0).normal(size=(3, 12)) if metric else None
+    cost = PlanCost(config, goal, np.zeros(3), _pose(START), M)
     x = _pose([0.05, 0.16, 1.0]).reshape(-1)  # inside the box, near a face
     g, _ = cost.state_derivatives(x, 3)
 
@@ -152,6 +154,7 @@ def test_plan_cost_gradient_matches_finite_differences():
     ("mpc_max_accel", -1.0, r"mpc_max_accel \(-1.0\) must be > 0"),
     ("mpc_smoothness", -1.0, r"mpc_smoothness \(-1.0\) must be >= 0"),
     ("mpc_velocity_limit", "box", "mpc_velocity_limit 'box' is not 'joint' or 'norm'"),
+    ("mpc_cost", "pos", "mpc_cost 'pos' is not 'joint', 'pose' or 'auto'"),
     ("keepout_boxes", [[0, 0, 0, 1, 1]], r"keepout_boxes\[0\] .* must be \[x_min"),
     ("keepout_boxes", [[0, 0, 0, -1, 1, 1]], r"keepout_boxes\[0\] .* each min below"),
     ("method", "ilqr", "servo method 'ilqr' is not one of"),

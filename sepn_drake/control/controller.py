@@ -102,8 +102,8 @@ class ServoConfig:
     # mpc_planner "mppi" (sampling) or "ilqr", mpc_iterations planner iterations
     # (warm-started from last period's plan), and commands the plan's first control.
     mpc_planner: str = "mppi"
-    mpc_horizon: int = 25
-    mpc_step: int = 1
+    mpc_horizon: int = 8
+    mpc_step: int = 3
     mpc_iterations: int = 2
     # MPPI: mpc_samples rollouts per iteration, with noise of std mpc_noise x u_max (x the
     # Gauss-Newton speed where that is less: near the goal) and temperature
@@ -115,6 +115,11 @@ class ServoConfig:
     # The plan's cost: the pose error at each planned step over the current one (weight 1,
     # the last step 1 + mpc_terminal), plus mpc_smoothness x ||u_t - u_{t-1}||^2 / u_max^2.
     mpc_terminal: float = 1.0
+    # The pose error measured "joint": through Gauss-Newton's metric (each joint's error
+    # counts alike), "pose": the plain mean square of the residual, or "auto": pose until
+    # the error is below decay_below x the initial error, joint from there (the metric is
+    # a linearisation: far from the goal it misled the wrist roll the wrong way round).
+    mpc_cost: str = "auto"
     mpc_smoothness: float = 0.05
     # "joint": every joint's speed within u_max (the joints' velocity limit); "norm": the
     # command's norm within u_max, as Gauss-Newton's.
@@ -162,6 +167,9 @@ class ServoConfig:
         if self.mpc_planner not in ("mppi", "ilqr"):
             raise ValueError(f"servo mpc_planner {self.mpc_planner!r} is not 'mppi' or "
                              "'ilqr'.")
+        if self.mpc_cost not in ("joint", "pose", "auto"):
+            raise ValueError(f"servo mpc_cost {self.mpc_cost!r} is not 'joint', 'pose' or "
+                             "'auto'.")
         if self.mpc_velocity_limit not in ("joint", "norm"):
             raise ValueError(f"servo mpc_velocity_limit {self.mpc_velocity_limit!r} is not "
                              "'joint' or 'norm'.")

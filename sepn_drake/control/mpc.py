@@ -89,12 +89,20 @@ def box_depth(points: np.ndarray, boxes: np.ndarray, margin: float = 0.0) -> np.
 
 class PlanCost:
     """The cost of planned trajectories, batched: poses X (B, H, K, 3, 4) after each of the
-    controls U (B, H, n). ``goal`` (K, 3, 4); ``reference``: the current residual's mean
-    square (the pose error is measured relative to it); ``previous``: the control commanded
-    last period (n,), where the smoothness term starts."""
+    controls U (B, H, n). ``goal`` (K, 3, 4); ``previous``: the control commanded last
+    period (n,), where the smoothness term starts; ``start``: the current poses.
 
-    def __init__(self, config: ServoConfig, goal, reference: float, previous, start=None):
+    The pose error of a planned step is |M (x - goal)|^2 over |M (x_now - goal)|^2:
+    ``metric`` M (n, K * 12) maps a residual to the joint motion that Gauss-Newton says
+    cancels it (``gauss_newton_metric``), so every joint's error counts alike, as in
+    Gauss-Newton's step; None: the plain mean square (the wrist roll, which moves the
+    poses least, then comes last: measured, it ended 1.5-2 degrees off on far tasks)."""
+
+    def __init__(self, config: ServoConfig, goal, previous, start, metric=None):
         c = config
+        self.metric = metric
+        residual = (np.asarray(start, float) - goal).reshape(-1)
+        reference = np.mean(np.square(residual if metric is None else metric @ residual))
         # Keep-out is checked at every period between the planned steps too (mpc_step > 1),
         # from ``start`` (the current poses): a link must not jump a box.
         self.start = None if start is None else np.asarray(start, float)[:, :3, 3]
@@ -109,7 +117,10 @@ class PlanCost:
         self.margin, self.keepout = c.keepout_margin, c.keepout_weight
 
     def __call__(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        tracking = np.mean(np.square(X - self.goal), axis=(-3, -2, -1)) / self.reference
+        residual = (X - self.goal).reshape(*X.shape[:2], -1)
+        if self.metric is not None:
+            residual = residual @ self.metric.T
+        tracking = np.mean(np.square(residual), axis=-1) / self.reference
         steps = np.diff(np.concatenate([np.broadcast_to(self.previous, U[:, :1].shape), U],
                                        1), axis=1)
         cost = tracking @ self.weights + self.smoothness * np.square(steps).sum((1, 2))
@@ -129,9 +140,13 @@ class PlanCost:
         """Gradient and Gauss-Newton Hessian of step t's pose terms at the flattened poses
         x (K * 12,): (g (nx,), H (nx, nx))."""
         goal = self.goal.reshape(-1)
-        a = self.weights[t] / (goal.size * self.reference)
-        g = 2 * a * (x - goal)
-        H = 2 * a * np.eye(x.size)
+        if self.metric is None:
+            a = self.weights[t] / (goal.size * self.reference)
+            g, H = 2 * a * (x - goal), 2 * a * np.eye(x.size)
+        else:
+            M = self.metric
+            a = self.weights[t] / (len(M) * self.reference)
+            g, H = 2 * a * M.T @ (M @ (x - goal)), 2 * a * M.T @ M
         if len(self.boxes):
             p = x.reshape(-1, 3, 4)[:, :, 3]  # the origins (K, 3)
             lo, hi = self.boxes[:, :3] - self.margin, self.boxes[:, 3:] + self.margin
@@ -146,6 +161,12 @@ class PlanCost:
                 g[i] += 2 * self.keepout * d * s / self.margin**2
                 H[i, i] += 2 * self.keepout / self.margin**2
         return g, H
+
+
+def gauss_newton_metric(J: np.ndarray, damping: float) -> np.ndarray:
+    """M (n, m) = (J J^T + damping I)^-1 J: minus Gauss-Newton's step for a residual r is
+    M r (``controller.gauss_newton_step``), the joint motion that cancels r."""
+    return np.linalg.solve(J @ J.T + damping * np.eye(len(J)), J)
 
 
 class Rollouts:
@@ -328,7 +349,10 @@ class MPCLogic(ServoLogic):
         else:  # last period's plan, one period on (1 / mpc_step of a planned step)
             plan = s.plan + (np.concatenate([s.plan[1:], s.plan[-1:]]) - s.plan) / c.mpc_step
         previous = s.command[self.joints]
-        cost = PlanCost(c, residuals.goal, np.mean(np.square(r0)), previous, residuals.poses)
+        near = s.error < c.decay_below * s.first_error
+        joint_metric = c.mpc_cost == "joint" or (c.mpc_cost == "auto" and near)
+        metric = gauss_newton_metric(J, c.damping) if joint_metric else None
+        cost = PlanCost(c, residuals.goal, previous, residuals.poses, metric)
         if c.mpc_planner == "mppi":
             sigma = c.mpc_noise * min(c.u_max, float(np.linalg.norm(gn)))
             rng = np.random.default_rng([c.mpc_seed, s.iterations])
