@@ -12,9 +12,10 @@ The servo diagram, by model:
 and the controller's ``joint_velocities`` -> station ``baxter.velocity_command`` (the
 velocity integrator). Method "mpc" puts a ``PoseMPC`` (the planner, same ports) where the
 ``PoseController`` is. A run's record counts the steps at which a true link origin was
-inside a keep-out box (the config's and the task's): a run with one fails. The goal input is exported (``servo.goal_poses`` or
-``servo.goal_link_poses``) and fixed in the Context: ``run_task`` evaluates the pose
-source (or the station's link poses) once with the arm at the goal.
+inside a keep-out box (the config's and the task's): a run with one fails. The goal input
+is exported (``servo.goal_poses`` or ``servo.goal_link_poses``) and fixed in the Context:
+``run_task`` evaluates the pose source (or the station's link poses) once with the arm at
+the goal.
 """
 
 import contextlib
