@@ -130,7 +130,8 @@ def test_mpc_keeps_out_of_a_box_that_gauss_newton_crosses():
 
 @pytest.mark.parametrize("metric", [False, True])
 def test_plan_cost_gradient_matches_finite_differences(metric):
-    config = _config(keepout_boxes=[[0.0, 0.0, 0.9, 0.2, 0.2, 1.1]])
+    # One period a planned step: the derivatives leave out the periods in between.
+    config = _config(keepout_boxes=[[0.0, 0.0, 0.9, 0.2, 0.2, 1.1]], mpc_step=1)
     goal = _pose(GOAL)
     M = np.random.default_rng(0).normal(size=(3, 12)) if metric else None
     cost = PlanCost(config, goal, np.zeros(3), _pose(START), M)

@@ -138,7 +138,8 @@ class PlanCost:
 
     def state_derivatives(self, x: np.ndarray, t: int) -> tuple:
         """Gradient and Gauss-Newton Hessian of step t's pose terms at the flattened poses
-        x (K * 12,): (g (nx,), H (nx, nx))."""
+        x (K * 12,): (g (nx,), H (nx, nx)). Keep-out at the planned step itself only (iLQR
+        does not see the periods in between that ``__call__`` checks)."""
         goal = self.goal.reshape(-1)
         if self.metric is None:
             a = self.weights[t] / (goal.size * self.reference)
