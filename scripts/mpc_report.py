@@ -2,16 +2,20 @@
 """Issue 21's tables from servo sweep folders: PoseMPC against Gauss-Newton, per pose
 source and task set, with each goal measured, met or missed; and the planners compared.
 
-    python scripts/mpc_report.py --root outputs/issue21 [--json docs/benchmarks_mpc.json]
+    python scripts/mpc_report.py --root outputs/issue21 [--json docs/benchmarks_mpc.json] \
+        [--update docs/servoing.md]
 
 Reads the folders scripts/servo_sweep.py wrote (their runs/*.json): ``<source>_<set>``
 for the goals (source: oracle, ja, do; set: 11, far, keepout) and ``dev_<set>_<planner>``
 for the planner comparison. A folder that is missing or unfinished is reported as such.
+``--update FILE`` rewrites the tables between FILE's ``<!-- mpc_report:goals -->`` /
+``<!-- mpc_report:planners -->`` and ``<!-- /mpc_report -->`` markers.
 """
 
 import argparse
 import json
 import platform
+import re
 import subprocess
 from pathlib import Path
 
@@ -104,11 +108,26 @@ def cpu_model() -> str:
         return platform.processor() or "unknown"
 
 
+def update(path: Path, tables: dict) -> None:
+    """Replaces each marked table of ``path`` by the measured one."""
+    text = path.read_text()
+    for name, lines in tables.items():
+        pattern = re.compile(rf"(<!-- mpc_report:{name} -->\n).*?(<!-- /mpc_report -->)",
+                             re.S)
+        if not pattern.search(text):
+            raise SystemExit(f"{path} has no <!-- mpc_report:{name} --> ... "
+                             "<!-- /mpc_report --> markers")
+        table = "\n".join(lines) + "\n"
+        text = pattern.sub(lambda m, table=table: m.group(1) + table + m.group(2), text)
+    path.write_text(text)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--root", default="outputs/issue21")
     parser.add_argument("--json", default=None, help="also write the numbers here")
+    parser.add_argument("--update", default=None, help="rewrite the marked tables here")
     args = parser.parse_args(argv)
     root = Path(args.root)
     goal_lines, goal_data = goals(root)
@@ -117,6 +136,8 @@ def main(argv=None) -> None:
     print()
     print("\n".join(planner_lines))
     print(f"\nCPU: {cpu_model()}")
+    if args.update:
+        update(Path(args.update), {"goals": goal_lines, "planners": planner_lines})
     if args.json:
         Path(args.json).write_text(json.dumps(
             {"cpu": cpu_model(), "goals": goal_data, "planners": planner_data}, indent=1))
