@@ -36,6 +36,7 @@ def _stats(records: list[dict]) -> dict:
     return {"runs": len(records), "success": sum(r["success"] for r in records),
             "reached_goal": sum(r.get("reached_goal", r["success"]) for r in records),
             "mean_iterations": float(np.mean([r["iterations"] for r in records])),
+            "final_mean_error_deg": float(np.mean([r["final_mean_error_deg"] for r in records])),
             "violating_runs": sum(r.get("keepout_violations", 0) > 0 for r in records),
             "violation_steps": int(sum(r.get("keepout_violations", 0) for r in records)),
             "compute_ms_mean": float(np.mean(ms)) if ms else float("nan"),
@@ -52,8 +53,8 @@ def _by_method(folder: Path) -> dict:
 
 
 def goals(root: Path) -> tuple[list[str], dict]:
-    lines = ["| pose source | tasks | Gauss-Newton: success, mean iterations, runs into the "
-             "box | PoseMPC: success, mean iterations, runs into the box | MPC / GN "
+    lines = ["| pose source | tasks | Gauss-Newton: success, mean iterations, final joint "
+             "error (deg), runs into the box | PoseMPC: the same | MPC / GN "
              "iterations | planning ms/step (mean, max) | goal | met? |",
              "|---|---|---|---|---|---|---|---|"]
     data = {}
@@ -75,8 +76,9 @@ def goals(root: Path) -> tuple[list[str], dict]:
                 met = mpc["success"] >= gn["success"] and ratio <= ITERATION_RATIO
             lines.append(
                 f"| {source_name} | {set_name} | {gn['success']}/{gn['runs']}, "
-                f"{gn['mean_iterations']:.1f}, {gn['violating_runs']} | "
-                f"{mpc['success']}/{mpc['runs']}, {mpc['mean_iterations']:.1f}, "
+                f"{gn['mean_iterations']:.1f}, {gn['final_mean_error_deg']:.1f}, "
+                f"{gn['violating_runs']} | {mpc['success']}/{mpc['runs']}, "
+                f"{mpc['mean_iterations']:.1f}, {mpc['final_mean_error_deg']:.1f}, "
                 f"{mpc['violating_runs']} | {ratio:.2f} | {mpc['compute_ms_mean']:.1f}, "
                 f"{mpc['compute_ms_max']:.0f} | {goal} | {'met' if met else 'missed'} |")
     return lines, data
