@@ -458,5 +458,5 @@ def test_servo_sweep_names_an_unknown_method_in_one_line(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1] == (
         "servo_sweep.py: error: argument --methods: 'foo' is not a method (choose from gn, "
-        "backprop, comma-separated)")
+        "backprop, mpc, comma-separated)")
     assert not (tmp_path / "sweep").exists()  # refused before anything runs
