@@ -329,9 +329,10 @@ def _keepout_record(station, station_context, history, boxes) -> dict:
     if not boxes:
         return {"keepout_violations": 0}
     origins = true_link_origins(station, station_context, history)
-    inside = (box_depth(origins, np.asarray(boxes, float)) > 0).any(axis=(1, 2))
+    depth = box_depth(origins, np.asarray(boxes, float))
+    inside = (depth > 0).any(axis=(1, 2))
     return {"keepout_violations": int(inside.sum()), "keepout_boxes": boxes,
-            "keepout_min_depth_m": float(-box_depth(origins, np.asarray(boxes)).max()),
+            "keepout_min_depth_m": float(-depth.max()),
             "link_origins": origins.round(4).tolist()}
 
 

@@ -28,7 +28,14 @@ import dataclasses
 import numpy as np
 
 from ..sim.baxter_model import NUM_JOINTS
-from .controller import PoseController, ServoConfig, ServoLogic, ServoState, gauss_newton_step
+from .controller import (
+    PoseController,
+    ServoConfig,
+    ServoLogic,
+    ServoState,
+    finite_difference_jacobian,
+    gauss_newton_step,
+)
 
 # MPPI's noise is correlated from step to step (an AR(1) process with this coefficient), so
 # that its rollouts are smooth motions rather than jitter that the smoothness cost rejects.
@@ -202,14 +209,16 @@ def gauss_newton_plan(rollouts: Rollouts, poses, goal, config: ServoConfig) -> n
     planner's velocity limit: the plan a planner starts from and has to beat."""
     c = config
     n = len(rollouts.joints)
-    controls = np.vstack([np.zeros((1, n)), c.fd_eps * np.eye(n)])
     x = np.asarray(poses, float)
     plan = np.empty((c.mpc_horizon, n))
+
+    def residuals(U):
+        return rollouts.step(np.broadcast_to(x, (len(U), *x.shape)), U) - goal
+
     for t in range(c.mpc_horizon):
-        moved = rollouts.step(np.broadcast_to(x, (n + 1, *x.shape)), controls)
-        r = (moved - goal).reshape(n + 1, -1)
-        step = gauss_newton_step(r[0], (r[1:] - r[0]) / c.fd_eps, c.damping)
-        plan[t] = limit_controls(step, c.u_max, c.mpc_velocity_limit)
+        r0, J = finite_difference_jacobian(residuals, n, c.fd_eps)
+        plan[t] = limit_controls(gauss_newton_step(r0, J, c.damping), c.u_max,
+                                 c.mpc_velocity_limit)
         x = rollouts.step(x[None], plan[t][None])[0]
     return plan
 
@@ -344,7 +353,10 @@ class MPCLogic(ServoLogic):
         c = dataclasses.replace(self.config, u_max=self.config.u_max * s.step_size)
         # Gauss-Newton's one-period step says how far the goal is; its plan seeds the planner.
         gn = gauss_newton_step(r0, J, c.damping)
-        gn_plan = gauss_newton_plan(self._rollouts, residuals.poses, residuals.goal, c)
+        # Gauss-Newton's plan: the first plan, and one of MPPI's seeds (iLQR starts from the
+        # last plan alone).
+        gn_plan = gauss_newton_plan(self._rollouts, residuals.poses, residuals.goal, c) \
+            if s.plan is None or c.mpc_planner == "mppi" else None
         if s.plan is None:
             plan = gn_plan
         else:  # last period's plan, one period on (1 / mpc_step of a planned step)
