@@ -13,7 +13,7 @@ import torch
 from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
-from ..control.closed_loop import observe
+from ..control.closed_loop import observe, torch_threads
 from ..control.controller import ServoConfig, ServoLogic, ServoState
 from ..control.servo_models import LearnedPoses, LearnedTransition, PointSpaceModel
 from ..learning.models import ModelConfig, build_model
@@ -94,9 +94,7 @@ def control_rates(config_path, variants: dict, height: int, width: int, steps: i
     runtime), measured interleaved: ``rounds`` rounds of ``steps`` steps of every variant
     in turn, the median round per variant. ``threads``: torch's (and the runtimes') thread
     count, the servo's own default (``ServoConfig.threads``, 1)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
+    with torch_threads(threads):
         observations = _observations(config_path, height, width)
         steppers = {name: _stepper(observations, kind, channels, height, width, precision,
                                    runtime)
@@ -111,8 +109,6 @@ def control_rates(config_path, variants: dict, height: int, width: int, steps: i
                 for _ in range(steps):
                     step()
                 seconds[name].append((time.perf_counter() - t0) / steps)
-    finally:
-        torch.set_num_threads(previous)
     return {name: 1.0 / statistics.median(s) for name, s in seconds.items()}
 
 
@@ -155,9 +151,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
     net = build_model(ModelConfig(height=height, width=width))
     servo = ServoConfig()
     logic = ServoLogic(servo)
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
+    with torch_threads(threads):
         poses = LearnedPoses(net, servo.precision)
         transition = LearnedTransition(net)
         goal_poses = poses(goal["point_cloud"])
@@ -185,8 +179,6 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
             if i >= 3:  # the first periods build oneDNN's kernels
                 for part, a, b in zip(LOOP_PARTS, clock, clock[1:]):
                     times[part].append(1000 * (b - a))
-    finally:
-        torch.set_num_threads(previous)
     out = {p: statistics.median(t) for p, t in times.items()}
     periods = np.array([times[p] for p in LOOP_PARTS])
     out["total"] = float(np.median(periods.sum(0)))

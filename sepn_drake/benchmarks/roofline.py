@@ -17,6 +17,7 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from ..control.closed_loop import torch_threads
 from ..learning.models import ModelConfig
 from ..learning.training import TrainConfig, compute_losses
 from .models import _batch, _model
@@ -113,13 +114,9 @@ def peak(precision: str, threads: int, quick: bool = False) -> dict:
     "precision", and the workloads}. Measured once per run (cached). ``quick``: smaller
     workloads (a 1024 matmul, a 60x80 convolution) for smoke runs: a lower peak."""
     n, conv = (1024, (64, 60, 80)) if quick else (MATMUL_N, CONV)
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
+    with torch_threads(threads):
         mm = matmul_gflops(n, precision, 3 if quick else 5)
         cv = conv_gflops(*conv, precision=precision, reps=3 if quick else 5)
-    finally:
-        torch.set_num_threads(previous)
     return {"precision": precision, "threads": threads, "matmul": round(mm, 2),
             "conv3x3": round(cv, 2), "peak": round(max(mm, cv), 2),
             "matmul_n": n, "conv3x3_chw": list(conv)}
