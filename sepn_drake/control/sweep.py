@@ -210,18 +210,17 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
     for r in results:
         key = f"{r['model']} {r['method']}"
         t = totals.setdefault(key, {"success": 0, "runs": 0, "iterations": [],
-                                    "violating_runs": 0, "compute_ms": []})
+                                    "violating_runs": 0, "records": []})
         t["success"] += r["success"]
         t["runs"] += 1
         t["iterations"].append(r["iterations"])
         # Records of runs made before keep-out boxes and step timing were recorded lack them.
         t["violating_runs"] += r.get("keepout_violations", 0) > 0
-        t["compute_ms"].append(r.get("compute_ms_mean", float("nan")))
+        t["records"].append(r)
     summary = {k: {"success": v["success"], "runs": v["runs"],
                    "mean_iterations": float(np.mean(v["iterations"])),
                    "violating_runs": v["violating_runs"],
-                   "mean_compute_ms": float(np.mean(ms)) if (ms := [
-                       x for x in v["compute_ms"] if np.isfinite(x)]) else float("nan")}
+                   "mean_compute_ms": _mean_compute_ms(v["records"])}
                for k, v in totals.items()}
     summary["wall_s"] = wall_s
     _write_text(out / "summary.json", json.dumps(summary, indent=1))
@@ -279,15 +278,20 @@ def summary_markdown(results: list[dict]) -> str:
             f"{np.mean([r['iterations'] for r in rs]):.1f} | "
             f"{np.mean([r['final_mean_error_deg'] for r in rs]):.1f} | {joints} | "
             f"{sum(r.get('keepout_violations', 0) > 0 for r in rs)} | "
-            f"{_mean_ms(rs)} |")
+            f"{_format_ms(_mean_compute_ms(rs))} |")
     return "\n".join(lines) + "\n"
 
 
-def _mean_ms(records) -> str:
-    """The runs' mean step compute time, or n/a for records made before it was kept."""
+def _mean_compute_ms(records) -> float:
+    """The runs' mean step compute time; NaN where no record has one (records made before
+    it was kept)."""
     ms = [r["compute_ms_mean"] for r in records
           if np.isfinite(r.get("compute_ms_mean", float("nan")))]
-    return f"{np.mean(ms):.1f}" if ms else "n/a"
+    return float(np.mean(ms)) if ms else float("nan")
+
+
+def _format_ms(ms: float) -> str:
+    return f"{ms:.1f}" if np.isfinite(ms) else "n/a"
 
 
 def parse_overrides(items: list[str]) -> dict:
