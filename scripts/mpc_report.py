@@ -14,14 +14,13 @@ for the planner comparison. A folder that is missing or unfinished is reported a
 
 import argparse
 import json
-import platform
 import re
-import subprocess
 from pathlib import Path
 
 import numpy as np
 
 from sepn_drake.control.sweep import run_records
+from sepn_drake.learning.models import cpu_info
 
 SOURCES = {"oracle": "oracle (true poses)", "ja": "SE3-Pose-Net +JA",
            "do": "SE3-Pose-Net depth-only"}
@@ -101,15 +100,6 @@ def planners(root: Path) -> tuple[list[str], dict]:
     return lines, data
 
 
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        return next(line.split(":", 1)[1].strip() for line in out.splitlines()
-                    if line.startswith("Model name"))
-    except (OSError, subprocess.CalledProcessError, StopIteration):
-        return platform.processor() or "unknown"
-
-
 def update(path: Path, tables: dict) -> None:
     """Replaces each marked table of ``path`` by the measured one."""
     text = path.read_text()
@@ -137,12 +127,12 @@ def main(argv=None) -> None:
     print("\n".join(goal_lines))
     print()
     print("\n".join(planner_lines))
-    print(f"\nCPU: {cpu_model()}")
+    print(f"\nCPU: {cpu_info()[0]}")
     if args.update:
         update(Path(args.update), {"goals": goal_lines, "planners": planner_lines})
     if args.json:
         Path(args.json).write_text(json.dumps(
-            {"cpu": cpu_model(), "goals": goal_data, "planners": planner_data}, indent=1))
+            {"cpu": cpu_info()[0], "goals": goal_data, "planners": planner_data}, indent=1))
 
 
 if __name__ == "__main__":
