@@ -60,6 +60,10 @@ class ModelConfig:
     # autoencoders (Finn et al. 2016), join the bottleneck; see KeypointHead).
     pose_head: str = "fc"
     keypoints: int = 32
+    # Flow nets: where the control (and joint angles) enter the decoder: "bottleneck" (the
+    # original's; 1x2 cells at 60x80) or "every_scale" (beyond the paper: also a per-channel
+    # scale and shift of every decoder map, so flow can be a product of control and pixel).
+    control_fusion: str = "bottleneck"
 
     @property
     def family(self) -> str:
@@ -78,6 +82,9 @@ class ModelConfig:
             raise ValueError(f"pose_head {self.pose_head!r} is not 'fc' or 'keypoints'")
         if self.keypoints < 1:
             raise ValueError(f"keypoints must be at least 1, got {self.keypoints}")
+        if self.control_fusion not in ("bottleneck", "every_scale"):
+            raise ValueError(f"control_fusion {self.control_fusion!r} is not 'bottleneck' or "
+                             "'every_scale'")
         if self.masks not in ("power", "softmax"):
             raise ValueError(f"masks {self.masks!r} is not 'power' or 'softmax'")
         if min(self.height, self.width) < 32:
@@ -191,11 +198,22 @@ class Decoder(nn.Module):
             [nn.Sequential(nn.BatchNorm2d(c[i]), nn.PReLU(c[i])) for i in (3, 2, 1, 0)])
         self.out = _deconv(c[0], out_channels)
 
-    def forward(self, features: list[torch.Tensor], size: tuple[int, int]) -> torch.Tensor:
+    def forward(self, features: list[torch.Tensor], size: tuple[int, int],
+                film: list[tuple[torch.Tensor, torch.Tensor]] | None = None) -> torch.Tensor:
+        """``film``: per upsampling stage a (scale, shift) pair, (B, C_i), applied to that
+        stage's map as x * (1 + scale) + shift."""
         x = self.bottleneck(features[-1])
-        for up, norm, skip in zip(self.ups, self.norms, reversed(features[:-1]), strict=True):
+        stages = zip(self.ups, self.norms, reversed(features[:-1]), strict=True)
+        for i, (up, norm, skip) in enumerate(stages):
             x = norm(up(x, output_size=skip.shape[-2:]) + skip)
+            if film is not None:
+                scale, shift = (t[:, :, None, None].to(x.dtype) for t in film[i])
+                x = x * (1 + scale) + shift
         return self.out(x, output_size=size)
+
+    @property
+    def stage_channels(self) -> list[int]:
+        return [norm[0].num_features for norm in self.norms]
 
 
 class KeypointHead(nn.Module):
@@ -472,6 +490,12 @@ class FlowNet(_Model):
                                    joint_angles=config.joint_angles)
         self.fuse = mlp(self.inputs.out_features, EMBED, self.flat, last_activation=True)
         self.decoder = Decoder(CHANNELS[config.channels], 3)
+        self.film = None
+        if config.control_fusion == "every_scale":
+            # Starts at the identity (scale 0, shift 0): the bottleneck-fused net at step 0.
+            self.film = nn.ModuleList(
+                mlp(self.inputs.out_features - self.flat, EMBED, 2 * c, small_last=True)
+                for c in self.decoder.stage_channels)
         with torch.no_grad():
             self.decoder.out.weight.mul_(0.01)  # start near zero flow
             self.decoder.out.bias.zero_()
@@ -482,9 +506,12 @@ class FlowNet(_Model):
         features = self.encoder(x)
         bottleneck = features[-1]
         with full_precision(x):
-            z = self.fuse(self.inputs(bottleneck, batch["control"], batch.get("joint_angles")))
+            h = self.inputs(bottleneck, batch["control"], batch.get("joint_angles"))
+            z = self.fuse(h)
+            film = None if self.film is None else [
+                layer(h[:, self.flat:]).chunk(2, dim=1) for layer in self.film]
         features[-1] = bottleneck + z.view(bottleneck.shape).to(bottleneck.dtype)
-        return {"flow": self.decoder(features, x.shape[-2:]).float()}
+        return {"flow": self.decoder(features, x.shape[-2:], film).float()}
 
 
 def build_model(config: ModelConfig) -> nn.Module:

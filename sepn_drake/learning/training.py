@@ -70,6 +70,8 @@ class TrainConfig:
     # The learning rate is multiplied by lr_decay at each of these iterations.
     lr_milestones: list[int] = dataclasses.field(default_factory=lambda: [75000])
     lr_decay: float = 0.1
+    # Beyond the paper: clip the gradient's global L2 norm to this before each step (0 = off).
+    grad_clip: float = 0.0
     # L = L_x + consistency_weight * L_p (gamma; the paper's 10).
     consistency_weight: float = 10.0
     # Beyond the paper: weight of the loss tying each pose's translation to its mask's
@@ -151,6 +153,8 @@ class TrainConfig:
         if self.select_by == "pose_resolution" and self.model.kind not in ("sepn", "sepn_ja"):
             raise ValueError("select_by: pose_resolution needs a model with poses (sepn, "
                              f"sepn_ja), not {self.model.kind!r}")
+        if self.grad_clip < 0:
+            raise ValueError(f"grad_clip must be 0 (off) or positive, got {self.grad_clip}")
         for name in ("iterations", "batch_size", "val_every", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -652,6 +656,8 @@ def _step(run: _Run, net, batch: dict, it: int, groups: dict | None) -> tuple[di
     run.optimizer.zero_grad(set_to_none=True)
     loss.backward()
     grads = gradient_norms(groups) if groups is not None else {}
+    if run.config.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(run.model.parameters(), run.config.grad_clip)
     run.optimizer.step()
     run.scheduler.step()
     return terms, grads
