@@ -205,3 +205,23 @@ def test_each_family_can_fit_rigid_motion(kind):
     err = flow_error(out["flow"], batch["flow"], valid)  # train mode: BN statistics lag
     zero = flow_error(torch.zeros_like(batch["flow"]), batch["flow"], valid)
     assert err < 0.3 * zero
+
+
+def test_flow_net_control_at_every_scale_starts_as_the_bottleneck_net():
+    # The per-stage scale and shift start at zero, so at initialisation the every-scale net
+    # predicts what the bottleneck-fused net with the same weights does; after a change of
+    # the stage layers, the control reaches the flow through them as well.
+    torch.manual_seed(0)
+    plain = build_model(ModelConfig(kind="flow_ja")).eval()
+    every = build_model(ModelConfig(kind="flow_ja", control_fusion="every_scale")).eval()
+    assert len(every.film) == 4
+    missing = every.load_state_dict(plain.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("film.") for k in missing)
+    batch = _batch(2, 60, 80)
+    torch.testing.assert_close(every(batch)["flow"], plain(batch)["flow"])
+    with torch.no_grad():
+        for layer in every.film:
+            layer[-1].weight.normal_(0, 0.1)
+    assert (every(batch)["flow"] - plain(batch)["flow"]).abs().max() > 1e-6
+    with pytest.raises(ValueError, match="control_fusion"):
+        build_model(ModelConfig(kind="flow", control_fusion="everywhere"))

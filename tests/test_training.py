@@ -136,6 +136,25 @@ def test_init_from_starts_from_a_checkpoint_and_refuses_another_model(tmp_path):
               progress=False)
 
 
+def test_grad_clip_bounds_the_gradient_before_the_step(tmp_path):
+    # Clipped to 1e-12, Adam's epsilon (1e-8) dominates its denominator: the weights barely
+    # move, where the unclipped run moves them by about the learning rate.
+    def moved(clip, out):
+        config = tiny_config("se3net_ja", iterations=2, val_every=2, grad_clip=clip)
+        torch.manual_seed(0)
+        start = build_model(config.model).state_dict()
+        result = train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path / out,
+                       progress=False)
+        end = result.model.state_dict()
+        return max((end[k] - start[k]).abs().max().item() for k in start
+                   if k.startswith("delta_head"))
+
+    assert moved(0.0, "free") > 1e-4
+    assert moved(1e-12, "clipped") < 1e-6
+    with pytest.raises(ValueError, match="grad_clip"):
+        tiny_config(grad_clip=-1.0).validate()
+
+
 def test_interrupted_run_resumes_on_the_same_loss_curve(tmp_path):
     config = tiny_config("sepn")
     a = train(config, SyntheticPairs(16), SyntheticPairs(8, seed=1), tmp_path / "a",
