@@ -59,6 +59,26 @@ def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
     assert 0 <= row["mean_iou"] <= 1
     table = (tmp_path / "eval" / "table_one.md").read_text()
     assert f"{row['flow_error']:.3f}" in table and "0.044 / 0.234" in table
+    # One ray a pixel: every pixel moves with its link, so one body per link fits exactly.
+    floor = json.loads((tmp_path / "eval" / "segmentation_floor.json").read_text())
+    assert len(floor) == 64 and "| 7 |" in (tmp_path / "eval" / "segmentation_floor.md").read_text()
+    per_link = next(r for r in floor if r["bodies"] == 7)
+    whole = next(r for r in floor if r["bodies"] == 1)
+    assert per_link["flow_error"] < 1e-6 and whole["flow_error"] >= per_link["flow_error"]
+
+
+def test_segmentation_floor_is_zero_only_where_each_moving_block_is_its_own_body():
+    from synthetic_data import SyntheticPairs
+
+    from sepn_drake.learning.evaluation import chain_segmentations, segmentation_floor
+
+    assert len(list(chain_segmentations())) == 64
+    rows = segmentation_floor(SyntheticPairs(6), pairs=6)
+    for r in rows:  # blocks 1, 2, 3 move independently: s0, s1 and e0 in the names
+        bodies = [set(b.split()) for b in r["split"].split(" | ")]
+        separate = all(sum(name in b for name in ("s0", "s1", "e0")) <= 1 for b in bodies)
+        assert (r["flow_error"] < 1e-8) == separate, r
+        assert (r["loss_3d"] < 1e-10) == separate, r
 
 
 def test_table_one_puts_test_sets_side_by_side_and_names_the_labels_used():

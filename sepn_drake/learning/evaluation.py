@@ -18,6 +18,7 @@ Behind ``scripts/evaluate.py``. For each checkpoint and each test set:
 """
 
 import csv
+import itertools
 import json
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from scipy.stats import spearmanr
 from ..data.dataset import FramePairDataset, batches, collate
 from ..data.sampling import sample_configurations
 from ..sim import se3_torch
-from ..sim.baxter_model import NUM_JOINTS
+from ..sim.baxter_model import NUM_JOINTS, PART_NAMES
 from ..sim.ground_truth import NUM_PARTS
 from ..sim.station import camera_intrinsics, joint_limits, make_station, set_arm_positions
 from ..visualize import part_image_rgb
@@ -97,6 +98,84 @@ def prediction_metrics(model, dataset, pairs: int = 800, seed: int = 0) -> dict:
     if confusion is not None:
         result.update(matched_iou(confusion))
     return result
+
+
+def chain_segmentations(links: int = NUM_PARTS):
+    """Every way to cut the arm's chain of links (part ids 1..links) into contiguous rigid
+    bodies: 2^(links-1) lists of groups, from one body to one body per link."""
+    for cuts in itertools.product((False, True), repeat=links - 1):
+        groups = [[1]]
+        for part, cut in enumerate(cuts, start=2):
+            groups.append([part]) if cut else groups[-1].append(part)
+        yield groups
+
+
+def _rigid_fit(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The weighted least-squares rigid motion of points p (N, 3) onto q: p's flow under it."""
+    w = w / w.sum()
+    cp, cq = w @ p, w @ q
+    u, _, vt = np.linalg.svd(((p - cp) * w[:, None]).T @ (q - cq))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return (p - cp) @ rotation.T + cq - p
+
+
+def segmentation_floor(dataset, pairs: int = 400, seed: int = 0, alpha: float = 0.5,
+                       beta: float = 0.01, motion_threshold: float = 2.5e-3,
+                       min_moving: int = 100) -> list[dict]:
+    """How much the losses ask for each split of the arm: per chain segmentation
+    (``chain_segmentations``), the flow error (Table I's measure) and the normalised 3D loss
+    (the trainer's, with its alpha, beta, threshold) of the best rigid motion of each body,
+    fitted to the true flow on the test pairs. A perfect SE3-Net with that segmentation
+    does no better; one body per link gives zero. Weights 1 / (alpha |f| + beta), as the
+    loss's denominator."""
+    rng = np.random.default_rng(seed)
+    indices = rng.choice(len(dataset), size=min(pairs, len(dataset)), replace=False)
+    bodies = {(a, b) for a in range(1, NUM_PARTS + 1) for b in range(a, NUM_PARTS + 1)}
+    err = {g: 0.0 for g in bodies}  # Table I's pooled cm^2 of the body's pixels
+    loss = {g: 0.0 for g in bodies}  # sum over pairs of the body's share of the 3D loss
+    moving_total = 0
+    for i in indices:
+        item = dataset[int(i)]
+        points = item["points"].numpy().reshape(3, -1).T
+        flow = item["flow"].numpy().reshape(3, -1).T
+        parts = item["parts"].numpy().ravel()
+        valid = points[:, 2] > 0
+        visible = item["visible"].numpy().ravel()
+        moves = np.abs(flow).sum(1)
+        moving_total += int((moves > 1e-3)[valid].sum())
+        n = max(int(((moves > motion_threshold) & visible).sum()), min_moving)
+        for a, b in bodies:
+            sel = valid & (parts >= a) & (parts <= b)
+            if sel.sum() < 3:
+                continue
+            denominator = alpha * np.abs(flow[sel]) + beta
+            fitted = _rigid_fit(points[sel], points[sel] + flow[sel],
+                                1.0 / denominator.mean(1))
+            residual = fitted - flow[sel]
+            err[a, b] += float(((residual * 100) ** 2).sum())
+            loss[a, b] += float((residual ** 2 / denominator).sum(1)[visible[sel]].sum()) / n
+    rows = []
+    for groups in chain_segmentations():
+        spans = [(g[0], g[-1]) for g in groups]
+        rows.append({"bodies": len(groups),
+                     "split": " | ".join(" ".join(PART_NAMES[p - 1] for p in g) for g in groups),
+                     "flow_error": sum(err[s] for s in spans) / max(moving_total, 1),
+                     "loss_3d": sum(loss[s] for s in spans) / len(indices)})
+    return rows
+
+
+def segmentation_floor_markdown(rows: list[dict], zero_flow_error: float | None = None) -> str:
+    """Per number of bodies, the split of the chain the losses favour and its floor."""
+    lines = ["| bodies | best split of the chain | flow error floor (cm^2) | 3D loss floor |"
+             + (" share of zero flow |" if zero_flow_error else ""),
+             "|---|---|---|---|" + ("---|" if zero_flow_error else "")]
+    for k in sorted({r["bodies"] for r in rows}):
+        best = min((r for r in rows if r["bodies"] == k), key=lambda r: r["loss_3d"])
+        share = f" {best['flow_error'] / zero_flow_error:.3f} |" if zero_flow_error else ""
+        lines.append(f"| {k} | {best['split']} | {best['flow_error']:.4f} | "
+                     f"{best['loss_3d']:.5f} |{share}")
+    return "\n".join(lines) + "\n"
 
 
 def matched_iou(confusion: np.ndarray) -> dict:
@@ -387,6 +466,11 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
             print(json.dumps({k: v for k, v in row.items() if k != "drift_rms"}), flush=True)
         if name == "clean" and loaded:
             mask_figure(loaded, dataset, out / "masks.png")
+        if name == "clean":
+            floor = segmentation_floor(dataset, pairs=pairs // 2)
+            (out / "segmentation_floor.json").write_text(json.dumps(floor, indent=1))
+            zero = next(r["zero_flow_error"] for r in rows if r["test_set"] == name)
+            (out / "segmentation_floor.md").write_text(segmentation_floor_markdown(floor, zero))
     (out / "evaluation.json").write_text(json.dumps(rows, indent=1))
     with open(out / "prediction_table.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=TABLE_FIELDS, extrasaction="ignore")
