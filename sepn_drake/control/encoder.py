@@ -6,6 +6,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
+from ..sim import se3
 from ..sim.baxter_model import NUM_JOINTS
 from .servo_models import point_cloud_problem
 
@@ -64,10 +65,7 @@ class TruePoses(LeafSystem):
 def project_rotations(poses: np.ndarray) -> np.ndarray:
     """(K, 3, 4) with each 3x3 block replaced by the nearest rotation (SVD)."""
     poses = np.array(poses, np.float64, copy=True)
-    U, _, Vt = np.linalg.svd(poses[:, :, :3])
-    flip = np.ones((len(poses), 3))
-    flip[:, 2] = np.sign(np.linalg.det(U @ Vt))  # a reflection is no rotation
-    poses[:, :, :3] = np.einsum("kij,kj,kjl->kil", U, flip, Vt)
+    poses[:, :, :3] = se3.nearest_rotation(poses[:, :, :3])
     return poses
 
 

@@ -29,7 +29,7 @@ from scipy.stats import spearmanr
 
 from ..data.dataset import FramePairDataset, batches, collate
 from ..data.sampling import sample_configurations
-from ..sim import se3_torch
+from ..sim import se3, se3_torch
 from ..sim.baxter_model import NUM_JOINTS, PART_NAMES
 from ..sim.ground_truth import NUM_PARTS
 from ..sim.station import camera_intrinsics, joint_limits, make_station, set_arm_positions
@@ -114,9 +114,8 @@ def _rigid_fit(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
     """The weighted least-squares rigid motion of points p (N, 3) onto q: p's flow under it."""
     w = w / w.sum()
     cp, cq = w @ p, w @ q
-    u, _, vt = np.linalg.svd(((p - cp) * w[:, None]).T @ (q - cq))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    # Kabsch: the rotation is the one nearest the transposed weighted cross-covariance.
+    rotation = se3.nearest_rotation((((p - cp) * w[:, None]).T @ (q - cq)).T)
     return (p - cp) @ rotation.T + cq - p
 
 

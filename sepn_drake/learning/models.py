@@ -193,9 +193,10 @@ class Decoder(nn.Module):
         super().__init__()
         c = channels
         self.bottleneck = nn.Sequential(nn.Conv2d(c[4], c[4], 1), nn.PReLU(c[4]))
+        self.stage_channels = [c[i] for i in (3, 2, 1, 0)]  # each upsampling stage's width
         self.ups = nn.ModuleList([_deconv(c[i + 1], c[i]) for i in (3, 2, 1, 0)])
         self.norms = nn.ModuleList(
-            [nn.Sequential(nn.BatchNorm2d(c[i]), nn.PReLU(c[i])) for i in (3, 2, 1, 0)])
+            [nn.Sequential(nn.BatchNorm2d(w), nn.PReLU(w)) for w in self.stage_channels])
         self.out = _deconv(c[0], out_channels)
 
     def forward(self, features: list[torch.Tensor], size: tuple[int, int],
@@ -210,10 +211,6 @@ class Decoder(nn.Module):
                 scale, shift = (t[:, :, None, None].to(x.dtype) for t in film[i])
                 x = x * (1 + scale) + shift
         return self.out(x, output_size=size)
-
-    @property
-    def stage_channels(self) -> list[int]:
-        return [norm[0].num_features for norm in self.norms]
 
 
 class KeypointHead(nn.Module):

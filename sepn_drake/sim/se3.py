@@ -32,3 +32,12 @@ def transform_points(X: np.ndarray, points: np.ndarray) -> np.ndarray:
 def from_rigid_transform(X) -> np.ndarray:
     """pydrake RigidTransform -> 4x4 array."""
     return np.asarray(X.GetAsMatrix4())
+
+
+def nearest_rotation(matrices: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) matrices -> the nearest rotation of each (Frobenius norm, by SVD); a
+    reflection is no rotation, so the smallest singular direction flips where needed."""
+    U, _, Vt = np.linalg.svd(np.asarray(matrices, np.float64))
+    flip = np.ones(U.shape[:-1])
+    flip[..., 2] = np.sign(np.linalg.det(U @ Vt))
+    return np.einsum("...ij,...j,...jl->...il", U, flip, Vt)
