@@ -139,18 +139,18 @@ def test_collect_resumes_and_splits_across_processes(sim_config, tmp_path):
 def test_full_disk_loses_only_the_shard_in_progress(sim_config, tmp_path):
     """A real write failure: the file-size limit (RLIMIT_FSIZE) makes the shard's write fail
     with EFBIG as a full disk fails with ENOSPC."""
-    cfg = _write_config(tiny_config(sim_config, frames=40), tmp_path / "c.yaml")
+    cfg = _write_config(tiny_config(sim_config, frames=10), tmp_path / "c.yaml")
     out = tmp_path / "data"
     args = ["--config", cfg, "--out", out, "--no-progress", "--frames"]
     command = [sys.executable, str(SCRIPT), *map(str, args)]
-    first = run_script("collect_data.py", *args, "80")
+    first = run_script("collect_data.py", *args, "20")
     assert first.returncode == 0, first.stderr
     size = (out / shard_name(0)).stat().st_size
 
     def small_files():
         resource.setrlimit(resource.RLIMIT_FSIZE, (size // 2, size // 2))
 
-    full = subprocess.run(command + ["160"], capture_output=True, text=True, timeout=120,
+    full = subprocess.run(command + ["40"], capture_output=True, text=True, timeout=120,
                           preexec_fn=small_files)
     assert full.returncode == 2
     assert f"Writing {out / shard_name(1)} failed" in full.stderr
@@ -158,7 +158,7 @@ def test_full_disk_loses_only_the_shard_in_progress(sim_config, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["collection.lock", "collection.yaml",
                                                      shard_name(0)]
     assert verify(out) == {}
-    again = run_script("collect_data.py", *args, "160")  # the limit was the process's own
+    again = run_script("collect_data.py", *args, "40")  # the limit was the process's own
     assert again.returncode == 0 and "1 recorded now" in again.stdout
 
 
@@ -333,11 +333,11 @@ def test_killed_collection_resumes_without_corruption(sim_config, tmp_path, work
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_ctrl_c_leaves_no_partial_shard(sim_config, tmp_path, workers):
-    cfg = _write_config(tiny_config(sim_config, frames=30, trajectories=2), tmp_path / "c.yaml")
+    cfg = _write_config(tiny_config(sim_config, frames=8, trajectories=2), tmp_path / "c.yaml")
     out = tmp_path / "data"
     process = subprocess.Popen(
         [sys.executable, str(SCRIPT), "--config", str(cfg), "--out", str(out), "--frames",
-         "6000", "--workers", str(workers), "--no-progress"],
+         "1600", "--workers", str(workers), "--no-progress"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         # A shell that runs pytest in the background starts it with SIGINT ignored, and a
         # child inherits that: restore the default so Ctrl-C reaches the collector.

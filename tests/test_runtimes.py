@@ -60,7 +60,20 @@ def test_runtime_matches_eager_fp32(runtime, kind, pose_head):
     torch.testing.assert_close(poses, reference, atol=1e-4, rtol=0)
 
 
+@pytest.mark.slow
 def test_compiled_pose_path_matches_eager_fp32():
+    _check_compiled_pose_path()
+
+
+def test_compiled_pose_path_smoke(monkeypatch):
+    """The fast form: the same "compile" path, its graph run by dynamo's aot_eager backend
+    rather than built into C++ by inductor."""
+    monkeypatch.setattr(runtimes, "COMPILE_BACKEND", "aot_eager")
+    torch._dynamo.reset()
+    _check_compiled_pose_path()
+
+
+def _check_compiled_pose_path():
     net = _net("sepn", "fc")
     points, q = _inputs(net)
     with torch.no_grad():

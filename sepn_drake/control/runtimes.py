@@ -42,6 +42,9 @@ import torch.nn as nn
 from ..learning.models import resolve_precision
 
 RUNTIMES = ("eager", "compile", "onnxruntime", "openvino", "openvino_int8")
+# What "compile" hands dynamo's graph to; the suite's fast form swaps in "aot_eager",
+# which captures the same graph without inductor's C++ build (20-60 s on a fresh machine).
+COMPILE_BACKEND = "inductor"
 _MODULES = {"onnxruntime": ("onnxruntime", "onnx"), "openvino": ("openvino",),
             "openvino_int8": ("onnxruntime", "onnx", "openvino")}
 # What installs the optional runtimes' packages (pyproject.toml's [fast] extra).
@@ -187,7 +190,7 @@ def _torch_encoder(net, bf16: bool, compiled: bool):
             return net.poses(precision.layout(points), joint_angles).float()
 
     if compiled:
-        run = torch.compile(run, dynamic=False)
+        run = torch.compile(run, dynamic=False, backend=COMPILE_BACKEND)
 
     @torch.no_grad()
     def encode(points, joint_angles=None):
