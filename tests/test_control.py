@@ -23,6 +23,7 @@ from sepn_drake.control.controller import (
 )
 from sepn_drake.control.encoder import PoseEncoder
 from sepn_drake.control.servo_models import (
+    JitteredPoses,
     KinematicTransition,
     LearnedPoses,
     LearnedTransition,
@@ -232,6 +233,20 @@ def test_encoder_has_the_ports_its_net_needs():
     depth_only.get_input_port().FixValue(context, AbstractValue.Make(cloud))
     poses = depth_only.get_output_port().Eval(context)
     assert poses.shape == (8, 3, 4) and poses.dtype == np.float32 and np.isfinite(poses).all()
+
+
+def test_pose_jitter_is_seeded_by_the_frame_and_its_scale_is_the_std():
+    poses = LearnedPoses(build_model(ModelConfig(kind="sepn", height=32, width=32)), "fp32")
+    rng = np.random.default_rng(0)
+    a, b = (rng.uniform(0.5, 2.0, (3, 32, 32)).astype(np.float32) for _ in range(2))
+    jittered = JitteredPoses(poses, 1e-3, seed=1)
+    assert np.array_equal(jittered(a), jittered(a))  # a function of the frame: no state
+    noise = [jittered(x) - poses(x) for x in (a, b)] + [JitteredPoses(poses, 1e-3, 2)(a)
+                                                         - poses(a)]
+    assert not np.allclose(noise[0], noise[1]) and not np.allclose(noise[0], noise[2])
+    assert 0.8e-3 < np.std(noise) < 1.2e-3 and jittered(a).dtype == np.float32
+    with pytest.raises(ValueError, match="pose_jitter"):
+        ServoConfig(pose_jitter=-1.0).validate()
 
 
 @pytest.mark.parametrize("bad", ["nan", "empty"])

@@ -43,6 +43,7 @@ from .encoder import PoseEncoder, PoseFilter, TruePoses, average_poses
 from .mpc import PoseMPC, box_depth
 from .runtimes import calibration_points
 from .servo_models import (
+    JitteredPoses,
     KinematicTransition,
     LearnedPoses,
     LearnedTransition,
@@ -142,8 +143,10 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
     calibration = None  # read only for the runtime that needs it
     if config.runtime == "openvino_int8":
         calibration = calibration_points(config.calibration_data)
-    source = builder.AddNamedSystem("encoder", PoseEncoder(LearnedPoses(
-        model.net, config.precision, config.runtime, calibration)))
+    poses = LearnedPoses(model.net, config.precision, config.runtime, calibration)
+    if config.pose_jitter > 0:
+        poses = JitteredPoses(poses, config.pose_jitter, config.pose_jitter_seed)
+    source = builder.AddNamedSystem("encoder", PoseEncoder(poses))
     builder.Connect(out("camera.point_cloud_image"), source.GetInputPort("point_cloud"))
     if model.joint_angles:
         builder.Connect(out("baxter.position_measured"), source.GetInputPort("joint_angles"))

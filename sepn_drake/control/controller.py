@@ -89,6 +89,13 @@ class ServoConfig:
     # encoder (encoder.PoseFilter); off by default.
     pose_filter: bool = False
     pose_filter_gain: float = 0.3
+    # A sensitivity probe, off (0) by default: Gaussian noise of this std (m, and unitless
+    # for the rotation entries) added to every pose a learned encoder returns, seeded by
+    # pose_jitter_seed and the frame itself (servo_models.JitteredPoses). Sweeps with a
+    # few seeds at ~1e-6 (fp32 rounding) tell a servo outcome that holds from one that
+    # turns on the encoder's last bits (docs/results.md).
+    pose_jitter: float = 0.0
+    pose_jitter_seed: int = 0
     # The goal poses: the pose source's output averaged over this many frames of the goal
     # scene (each with its own sensor noise; closed_loop.goal_poses).
     goal_frames: int = 1
@@ -152,6 +159,8 @@ class ServoConfig:
         if not 0.0 < self.pose_filter_gain <= 1.0 or self.goal_frames < 1:
             raise ValueError(f"pose_filter_gain ({self.pose_filter_gain}) must be in (0, 1] "
                              f"and goal_frames ({self.goal_frames}) >= 1.")
+        if not self.pose_jitter >= 0.0:
+            raise ValueError(f"servo pose_jitter ({self.pose_jitter}) must be >= 0.")
         if self.monitor_window < 0 or self.threads < 1:
             raise ValueError(f"monitor_window ({self.monitor_window}) must be >= 0 and "
                              f"threads ({self.threads}) >= 1.")

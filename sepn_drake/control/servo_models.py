@@ -15,6 +15,8 @@ it predicts (None: residuals not comparable step to step, which rests the model 
 a residual that can be differentiated also offers ``r.gradient(scale)`` for backprop.
 """
 
+import zlib
+
 import numpy as np
 import torch
 
@@ -94,6 +96,25 @@ class LearnedPoses:
             return self._encode(points, q)[0].numpy()
         with self.precision():  # only the encoder: the transition runs outside autocast
             return self.net.poses(self.precision.layout(points), q).float()[0].numpy()
+
+
+class JitteredPoses:
+    """A pose path's poses plus Gaussian noise of std ``scale``: how much a servo's outcome
+    depends on its encoder's last bits (``ServoConfig.pose_jitter``). The noise is a
+    function of ``seed`` and the input frame alone, so a run stays deterministic and
+    holds no state outside its Context."""
+
+    def __init__(self, poses, scale: float, seed: int = 0):
+        self.poses, self.scale, self.seed = poses, float(scale), int(seed)
+        self.joint_angles = poses.joint_angles
+        self.num_poses = poses.num_poses
+        self.image_shape = poses.image_shape
+
+    def __call__(self, points, joint_angles=None) -> np.ndarray:
+        P = self.poses(points, joint_angles)
+        frame = zlib.crc32(np.ascontiguousarray(points, np.float32).tobytes())
+        noise = np.random.default_rng([self.seed, frame]).standard_normal(P.shape)
+        return (P + self.scale * noise).astype(P.dtype)
 
 
 class LearnedTransition:
