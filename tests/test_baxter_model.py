@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -33,13 +34,32 @@ def built(tmp_path_factory):
     return config, baxter_urdf(config)
 
 
-def test_cache_is_reused_and_rebuilt_when_settings_change(built):
+def _one_mesh_description(tmp_path):
+    """A copy of the description whose every visual refers to its smallest mesh: a build
+    of it loads one mesh, not 24 (the full build is the shared fixture's)."""
+    description = _copy_description(tmp_path)
+    urdf = description / "urdf" / "baxter.urdf"
+    small = "package://example-robot-data/robots/baxter_description/meshes/base/" \
+        "pedestal_link_collision.DAE"
+    text = re.sub(r'(<visual>.*?<mesh filename=")[^"]*(")', rf"\g<1>{small}\g<2>",
+                  urdf.read_text(), flags=re.S)
+    urdf.write_text(text)
+    return description
+
+
+def test_cache_is_reused_and_rebuilt_when_settings_change(built, tmp_path):
     config, first = built
     stamp = first.stat().st_mtime_ns
     again = baxter_urdf(config)
     assert again == first and again.stat().st_mtime_ns == stamp  # reused, not rebuilt
-    other = baxter_urdf(dataclasses.replace(config, target_triangles=9000))
-    assert other.parent != first.parent  # new settings, new build
+    description = _one_mesh_description(tmp_path)
+    small = dataclasses.replace(config, cache_dir=str(tmp_path / "cache"))
+    one = baxter_urdf(small, description_dir=description)
+    assert json.loads((one.parent / "manifest.json").read_text())["meshes"]
+    assert baxter_urdf(small, description_dir=description) == one  # reused
+    other = baxter_urdf(dataclasses.replace(small, target_triangles=9000),
+                        description_dir=description)
+    assert other.parent != one.parent and other.is_file()  # new settings, new build
     manifest = json.loads((first.parent / "manifest.json").read_text())
     # Decimated about 20x (the decimator cannot cut some meshes all the way to budget).
     assert manifest["triangles"] < 20000

@@ -24,17 +24,17 @@ KEYS = {"points": ((3, 60, 80), torch.float32), "next_points": ((3, 60, 80), tor
 @pytest.fixture(scope="module")
 def data_dir(sim_config, tmp_path_factory):
     config = copy.deepcopy(sim_config)
-    config.recording.trajectory_frames = 10
+    config.recording.trajectory_frames = 6
     config.recording.trajectories_per_shard = 4
     config.recording.seed = 11
     out = tmp_path_factory.mktemp("pairs")
-    collect(config, out, 80, show_progress=False)  # 2 shards, 8 trajectories
+    collect(config, out, 48, show_progress=False)  # 2 shards, 8 trajectories
     return out
 
 
 def test_items_have_the_trainers_keys_shapes_and_types(data_dir):
     ds = FramePairDataset(data_dir, split=None)
-    assert len(ds) == 8 * (10 - 2)
+    assert len(ds) == 8 * (6 - 2)
     item = ds[len(ds) - 1]
     assert set(item) == set(KEYS)
     for key, (shape, dtype) in KEYS.items():
@@ -66,7 +66,7 @@ def test_loader_ground_truth_equals_the_stations(data_dir, station):
     context = station.CreateDefaultContext()
     port = station.GetOutputPort
     checked_moving = 0
-    for index in (3, 20, 45, 60):
+    for index in (3, 13, 22, 30):
         item = ds[index]
         key, t = ds.locate(index)
         shard, group = key.split("/")

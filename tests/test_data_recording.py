@@ -71,7 +71,8 @@ def _assert_same(a, b):
             assert a[key] == b[key], key
 
 
-def test_same_seed_gives_identical_shard(recorder, tmp_path):
+def test_same_seed_gives_identical_shard(sim_config, tmp_path):
+    recorder = Recorder(tiny_config(sim_config, frames=4, trajectories=1, sensor=True))
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
     recorder.record_shard(1, tmp_path / "a")
