@@ -94,24 +94,19 @@ def encode_ms(channels: str = "narrow", height: int = 60, width: int = 80,
               warmup: int = 5, threads: int = 0, runtime: str = "eager",
               calibration=None) -> float:
     """Median ms of the SE3-Pose-Net pose path (encoder + pose head) on one frame, on
-    ``runtime`` (``sepn_drake.control.runtimes``; "eager" is PyTorch, in bf16 with
-    ``channels_last`` as given); ``calibration``: point clouds for "openvino_int8"."""
+    ``runtime`` (``sepn_drake.control.runtimes``; "eager" is PyTorch, whose bf16 path
+    is channels-last whatever ``channels_last`` says); ``calibration``: point clouds for
+    "openvino_int8"."""
     if threads:
         torch.set_num_threads(threads)
     model = _model("sepn", channels, height, width, channels_last and runtime == "eager")
     model.eval()
     points = _batch(1, height, width, channels_last and runtime == "eager")["points"]
-    if runtime != "eager":
-        run = pose_encoder(model, runtime, precision, threads=threads or None,
-                           calibration=calibration)
-        return _median_ms(lambda: run(points), steps, warmup)
-
-    @torch.no_grad()
-    def encode():
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
-            model.poses(points)
-
-    return _median_ms(encode, steps, warmup)
+    # Every runtime through pose_encoder, eager included: the path the servo runs (eager
+    # fp32 is the folded channels-last encoder, eager bf16 autocast + channels-last).
+    run = pose_encoder(model, runtime, precision, threads=threads or None,
+                       calibration=calibration)
+    return _median_ms(lambda: run(points), steps, warmup)
 
 
 def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: int = 60) -> float:

@@ -4,7 +4,9 @@ per-frame network call.
 ``pose_encoder(net, runtime, precision)`` returns ``f(points, joint_angles=None)`` ->
 (B, K, 3, 4) float32 poses, the same as ``net.poses`` under the servo's precision:
 
-- ``"eager"``: plain PyTorch (the fallback; always available).
+- ``"eager"``: plain PyTorch (the fallback; always available). In fp32 the encoder runs
+  as ``FoldedEncoder`` (BatchNorm folded into the convolutions, functional calls): the
+  same poses to ~1e-6, without the per-module overhead that dominated the 60x80 step.
 - ``"compile"``: ``torch.compile`` (inductor; needs a C compiler at the first call).
 - ``"onnxruntime"``: exported to ONNX, run by ONNX Runtime (fp32 only).
 - ``"openvino"``: converted by OpenVINO from the PyTorch module (fp32, or bf16 where
@@ -38,8 +40,10 @@ import tempfile
 import numpy as np
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from ..learning.models import resolve_precision
+from ..sim import se3
 
 RUNTIMES = ("eager", "compile", "onnxruntime", "openvino", "openvino_int8")
 # What "compile" hands dynamo's graph to; the suite's fast form swaps in "aot_eager",
@@ -182,10 +186,101 @@ class Precision:
         return points.contiguous(memory_format=torch.channels_last) if self.bf16 else points
 
 
+class FoldedEncoder:
+    """An eval-mode net's encoder for fp32 inference, on its weights at build time: each
+    block Conv -> MaxPool -> BatchNorm -> PReLU as three functional calls. Where every
+    BatchNorm scale of a block is positive it commutes with the max-pool, so scale and
+    shift go into the convolution's weights and bias; otherwise it stays one affine op
+    after the pool. It runs channels-last: torch's channels-first max-pool is scalar code,
+    5-6x slower there (the 60x80 net's pools cost half as much as its convolutions).
+    Returns every block's output, as ``Encoder`` does."""
+
+    def __init__(self, encoder: nn.Module):
+        self.blocks = []
+        with torch.no_grad():
+            for conv, pool, bn, prelu in encoder.blocks:
+                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                shift = bn.bias - bn.running_mean * scale
+                if pool.kernel_size != 2 or pool.stride != 2 or conv.bias is not None:
+                    raise ValueError("FoldedEncoder expects Encoder's blocks (bias-free "
+                                     "convolution, 2x2 max-pool)")
+                if bool((scale > 0).all()):  # max(a x + b) = a max(x) + b for a > 0
+                    fold = (conv.weight * scale[:, None, None, None], shift, None)
+                else:
+                    fold = (conv.weight, None, (scale[:, None, None], shift[:, None, None]))
+                weight, bias, affine = fold
+                self.blocks.append((weight.contiguous(memory_format=torch.channels_last),
+                                    bias, conv.padding, affine,
+                                    prelu.weight.detach().clone()))
+
+    def __call__(self, x: torch.Tensor) -> list[torch.Tensor]:
+        x = x.contiguous(memory_format=torch.channels_last)
+        features = []
+        for weight, bias, padding, affine, slope in self.blocks:
+            x = F.max_pool2d(F.conv2d(x, weight, bias, 1, padding), 2)
+            if affine is not None:
+                x = torch.addcmul(affine[1], x, affine[0])
+            x = F.prelu(x, slope)
+            features.append(x)
+        return features
+
+
+def _numpy_layers(sequential: nn.Sequential) -> list:
+    """An ``mlp``'s layers as numpy float32: ("linear", W^T, b) and ("prelu", slope)."""
+    layers = []
+    for m in sequential:
+        w = m.weight.detach().float().numpy().copy()
+        if isinstance(m, nn.Linear):
+            layers.append(("linear", w.T.copy(), m.bias.detach().float().numpy().copy()))
+        elif isinstance(m, nn.PReLU):
+            layers.append(("prelu", w))
+        else:
+            raise ValueError(f"an mlp holds Linear and PReLU layers, not {type(m).__name__}")
+    return layers
+
+
+def _run_layers(layers, x: np.ndarray) -> np.ndarray:
+    for kind, a, *b in layers:
+        x = x @ a + b[0] if kind == "linear" else np.where(x >= 0, x, a * x)
+    return x
+
+
+class NumpyTransition:
+    """An eval-mode ``PoseTransition`` in NumPy float32 for inference, on its weights at
+    build time. A servo step's rollouts are some thirty ops on a handful of rows: ~5-10 us
+    each in torch, ~1-2 us in numpy (a batch-7 rollout 85 us against 250). The first output
+    layer is split into its pose-embedding and control columns, so that the poses' share is
+    computed once a step (``embed_poses``) for every control tried (``deltas``)."""
+
+    def __init__(self, transition: nn.Module):
+        self.poses = _numpy_layers(transition.poses)
+        self.control = _numpy_layers(transition.control)
+        out = _numpy_layers(transition.out)
+        kind, W, b = out[0]
+        half = W.shape[0] // 2  # the input is [pose embedding, control embedding]
+        self._W_poses, self._b, self._W_control = W[:half], b, W[half:]
+        self.out = out[1:]
+
+    def embed_poses(self, poses: np.ndarray) -> np.ndarray:
+        """(K, 3, 4) poses -> their term of the first output layer (1, width)."""
+        e = _run_layers(self.poses, np.asarray(poses, np.float32).reshape(1, -1))
+        return e @ self._W_poses + self._b
+
+    def deltas(self, embedded: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """(B, K, 3, 4) deltas D for (B, 7) controls from ``embed_poses``' output."""
+        c = _run_layers(self.control, np.asarray(controls, np.float32))
+        x = _run_layers(self.out, c @ self._W_control + embedded).reshape(len(c), -1, 6)
+        return np.concatenate([se3.axis_angle_to_rotation(x[..., 3:]), x[..., :3, None]], -1)
+
+
 def _torch_encoder(net, bf16: bool, compiled: bool):
     precision = Precision(net, "bf16" if bf16 else "fp32")
+    folded = None if bf16 or compiled else FoldedEncoder(net.encoder)
 
     def run(points, joint_angles=None):
+        if folded is not None:
+            net.check_input(points)
+            return net._poses(folded(points), points, joint_angles)
         with precision():
             return net.poses(precision.layout(points), joint_angles).float()
 

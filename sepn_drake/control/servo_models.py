@@ -20,11 +20,11 @@ import zlib
 import numpy as np
 import torch
 
-from ..sim import se3_torch
+from ..sim import se3, se3_torch
 from ..sim.baxter_model import NUM_JOINTS, RIGHT_ARM_JOINTS
 from ..sim.ground_truth import flow_from_link_poses
 from ..sim.station import arm_instance, arm_link_bodies
-from .runtimes import Precision, pose_encoder
+from .runtimes import NumpyTransition, Precision, pose_encoder
 
 
 def point_cloud_problem(points: np.ndarray) -> str:
@@ -37,22 +37,30 @@ def point_cloud_problem(points: np.ndarray) -> str:
 
 
 def _full_controls(U, joints) -> torch.Tensor:
-    U = torch.as_tensor(np.asarray(U), dtype=torch.float32)
-    full = torch.zeros(len(U), NUM_JOINTS)
-    full[:, torch.as_tensor(joints)] = U
-    return full
+    # In numpy: on a (7, 7) array its ops cost a microsecond, torch's index_put tens.
+    U = np.asarray(U)
+    full = np.zeros((len(U), NUM_JOINTS), np.float32)
+    full[:, joints] = U
+    return torch.from_numpy(full)
 
 
 class _TorchResidual:
-    """r(U) for numpy callers, plus the autograd gradient of the error at u = 0."""
+    """r(U) for numpy callers, plus the autograd gradient of the error at u = 0.
+    ``numpy_fn``, where given, computes r(U) for the calls (the same function as ``fn``,
+    without torch's per-op cost); ``fn`` then serves the gradient only."""
 
-    def __init__(self, fn, joints, horizon=1.0):
+    def __init__(self, fn, joints, horizon=1.0, numpy_fn=None):
         self._fn = fn
+        self._numpy_fn = numpy_fn
         self.horizon = horizon
         self._joints = joints
 
     def __call__(self, U):
-        with torch.no_grad():
+        if self._numpy_fn is not None:
+            return self._numpy_fn(_full_controls(U, self._joints).numpy()).astype(np.float64)
+        # inference_mode, not no_grad: ~10% off the servo step (no autograd bookkeeping
+        # at all); nothing it makes leaves as a tensor.
+        with torch.inference_mode():
             return self._fn(_full_controls(U, self._joints)).double().numpy()
 
     def gradient(self, scale):
@@ -81,21 +89,18 @@ class LearnedPoses:
         self.joint_angles = net.config.joint_angles
         self.num_poses = net.config.num_parts
         self.image_shape = (net.config.height, net.config.width)
-        self._encode = None
-        if runtime != "eager":
-            self._encode = pose_encoder(self.net, runtime, self.precision.name,
-                                        calibration=calibration)
+        # Every runtime, eager included, is built on the net's weights now (eager fp32
+        # folds BatchNorm into its convolutions): build a new LearnedPoses after training.
+        self._encode = pose_encoder(self.net, runtime, self.precision.name,
+                                    calibration=calibration)
 
-    @torch.no_grad()
+    @torch.inference_mode()  # as _TorchResidual: the poses leave as numpy
     def __call__(self, points, joint_angles=None) -> np.ndarray:
         points = torch.as_tensor(np.asarray(points))[None].float()
         q = None
         if self.joint_angles:
             q = torch.as_tensor(np.asarray(joint_angles))[None].float()
-        if self._encode is not None:
-            return self._encode(points, q)[0].numpy()
-        with self.precision():  # only the encoder: the transition runs outside autocast
-            return self.net.poses(self.precision.layout(points), q).float()[0].numpy()
+        return self._encode(points, q)[0].numpy()
 
 
 class JitteredPoses:
@@ -126,17 +131,32 @@ class LearnedTransition:
         self.net = net.eval()
         self.horizon = horizon
         self.num_poses = net.config.num_parts
+        # The residuals' calls run on the net's weights at build time (a NumpyTransition):
+        # build a new LearnedTransition after training.
+        self._numpy = NumpyTransition(self.net.transition)
 
     def residuals(self, poses, goal_poses, joints):
-        P = torch.as_tensor(poses)[None]
-        goal = torch.as_tensor(goal_poses)
+        transition = self.net.transition
+        # The poses' branch of the transition, once for every control the step tries (the
+        # finite-difference batch, the monitor's): the residuals differentiate in u only.
+        # D P as one matmul with P's homogeneous form (se3_torch.compose takes six ops).
+        P = np.asarray(poses, np.float32)
+        P_h = np.concatenate([P, np.broadcast_to(np.float32([[[0, 0, 0, 1]]]),
+                                                 (len(P), 1, 4))], axis=1)
+        goal = np.asarray(goal_poses, np.float32)
+        embedded = self._numpy.embed_poses(P)
 
-        def fn(controls):
-            batch = P.expand(len(controls), -1, -1, -1)
-            predicted = se3_torch.compose(self.net.transition(batch, controls), batch)
-            return (predicted - goal).flatten(1)
+        def numpy_fn(controls):
+            return (self._numpy.deltas(embedded, controls) @ P_h - goal).reshape(
+                len(controls), -1)
 
-        return _TorchResidual(fn, joints, self.horizon)
+        def fn(controls):  # the same in torch, for the gradient (the backprop method)
+            with torch.no_grad():
+                embedded = transition.embed_poses(torch.from_numpy(P)[None])
+            deltas = transition.deltas(embedded, controls)
+            return (deltas @ torch.from_numpy(P_h) - torch.from_numpy(goal)).flatten(1)
+
+        return _TorchResidual(fn, joints, self.horizon, numpy_fn)
 
     def predict(self, poses, command) -> np.ndarray:
         """The poses (K, 3, 4) one servo period after ``poses`` under the joint velocities
@@ -154,14 +174,6 @@ class LearnedTransition:
         moved = se3_torch.compose(self.net.transition(P, u), P).double().numpy()
         P = P.double().numpy()
         return P + (moved - P) * (periods / self.horizon)
-
-
-def _cross_matrices(axes: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) matrices [a]x with [a]x v = a x v, for the unit axes (n, 3)."""
-    K = np.zeros((len(axes), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = axes[:, 2], -axes[:, 1], axes[:, 0]
-    return K
 
 
 class KinematicTransition:
@@ -198,7 +210,7 @@ class KinematicTransition:
         # planner's rollouts call this hundreds of times a period).
         X_BM = np.asarray(X_BM)
         axes_B = np.einsum("kij,kj->ki", X_BM[:, :3, :3], np.asarray(axes, float))
-        self._K = _cross_matrices(axes_B)
+        self._K = se3.cross_matrices(axes_B)
         self._K2 = self._K @ self._K
         self._p_BM = X_BM[:, :3, 3]
 

@@ -17,6 +17,7 @@ Precision: the convolutions may run under bf16 autocast; the vector heads, the S
 and the transform layer always run in fp32 (small pose deltas deserve it).
 """
 
+import contextlib
 import dataclasses
 import functools
 import platform
@@ -143,7 +144,11 @@ def resolve_precision(precision: str) -> str:
 
 
 def full_precision(x: torch.Tensor):
-    """A context that switches autocast off, for the vector heads and the SE(3) maths."""
+    """A context that switches autocast off, for the vector heads and the SE(3) maths (a
+    no-op context where autocast is off already: entering torch.autocast costs more than
+    a small layer, and the fp32 servo enters it several times a step)."""
+    if not torch.is_autocast_enabled(x.device.type):
+        return contextlib.nullcontext()
     return torch.autocast(x.device.type, enabled=False)
 
 
@@ -355,10 +360,20 @@ class PoseTransition(nn.Module):
         self.out = mlp(2 * EMBED, 256, 128, num_parts * 6, small_last=True)
 
     def forward(self, poses: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
+        return self.deltas(self.embed_poses(poses), control)
+
+    def embed_poses(self, poses: torch.Tensor) -> torch.Tensor:
+        """The poses' branch alone: a servo embeds its current poses once for all the
+        controls it tries (``deltas`` broadcasts a batch-1 embedding over them)."""
         with full_precision(poses):
-            h = torch.cat([self.poses(poses.float().flatten(1)),
+            return self.poses(poses.float().flatten(1))
+
+    def deltas(self, embedded: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
+        """The deltas D_t from embedded poses (B or 1, 256) and controls (B, n)."""
+        with full_precision(control):
+            h = torch.cat([embedded.expand(len(control), -1),
                            self.control(control.float())], dim=1)
-            return se3_torch.pose_to_matrix(self.out(h).view(len(poses), -1, 6))
+            return se3_torch.pose_to_matrix(self.out(h).view(len(control), -1, 6))
 
 
 # ----------------------------------------------------------------------------------------

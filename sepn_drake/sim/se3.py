@@ -41,3 +41,24 @@ def nearest_rotation(matrices: np.ndarray) -> np.ndarray:
     flip = np.ones(U.shape[:-1])
     flip[..., 2] = np.sign(np.linalg.det(U @ Vt))
     return np.einsum("...ij,...j,...jl->...il", U, flip, Vt)
+
+
+def cross_matrices(v: np.ndarray) -> np.ndarray:
+    """(..., 3) vectors -> (..., 3, 3) matrices [v]x, with [v]x w = v x w."""
+    v = np.asarray(v)
+    K = np.zeros(v.shape + (3,), v.dtype)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return K
+
+
+def axis_angle_to_rotation(v: np.ndarray) -> np.ndarray:
+    """(..., 3) axis-angle vectors -> (..., 3, 3) rotations, in v's dtype: Rodrigues,
+    R = I + a [v]x + b [v]x^2 with a = sin t / t, b = (1 - cos t) / t^2 (t = |v|), written
+    with sinc as ``se3_torch.axis_angle_to_rotation`` is, so no small-angle branch."""
+    v = np.asarray(v)
+    theta = np.sqrt((v * v).sum(-1))[..., None, None]
+    a = np.sinc(theta / np.pi)
+    b = 0.5 * np.sinc(theta / (2 * np.pi)) ** 2
+    K = cross_matrices(v)
+    return np.eye(3, dtype=v.dtype) + a * K + b * (K @ K)

@@ -1,18 +1,37 @@
 """Batched, differentiable SE(3) in torch.
 
 Transforms are (..., 3, 4) matrices [R | t] (the models' working form) or (..., 4, 4)
-homogeneous matrices; a 6-D pose is [t (3), axis-angle (3)]. Rotation conversions come
+homogeneous matrices; a 6-D pose is [t (3), axis-angle (3)]. Axis-angle to rotation is
+Rodrigues' formula here (``axis_angle_to_rotation``); the other rotation conversions come
 from ``roma`` (unit-quaternion based, stable near 0 and pi); the numpy counterparts for
 4x4 arrays are in ``sepn_drake.sim.se3``.
 """
 
+import math
+
 import roma
 import torch
 
+# v @ _SKEW is the row-major [v]x, the cross-product matrix of v.
+_SKEW = torch.zeros(3, 9)
+for _i, _j, _k, _sign in ((0, 5, 7, -1), (1, 6, 2, -1), (2, 1, 3, -1)):
+    _SKEW[_i, _j], _SKEW[_i, _k] = _sign, -_sign
+
 
 def axis_angle_to_rotation(rotvec: torch.Tensor) -> torch.Tensor:
-    """(..., 3) axis-angle vectors -> (..., 3, 3) rotation matrices."""
-    return roma.rotvec_to_rotmat(rotvec)
+    """(..., 3) axis-angle vectors -> (..., 3, 3) rotation matrices.
+
+    Rodrigues, R = I + a [v]x + b [v]x^2 with a = sin t / t and b = (1 - cos t) / t^2
+    (t = |v|) written with sinc, so that it needs no small-angle branch and its gradient
+    is finite at 0: about a dozen tensor ops where roma's rotvec_to_rotmat takes ~35,
+    which made it a fifth of the servo's transition rollouts."""
+    theta = torch.linalg.vector_norm(rotvec, dim=-1, keepdim=True)[..., None]
+    a = torch.sinc(theta / math.pi)
+    b = 0.5 * torch.sinc(theta / (2 * math.pi)) ** 2
+    K = (rotvec @ _SKEW.to(rotvec)).unflatten(-1, (3, 3))
+    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
+    # [v]x^2 = v v^T - t^2 I
+    return eye + a * K + b * (rotvec[..., :, None] * rotvec[..., None, :] - theta ** 2 * eye)
 
 
 def rotation_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
