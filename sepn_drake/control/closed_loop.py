@@ -401,14 +401,14 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
         jitter_camera(loop.station, loop.station.GetMyMutableContextFromRoot(context),
                       station_config.noise, np.random.default_rng(seed))
     target_q = goal_configuration(task, config)
-    _fix_goal(loop, context, target_q, task.start, config.goal_frames,
-              station_config.camera.fps)
-
-    run = ServoRun(loop, simulator, 1.0 / config.rate_hz)
-    start = time.perf_counter()
-    if meshcat is not None:
-        meshcat.StartRecording(frames_per_second=30.0)
+    # The goal's encoding too runs on the servo's threads: its sums follow the thread count.
     with torch_threads(config.threads):
+        _fix_goal(loop, context, target_q, task.start, config.goal_frames,
+                  station_config.camera.fps)
+        run = ServoRun(loop, simulator, 1.0 / config.rate_hz)
+        start = time.perf_counter()
+        if meshcat is not None:
+            meshcat.StartRecording(frames_per_second=30.0)
         while not run.state.done and run.steps <= config.max_steps + 1:
             run.advance()
             if progress is not None:
