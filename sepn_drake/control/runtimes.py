@@ -270,7 +270,7 @@ class NumpyTransition:
         """(B, K, 3, 4) deltas D for (B, 7) controls from ``embed_poses``' output."""
         c = _run_layers(self.control, np.asarray(controls, np.float32))
         x = _run_layers(self.out, c @ self._W_control + embedded).reshape(len(c), -1, 6)
-        return np.concatenate([se3.axis_angle_to_rotation(x[..., 3:]), x[..., :3, None]], -1)
+        return se3.pose_to_matrix(x)
 
 
 def _torch_encoder(net, bf16: bool, compiled: bool):
@@ -278,9 +278,10 @@ def _torch_encoder(net, bf16: bool, compiled: bool):
     folded = None if bf16 or compiled else FoldedEncoder(net.encoder)
 
     def run(points, joint_angles=None):
-        if folded is not None:
+        if folded is not None:  # the head's small SE(3) maths in numpy (a dozen ops)
             net.check_input(points)
-            return net._poses(folded(points), points, joint_angles)
+            vectors = net.pose_vectors(folded(points), points, joint_angles)
+            return torch.from_numpy(se3.pose_to_matrix(vectors.numpy()))
         with precision():
             return net.poses(precision.layout(points), joint_angles).float()
 

@@ -425,13 +425,17 @@ class SE3PoseNet(_Model):
         self.transition = PoseTransition(K, n)
 
     def _poses(self, features, points, joint_angles) -> torch.Tensor:
+        return se3_torch.pose_to_matrix(self.pose_vectors(features, points, joint_angles))
+
+    def pose_vectors(self, features, points, joint_angles) -> torch.Tensor:
+        """The pose head's (B, K, 6) [t, axis-angle] from the encoder's ``features``."""
         keypoints = None if self.keypoints is None else self.keypoints(features, points)
         with full_precision(points):
             h = self.pose_inputs(features[-1], joint_angles=joint_angles)
             if keypoints is not None:
                 h = torch.cat([h, keypoints], dim=1)
             p = self.pose_head(h)
-            return se3_torch.pose_to_matrix(p.view(len(p), -1, 6))
+            return p.view(len(p), -1, 6)
 
     def poses(self, points: torch.Tensor, joint_angles: torch.Tensor | None = None):
         """The pose path (encoder + pose head, no mask decoder): all the controller needs.

@@ -55,10 +55,16 @@ def cross_matrices(v: np.ndarray) -> np.ndarray:
 def axis_angle_to_rotation(v: np.ndarray) -> np.ndarray:
     """(..., 3) axis-angle vectors -> (..., 3, 3) rotations, in v's dtype: Rodrigues,
     R = I + a [v]x + b [v]x^2 with a = sin t / t, b = (1 - cos t) / t^2 (t = |v|), written
-    with sinc as ``se3_torch.axis_angle_to_rotation`` is, so no small-angle branch."""
+    with numpy's sinc, which needs no small-angle branch."""
     v = np.asarray(v)
     theta = np.sqrt((v * v).sum(-1))[..., None, None]
     a = np.sinc(theta / np.pi)
     b = 0.5 * np.sinc(theta / (2 * np.pi)) ** 2
     K = cross_matrices(v)
     return np.eye(3, dtype=v.dtype) + a * K + b * (K @ K)
+
+
+def pose_to_matrix(pose: np.ndarray) -> np.ndarray:
+    """(..., 6) poses [t, axis-angle] -> (..., 3, 4) transforms [R | t], in pose's dtype."""
+    pose = np.asarray(pose)
+    return np.concatenate([axis_angle_to_rotation(pose[..., 3:]), pose[..., :3, None]], -1)

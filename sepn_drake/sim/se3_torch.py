@@ -7,8 +7,6 @@ from ``roma`` (unit-quaternion based, stable near 0 and pi); the numpy counterpa
 4x4 arrays are in ``sepn_drake.sim.se3``.
 """
 
-import math
-
 import roma
 import torch
 
@@ -21,17 +19,20 @@ for _i, _j, _k, _sign in ((0, 5, 7, -1), (1, 6, 2, -1), (2, 1, 3, -1)):
 def axis_angle_to_rotation(rotvec: torch.Tensor) -> torch.Tensor:
     """(..., 3) axis-angle vectors -> (..., 3, 3) rotation matrices.
 
-    Rodrigues, R = I + a [v]x + b [v]x^2 with a = sin t / t and b = (1 - cos t) / t^2
-    (t = |v|) written with sinc, so that it needs no small-angle branch and its gradient
-    is finite at 0: about a dozen tensor ops where roma's rotvec_to_rotmat takes ~35,
-    which made it a fifth of the servo's transition rollouts."""
-    theta = torch.linalg.vector_norm(rotvec, dim=-1, keepdim=True)[..., None]
-    a = torch.sinc(theta / math.pi)
-    b = 0.5 * torch.sinc(theta / (2 * math.pi)) ** 2
+    Rodrigues, R = I + a [v]x + b [v]x^2 with a = sin t / t and b = (1 - cos t) / t^2 =
+    (sin(t/2) / (t/2))^2 / 2 (t = |v|; no cancellation), Taylor below t = 1e-4 so that
+    the gradient is finite at 0: about a dozen tensor ops where roma's rotvec_to_rotmat
+    takes ~35, and only ops that ONNX and OpenVINO convert (not sinc)."""
+    theta2 = (rotvec * rotvec).sum(-1, keepdim=True)[..., None]
+    small = theta2 < 1e-8
+    theta = torch.sqrt(torch.where(small, torch.ones_like(theta2), theta2))
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    half = torch.where(small, 1 - theta2 / 24, torch.sin(theta / 2) / (theta / 2))
+    b = 0.5 * half * half
     K = (rotvec @ _SKEW.to(rotvec)).unflatten(-1, (3, 3))
     eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
     # [v]x^2 = v v^T - t^2 I
-    return eye + a * K + b * (rotvec[..., :, None] * rotvec[..., None, :] - theta ** 2 * eye)
+    return eye + a * K + b * (rotvec[..., :, None] * rotvec[..., None, :] - theta2 * eye)
 
 
 def rotation_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
