@@ -11,7 +11,8 @@ slowdown="${SLOWDOWN:-2.8}"
 group=/sys/fs/cgroup/cpu/sepn_drake_slow
 mkdir -p "$group"
 period=$(cat "$group/cpu.cfs_period_us")
-python3 -c "import os; print(int(os.cpu_count() * $period / $slowdown))" > "$group/cpu.cfs_quota_us"
+quota=$(python3 -c "import os; print(int(os.cpu_count() * $period / $slowdown))")
+echo "$quota" > "$group/cpu.cfs_quota_us"
 echo $$ > "$group/cgroup.procs"
 flags="$(mktemp)"
 trap 'rm -f "$flags"' EXIT

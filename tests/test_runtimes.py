@@ -128,9 +128,11 @@ def test_int8_runtime_runs_int8_convolutions_close_to_eager_fp32(kind, pose_head
     poses = encode(points, q)
     assert poses.shape == reference.shape and poses.dtype == torch.float32
     # Quantised (fp32 runtimes agree to ~1e-6), and close: ~1e-3 measured on these small
-    # untrained nets (the trained 60x80 checkpoint's poses move by ~4e-2: docs/benchmarks.md).
+    # untrained nets with VNNI, 1.5e-2 with oneDNN kept off it (ONEDNN_MAX_CPU_ISA=
+    # AVX512_CORE: 16-bit intermediate sums); the trained 60x80 checkpoint's poses move
+    # by ~4e-2 (docs/benchmarks.md).
     error = float((poses - reference).abs().max())
-    assert 1e-5 < error < 1e-2, error
+    assert 1e-5 < error < 3e-2, error
     convolutions = {op.get_rt_info()["runtimePrecision"].astype(str)
                     for op in encode.compiled_model.get_runtime_model().get_ops()
                     if op.get_rt_info()["layerType"].astype(str) == "Convolution"}
