@@ -52,6 +52,8 @@ def test_main_job_servos_task0(tmp_path):
     assert len(result["final_joint_error_deg"]) == 7
     assert result["task"] == "task0" and result["method"] == "gn"
     assert result["success"], result  # the shipped +JA model servos task 0
+    parts = result["period_ms"]  # what each part of a period took, the step among them
+    assert set(parts) >= {"simulate", "render", "resize", "encoder", "controller", "total"}
     for name in ("convergence.png", "replay.html", "diagram.dot"):
         assert (tmp_path / name).stat().st_size > 0
 

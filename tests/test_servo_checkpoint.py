@@ -157,3 +157,17 @@ def test_servo_result_does_not_depend_on_the_callers_torch_threads(sim_config):
     assert runs[0]["pose_errors"] == runs[1]["pose_errors"]
     assert runs[0]["joint_errors_deg"] == runs[1]["joint_errors_deg"]
     assert runs[0]["model_inputs"] == "depth"
+
+
+def test_period_parts_time_a_shipped_joint_angle_model(sim_config):
+    """The main job's per-part report, on the shipped +JA net (it reads joint angles)."""
+    from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR
+    from sepn_drake.control.closed_loop import load_servo_model
+    from sepn_drake.control.loop_timing import LOOP_PARTS, closed_loop_parts
+
+    net = load_servo_model(str(MODELS_DIR / "checkpoints" / "sepn_ja_cpu_60x80.pt"),
+                           sim_config).net
+    parts = closed_loop_parts(DIAGRAMS_DIR / "sim.yaml", 60, 80, (240, 320), frames=2,
+                              net=net)
+    assert all(parts[p] > 0 for p in LOOP_PARTS)
+    assert parts["real_camera"] < parts["sensor"] < parts["total"]

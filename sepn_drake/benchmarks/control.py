@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import torch
-from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
 from ..control.closed_loop import observe, torch_threads
@@ -120,68 +119,3 @@ def control_hz(config_path, kind: str, channels: str, height: int, width: int,
     SE3-Pose-Nets only)."""
     return control_rates(config_path, {"x": (kind, channels, precision, runtime)}, height,
                          width, steps, 1, threads)["x"]
-
-
-LOOP_PARTS = ("simulate", "render", "resize", "encoder", "controller")
-
-
-def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
-                      frames: int = 50, threads: int = 1) -> dict:
-    """What each part of one closed-loop servo period costs, median ms over ``frames``
-    periods: ``simulate`` (the station's dynamics over one period under the last command),
-    ``render`` (depth and labels at the ``sensor`` resolution (H, W), with the part image),
-    ``resize`` (to the model's height x width points and parts), ``encoder`` (the pose
-    path) and ``controller`` (finite-difference rollouts and the solve), as the main job's
-    loop runs them, with the servo's defaults (precision "auto", eager, 1 thread) and an
-    untrained narrow SE3-Pose-Net (speed does not depend on the weights), its command
-    applied to the arm. Also medians of sums over the same periods: ``total`` (all
-    parts), ``sensor`` (render + resize + encoder + controller: a 240x320 sensor feeding
-    the model, no simulation) and ``real_camera`` (resize + encoder + controller: what is
-    left where a real camera delivers the image). Wall-clock ms, as the user sees them."""
-    config = load_station_config(config_path)
-    config.camera.height, config.camera.width = height, width
-    config.camera.sensor_height, config.camera.sensor_width = sensor or (0, 0)
-    station = make_station(config)
-    simulator = Simulator(station)
-    context = simulator.get_mutable_context()
-    set_arm_positions(station, context, np.add(config.arm.initial_positions, 0.3))
-    goal = observe(station, context)
-    set_arm_positions(station, context, config.arm.initial_positions)
-    torch.manual_seed(0)
-    net = build_model(ModelConfig(height=height, width=width))
-    servo = ServoConfig()
-    logic = ServoLogic(servo)
-    with torch_threads(threads):
-        poses = LearnedPoses(net, servo.precision)
-        transition = LearnedTransition(net)
-        goal_poses = poses(goal["point_cloud"])
-        command = station.GetInputPort("baxter.velocity_command")
-        renders = [station.GetOutputPort(n) for n in ("sensor.depth_image",
-                                                        "sensor.part_image")]
-        cloud = station.GetOutputPort("camera.point_cloud_image")
-        dt = 1.0 / servo.rate_hz
-        state, times = ServoState(), {p: [] for p in LOOP_PARTS}
-        for i in range(frames + 3):
-            clock = [time.perf_counter()]
-            command.FixValue(context, state.command)
-            simulator.AdvanceTo(context.get_time() + dt)
-            clock.append(time.perf_counter())
-            for port in renders:
-                port.Eval(context)
-            clock.append(time.perf_counter())
-            points = cloud.Eval(context)
-            clock.append(time.perf_counter())
-            current = poses(points)
-            clock.append(time.perf_counter())
-            state = logic.step(ServoState() if state.done else state,
-                               transition.residuals(current, goal_poses, logic.joints))
-            clock.append(time.perf_counter())
-            if i >= 3:  # the first periods build oneDNN's kernels
-                for part, a, b in zip(LOOP_PARTS, clock, clock[1:]):
-                    times[part].append(1000 * (b - a))
-    out = {p: statistics.median(t) for p, t in times.items()}
-    periods = np.array([times[p] for p in LOOP_PARTS])
-    out["total"] = float(np.median(periods.sum(0)))
-    out["sensor"] = float(np.median(periods[1:].sum(0)))
-    out["real_camera"] = float(np.median(periods[2:].sum(0)))
-    return out

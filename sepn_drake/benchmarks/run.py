@@ -12,6 +12,7 @@ from collections.abc import Callable
 import torch
 
 from ..config import DIAGRAMS_DIR, REPO_ROOT
+from ..control import loop_timing
 from ..control.runtimes import FAST_EXTRA, RUNTIMES, calibration_points, missing_packages
 from ..learning import models as nets
 from . import collect, control, models, roofline, station
@@ -219,7 +220,7 @@ def _control_rows(quick: bool, bf16_skip: str | None, names) -> dict[str, Row]:
 
 
 def _loop_rows(quick: bool) -> dict[str, Row]:
-    """The closed loop as the user sees it, per servo period (control.closed_loop_parts):
+    """The closed loop as the user sees it, per servo period (loop_timing.closed_loop_parts):
     a 240x320 sensor feeding the 60x80 and the 120x160 model, each part's ms, the loop's
     rate, the sensor's control rate without simulation (render + resize + step) and the
     rate where a real camera delivers the image (resize + step). One measurement per
@@ -229,11 +230,11 @@ def _loop_rows(quick: bool) -> dict[str, Row]:
 
     @functools.cache
     def parts(h, w):
-        return control.closed_loop_parts(SIM, h, w, (240, 320), frames)
+        return loop_timing.closed_loop_parts(SIM, h, w, (240, 320), frames)
 
     for h, w in ((60, 80), (120, 160)):
         res = f"240x320_to_{h}x{w}"
-        for part in (*control.LOOP_PARTS, "total"):
+        for part in (*loop_timing.LOOP_PARTS, "total"):
             table[f"loop_ms_{part}_{res}"] = Row(lambda h=h, w=w, p=part: parts(h, w)[p],
                                                  "auto", "eager")
         for name, key in (("loop_hz", "total"), ("sensor_control_hz", "sensor"),

@@ -143,8 +143,29 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
                                      "initial_mean_error_deg", "final_mean_error_deg")}
     record["model"] = model_label(model)
     record["checkpoint"] = None if model == "oracle" else str(model)
+    record["period_ms"] = _period_parts(config_path, config, model)
     (out_dir / "result.json").write_text(json.dumps(record, indent=1))
     return record
+
+
+def _period_parts(config_path, config, model: str) -> dict | None:
+    """For an SE3-Pose-Net: what each part of a servo period costs here (median ms over 30
+    periods, ``loop_timing.closed_loop_parts``), so the control rate can be read as
+    simulation + software rendering + the step; None for the oracle and point-space nets."""
+    from .closed_loop import load_servo_model
+    from .loop_timing import closed_loop_parts
+
+    net = load_servo_model(model, config).net
+    if net is None or net.config.family != "sepn":
+        return None
+    c = config.camera
+    sensor = (c.sensor_height, c.sensor_width) if c.sensor_height else None
+    parts = closed_loop_parts(config_path, c.height, c.width, sensor, frames=30, net=net)
+    print("per period: " + ", ".join(f"{k} {v:.1f} ms" for k, v in parts.items()
+                                     if k not in ("sensor", "real_camera"))
+          + f"; a real camera would leave {parts['real_camera']:.1f} ms "
+          f"({1000 / parts['real_camera']:.0f} Hz)")
+    return {k: round(v, 3) for k, v in parts.items()}
 
 
 def main(argv=None) -> None:
