@@ -255,11 +255,9 @@ class NumpyTransition:
     def __init__(self, transition: nn.Module):
         self.poses = _numpy_layers(transition.poses)
         self.control = _numpy_layers(transition.control)
-        out = _numpy_layers(transition.out)
-        kind, W, b = out[0]
+        (_, W, b), *self.out = _numpy_layers(transition.out)  # mlp: a Linear first
         half = W.shape[0] // 2  # the input is [pose embedding, control embedding]
         self._W_poses, self._b, self._W_control = W[:half], b, W[half:]
-        self.out = out[1:]
 
     def embed_poses(self, poses: np.ndarray) -> np.ndarray:
         """(K, 3, 4) poses -> their term of the first output layer (1, width)."""

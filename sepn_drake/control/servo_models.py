@@ -36,12 +36,12 @@ def point_cloud_problem(points: np.ndarray) -> str:
     return ""
 
 
-def _full_controls(U, joints) -> torch.Tensor:
+def _full_controls(U, joints) -> np.ndarray:
     # In numpy: on a (7, 7) array its ops cost a microsecond, torch's index_put tens.
     U = np.asarray(U)
     full = np.zeros((len(U), NUM_JOINTS), np.float32)
     full[:, joints] = U
-    return torch.from_numpy(full)
+    return full
 
 
 class _TorchResidual:
@@ -56,12 +56,13 @@ class _TorchResidual:
         self._joints = joints
 
     def __call__(self, U):
+        full = _full_controls(U, self._joints)
         if self._numpy_fn is not None:
-            return self._numpy_fn(_full_controls(U, self._joints).numpy()).astype(np.float64)
+            return self._numpy_fn(full).astype(np.float64)
         # inference_mode, not no_grad: ~10% off the servo step (no autograd bookkeeping
         # at all); nothing it makes leaves as a tensor.
         with torch.inference_mode():
-            return self._fn(_full_controls(U, self._joints)).double().numpy()
+            return self._fn(torch.from_numpy(full)).double().numpy()
 
     def gradient(self, scale):
         u = torch.zeros(1, len(self._joints), requires_grad=True)

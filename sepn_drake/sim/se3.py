@@ -1,4 +1,5 @@
-"""Rigid-transform helpers on 4x4 homogeneous matrices (numpy, batched over leading axes)."""
+"""Rigid-transform helpers in numpy, batched over leading axes: 4x4 homogeneous matrices,
+and axis-angle to (3, 3) rotation / 6-D pose to (3, 4) transform, as in ``se3_torch``."""
 
 from __future__ import annotations
 

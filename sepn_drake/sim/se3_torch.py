@@ -3,8 +3,8 @@
 Transforms are (..., 3, 4) matrices [R | t] (the models' working form) or (..., 4, 4)
 homogeneous matrices; a 6-D pose is [t (3), axis-angle (3)]. Axis-angle to rotation is
 Rodrigues' formula here (``axis_angle_to_rotation``); the other rotation conversions come
-from ``roma`` (unit-quaternion based, stable near 0 and pi); the numpy counterparts for
-4x4 arrays are in ``sepn_drake.sim.se3``.
+from ``roma`` (unit-quaternion based, stable near 0 and pi); the numpy counterparts
+(4x4 arrays, Rodrigues, pose to matrix) are in ``sepn_drake.sim.se3``.
 """
 
 import roma
