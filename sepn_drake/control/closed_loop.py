@@ -37,8 +37,14 @@ from ..learning.checkpoints import (
     load_checkpoint,
     model_from_checkpoint,
 )
-from ..sim.station import camera_intrinsics, jitter_camera, make_station, set_arm_positions
-from .controller import PointSpaceController, PoseController, ServoConfig
+from ..sim.station import (
+    camera_intrinsics,
+    jitter_camera,
+    joint_limits,
+    make_station,
+    set_arm_positions,
+)
+from .controller import PointSpaceController, PoseController, ServoConfig, error_of
 from .encoder import PoseEncoder, PoseFilter, TruePoses, average_poses
 from .mpc import PoseMPC, box_depth
 from .runtimes import calibration_points
@@ -52,6 +58,38 @@ from .servo_models import (
 from .tasks import ServoTask, check_task
 
 SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the original's rule)
+# A failure is a near miss when every controlled joint is within this; else it is blind
+# (the pose error where it stopped is no larger than that of BLIND_PROBE_DEG from the goal)
+# or stopped early (a stop rule ended it above that).
+NEAR_MISS_DEG = 3.0
+BLIND_PROBE_DEG = 1.5
+JOINT_NAMES = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
+
+
+def success_original(final_error_deg) -> bool:
+    """The original authors' test: s0, s1, e0, e1 within 1.5 degrees, w0 and w1 within 3."""
+    e = np.asarray(final_error_deg, float)
+    return bool(np.all(e[:4] < SUCCESS_DEG) and np.all(e[4:6] < NEAR_MISS_DEG))
+
+
+def failure_class(record: dict) -> str:
+    """Why a run failed ('' for a success): "near miss", "blind (<joint>)", "stopped early",
+    or "keep-out" (it reached the goal through a keep-out box). Blind needs the record's
+    pose errors at the stop and at the probe (``pose_error_stop``, ``pose_error_probe``);
+    a run without them (point-space baselines) that is neither near nor in a box is
+    "stopped early"."""
+    if record["success"]:
+        return ""
+    joints = record["controlled_joints"]
+    final = np.asarray(record["final_joint_error_deg"], float)[joints]
+    if np.all(final < SUCCESS_DEG):
+        return "keep-out"
+    if np.all(final < NEAR_MISS_DEG):
+        return "near miss"
+    stop, probe = record.get("pose_error_stop"), record.get("pose_error_probe")
+    if stop is not None and probe is not None and np.isfinite(stop) and stop <= probe:
+        return f"blind ({JOINT_NAMES[joints[int(np.argmax(final))]]})"
+    return "stopped early"
 
 
 @dataclasses.dataclass
@@ -413,9 +451,41 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
             run.advance()
             if progress is not None:
                 progress(run)
-    wall = time.perf_counter() - start
+        wall = time.perf_counter() - start
+        probe = _probe_pose_errors(loop, context, target_q, config)
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
-    return _record(run, model, method, task, config, target_q,
-                   bool(station_config.noise.enabled), wall)
+    record = _record(run, model, method, task, config, target_q,
+                     bool(station_config.noise.enabled), wall)
+    record.update(probe)
+    record["failure"] = failure_class(record)
+    record["success_original"] = success_original(record["final_joint_error_deg"])
+    return record
+
+
+def _probe_pose_errors(loop: ServoLoop, context, target_q, config: ServoConfig) -> dict:
+    """The pose source's error to the goal (the controller's measure, ``error_of`` over
+    every channel) where the run stopped, and with the arm BLIND_PROBE_DEG from the goal in
+    every controlled joint (the mean over +/-): a run that stopped on a far configuration
+    the encoder rates as close as that is blind there. Point-space controllers compare
+    points, not poses: NaN for them."""
+    if not isinstance(loop.controller, PoseController):
+        return {"pose_error_stop": float("nan"), "pose_error_probe": float("nan")}
+    station = loop.station
+    source_context = loop.goal_source.get_system().GetMyContextFromRoot(context)
+    goal = np.asarray(loop.controller.GetInputPort("goal_poses").Eval(
+        loop.controller.GetMyContextFromRoot(context)))
+    stop = error_of(np.asarray(loop.goal_source.Eval(source_context)) - goal,
+                    config.error_scale)
+    probe_context = context.Clone()
+    station_context = station.GetMyMutableContextFromRoot(probe_context)
+    probe_source = loop.goal_source.get_system().GetMyContextFromRoot(probe_context)
+    errors = []
+    for sign in (1.0, -1.0):
+        q = np.asarray(target_q, float).copy()
+        q[config.controlled_joints] += sign * np.radians(BLIND_PROBE_DEG)
+        set_arm_positions(station, station_context, np.clip(q, *joint_limits(station)))
+        errors.append(error_of(np.asarray(loop.goal_source.Eval(probe_source)) - goal,
+                               config.error_scale))
+    return {"pose_error_stop": float(stop), "pose_error_probe": float(np.mean(errors))}

@@ -48,10 +48,11 @@ class SweepError(ValueError):
     message names the folder and what to do."""
 
 
-SUMMARY_FIELDS = ["model", "method", "task", "success", "iterations", "stop_reason",
+SUMMARY_FIELDS = ["model", "method", "task", "success", "failure", "success_original",
+                  "iterations", "stop_reason",
                   "servo_failed", "initial_mean_error_deg", "final_mean_error_deg",
                   "final_joint_error_deg", "keepout_violations", "compute_ms_mean",
-                  "control_hz", "wall_s"]
+                  "control_hz", "wall_s", "pose_error_stop", "pose_error_probe"]
 
 
 def model_label(spec: str) -> str:
@@ -220,7 +221,10 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
     summary = {k: {"success": v["success"], "runs": v["runs"],
                    "mean_iterations": float(np.mean(v["iterations"])),
                    "violating_runs": v["violating_runs"],
-                   "mean_compute_ms": _mean_compute_ms(v["records"])}
+                   "mean_compute_ms": _mean_compute_ms(v["records"]),
+                   "success_original": sum(r.get("success_original", False)
+                                           for r in v["records"]),
+                   "failures": failure_counts(v["records"])}
                for k, v in totals.items()}
     summary["wall_s"] = wall_s
     _write_text(out / "summary.json", json.dumps(summary, indent=1))
@@ -262,9 +266,10 @@ def summary_markdown(results: list[dict]) -> str:
     """One row per (model, method): successes, iterations, final errors (mean over the
     controlled joints, and per joint s0..w2 averaged over tasks; uncontrolled joints in
     parentheses)."""
-    lines = ["| model | method | success | mean iterations | final mean error (deg) | "
+    lines = ["| model | method | success | original test | failures: near miss / blind / "
+             "stopped early | mean iterations | final mean error (deg) | "
              "final error per joint s0..w2 (deg) | runs into a keep-out box | "
-             "step compute (ms) |", "|---|---|---|---|---|---|---|---|"]
+             "step compute (ms) |", "|---|---|---|---|---|---|---|---|---|---|"]
     groups = {}
     for r in results:
         groups.setdefault((r["model"], r["method"]), []).append(r)
@@ -275,11 +280,39 @@ def summary_markdown(results: list[dict]) -> str:
                           for j, e in enumerate(per_joint))
         lines.append(
             f"| {model} | {method} | {sum(r['success'] for r in rs)}/{len(rs)} | "
+            f"{_count_original(rs)} | {_failure_counts(rs)} | "
             f"{np.mean([r['iterations'] for r in rs]):.1f} | "
             f"{np.mean([r['final_mean_error_deg'] for r in rs]):.1f} | {joints} | "
             f"{sum(r.get('keepout_violations', 0) > 0 for r in rs)} | "
             f"{_format_ms(_mean_compute_ms(rs))} |")
     return "\n".join(lines) + "\n"
+
+
+def failure_counts(records) -> dict:
+    """{"near miss": n, "blind": n, "stopped early": n, "keep-out": n} over the records'
+    ``failure`` classes (closed_loop.failure_class; blind of any joint counted together)."""
+    counts = {"near miss": 0, "blind": 0, "stopped early": 0, "keep-out": 0}
+    for r in records:
+        kind = r.get("failure", "")
+        if kind:
+            counts["blind" if kind.startswith("blind") else kind] += 1
+    return counts
+
+
+def _failure_counts(records) -> str:
+    if any("failure" not in r for r in records):  # runs recorded before the classes
+        return "n/a"
+    c = failure_counts(records)
+    blind = sorted({r["failure"][7:-1] for r in records if r["failure"].startswith("blind")})
+    text = f"{c['near miss']} / {c['blind']}{' (' + ', '.join(blind) + ')' if blind else ''}" \
+        f" / {c['stopped early']}"
+    return text + (f" (+{c['keep-out']} keep-out)" if c["keep-out"] else "")
+
+
+def _count_original(records) -> str:
+    if any("success_original" not in r for r in records):
+        return "n/a"
+    return f"{sum(r['success_original'] for r in records)}/{len(records)}"
 
 
 def _mean_compute_ms(records) -> float:

@@ -49,6 +49,7 @@ from ..sim.camera import Intrinsics
 from ..sim.ground_truth import visibility_mask
 from ..sim.noise import jittered_camera_pose
 from ..sim.resize import flow_from_part_moments, move_part_moments
+from . import frame_cache
 from .shards import ShardError, check_consistent, list_shards, read_metadata
 
 SPLITS = ("train", "val", "test")
@@ -122,7 +123,8 @@ class FramePairDataset(Dataset):
 
     def __init__(self, root: str | Path, split: str | None = "train", step: int = 2,
                  fractions=DEFAULT_FRACTIONS, split_seed: int = 0, skip_bad: bool = False,
-                 depth_noise=None, noise_fraction: float = 1.0, noise_seed: int = 0):
+                 depth_noise=None, noise_fraction: float = 1.0, noise_seed: int = 0,
+                 cache: bool = False):
         if split is not None and split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS} or None, got {split!r}.")
         if step < 1:
@@ -166,6 +168,15 @@ class FramePairDataset(Dataset):
             "fractions": tuple(fractions),
         }
         self._paths = list(metas)
+        # The frame cache (frame_cache.py): the same values, read without inflating them.
+        self.cache = cache
+        if cache:
+            stale = [p for p in self._paths if not frame_cache.is_current(p)]
+            if stale:
+                raise ShardError(
+                    f"{len(stale)} of the {len(self._paths)} shards in {self.root} have no "
+                    f"current frame cache (first: {stale[0].name}): build it with python -m "
+                    f"sepn_drake.data.frame_cache {self.root}, or train without data_cache.")
         self._trajectories = []  # (shard number, group name, frames)
         for s, (path, meta) in enumerate(metas.items()):
             for name, frames in meta["trajectories"].items():
@@ -233,15 +244,20 @@ class FramePairDataset(Dataset):
         prefix = "noisy_" if noisy else ""
         try:
             group = self._groups.get(j) if self._pid == os.getpid() else None
-            if group is None:
+            if group is None and self.cache:
+                if self._pid != os.getpid():  # forked: open the memory maps anew
+                    self._files, self._groups, self._pid = {}, {}, os.getpid()
+                group = self._groups[j] = frame_cache.open_trajectory(self._paths[s], name)
+            elif group is None:
                 g = self._file(s)[name]
                 group = self._groups[j] = {k: g[k] for k in g if k in _ITEM_DATASETS}
             frames = slice(t, u + 1, self.step)  # frames t and t+s: a fast hyperslab read
-            points = group[prefix + "points"][frames]
-            parts = group[prefix + "parts"][frames]
+            # np.array: a cached memory map becomes this item's own array.
+            points = np.array(group[prefix + "points"][frames])
+            parts = np.array(group[prefix + "parts"][frames])
             moments = group[prefix + "part_moments"][t]
-            q = group["position"][frames]
-            poses = group["link_poses"][frames]
+            q = np.array(group["position"][frames])
+            poses = np.array(group["link_poses"][frames])
         except OSError as e:
             raise ShardError(f"Reading {self._paths[s]} {name} frames {t},{u} failed ({e}): "
                              "the shard is corrupt. Run scripts/collect_data.py --verify, "

@@ -53,6 +53,8 @@ def privileged_labels(train_config: dict, kind: str) -> str:
     family = kind.removesuffix("_ja")
     used = [name for key, name, families in (
         ("link_pose_weight", "link poses", ("sepn",)),
+        ("link_relative_weight", "link poses' relative rotations", ("sepn",)),
+        ("link_metric_weight", "link poses' pairwise distances", ("sepn",)),
         ("mask_label_weight", "part labels", ("sepn", "se3net")))
         if train_config.get(key) and family in families]
     return ", ".join(used) or "none"

@@ -171,3 +171,52 @@ def mask_label_loss(masks: torch.Tensor, parts: torch.Tensor,
     p = masks.float().gather(1, parts[:, None].long())[:, 0]
     nll = -torch.log(p.clamp_min(1e-6))
     return (nll * valid).sum() / valid.sum().clamp_min(1)
+
+
+# The links whose rotation relative to their parent a depth image shows: s1..w1 (links 2-6,
+# relative to links 1-5). Link 7 turns by w2, which the image does not show
+# (docs/station.md), so a loss on it would ask the encoder to guess.
+RELATIVE_LINKS = (1, 2, 3, 4, 5)
+
+
+def relative_rotations(R: torch.Tensor) -> torch.Tensor:
+    """(B, L, 3, 3) rotations of a chain's links in the camera frame -> (B, n, 3, 3), the
+    rotation of each link of ``RELATIVE_LINKS`` in its parent's frame, R_{k-1}^T R_k: what
+    joint k alone turns (up to the link's fixed offset)."""
+    child = list(RELATIVE_LINKS)
+    parent = [k - 1 for k in child]
+    return R[:, parent].transpose(-1, -2) @ R[:, child]
+
+
+def relative_link_loss(poses: torch.Tensor, link_poses: torch.Tensor) -> torch.Tensor:
+    """Beyond the paper (privileged link poses): each joint's rotation counted once.
+
+    In the camera frame a link's rotation holds every joint above it, so the shoulder's
+    error appears in all seven terms of ``link_pose_loss`` and w0's in three; here pose
+    channel k's rotation relative to channel k-1 is tied to link k's relative to link k-1
+    (chordal, mean over the links of ``RELATIVE_LINKS`` and the batch), so the forearm
+    roll weighs as much as the shoulder."""
+    P, T = link_channels(poses, link_poses)
+    d = relative_rotations(P[..., :3]) - relative_rotations(T[..., :3])
+    return d.square().sum((-1, -2)).mean()
+
+
+def link_metric_loss(poses: torch.Tensor, link_poses: torch.Tensor,
+                     share: float = 0.5) -> torch.Tensor:
+    """Beyond the paper (privileged link poses): a pose space that cannot fold a joint.
+
+    Over every pair (i, j) of the batch's frames (far apart: frames of different motions)
+    and each link of ``RELATIVE_LINKS``, the chordal distance between the encoder's
+    relative rotations of frames i and j may not fall below ``share`` times the true one's:
+    the mean of relu(share * d_true - d_pred)^2. A false minimum, the pose space giving
+    nearly one pose to two configurations far apart in one joint, is exactly what it
+    penalises; a pose space that is merely finer than the truth costs nothing."""
+    P, T = link_channels(poses, link_poses)
+    Rp, Rt = relative_rotations(P[..., :3]), relative_rotations(T[..., :3])
+    B = Rp.shape[0]
+    if B < 2:
+        return Rp.sum() * 0.0
+    i, j = torch.triu_indices(B, B, offset=1, device=Rp.device)
+    d_pred = (Rp[i] - Rp[j]).square().sum((-1, -2)).clamp_min(1e-12).sqrt()
+    d_true = (Rt[i] - Rt[j]).square().sum((-1, -2)).sqrt()
+    return torch.relu(share * d_true - d_pred).square().mean()

@@ -85,6 +85,15 @@ class TrainConfig:
     # Beyond the paper: weight of the loss tying the change of pose channels 1..7 between a
     # pair's frames to the links' true change (losses.pose_difference_loss; 0 = off).
     pose_difference_weight: float = 0.0
+    # Beyond the paper (privileged link poses): weight of the loss tying each pose
+    # channel's rotation relative to its parent channel to the link's relative to its
+    # parent, so that each joint counts once (losses.relative_link_loss; 0 = off).
+    link_relative_weight: float = 0.0
+    # Beyond the paper (privileged link poses): weight of the hinge that keeps the
+    # encoder's relative rotations of any two frames of a batch at least link_metric_share
+    # times as far apart as the true ones (losses.link_metric_loss; 0 = off).
+    link_metric_weight: float = 0.0
+    link_metric_share: float = 0.5
     # Beyond the paper: weight of the cross-entropy tying mask channel k to link k's true
     # pixels (losses.mask_label_loss; 0 = off, the paper's self-supervised masks).
     mask_label_weight: float = 0.0
@@ -109,6 +118,10 @@ class TrainConfig:
     # Frames between the two of a pair (2 at 30 Hz in the paper).
     frame_step: int = 2
     num_workers: int = 0
+    # Read the pairs from the data's frame cache (data.frame_cache: the shards' values,
+    # uncompressed and memory-mapped; scripts/train.py builds what is missing): the same
+    # batches without inflating every frame.
+    data_cache: bool = False
     val_every: int = 1000
     # Validation frame pairs: val_batches batches spread over the validation split.
     val_batches: int = 20
@@ -144,6 +157,11 @@ class TrainConfig:
             raise ValueError(f"optimizer {self.optimizer!r} is not 'adam' or 'adamw'")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"device {self.device!r} is not 'auto', 'cpu' or 'cuda'")
+        if not 0.0 < self.link_metric_share <= 1.0:
+            raise ValueError(f"link_metric_share must be in (0, 1], got {self.link_metric_share}")
+        if (self.link_relative_weight or self.link_metric_weight) and not self.link_pose_weight:
+            raise ValueError("link_relative_weight and link_metric_weight shape the grounded "
+                             "pose channels: they need link_pose_weight > 0 as well")
         if not 0.0 <= self.depth_noise_fraction <= 1.0:
             raise ValueError(f"depth_noise_fraction must be in [0, 1], got "
                              f"{self.depth_noise_fraction}")
@@ -164,7 +182,8 @@ class TrainConfig:
 LEGACY_DEFAULTS = {"optimizer": "adam"}
 
 # Settings that may differ when a run is resumed: they do not change what is computed.
-RESUMABLE_CHANGES = {"iterations", "num_workers", "threads", "log_every", "device"}
+RESUMABLE_CHANGES = {"iterations", "num_workers", "threads", "log_every", "device",
+                     "data_cache"}
 
 
 # The CPU default; every other training config holds only what it changes from it.
@@ -284,6 +303,17 @@ def compute_losses(out: dict, batch: dict, config: TrainConfig) -> dict:
                                                     config.link_pose_length)
             result["loss_diff"] = loss_diff
             result["loss"] = result["loss"] + config.pose_difference_weight * loss_diff
+        if config.link_relative_weight:
+            loss_rel = 0.5 * (losses.relative_link_loss(out["poses"], batch["poses"])
+                              + losses.relative_link_loss(out["next_poses"], batch["next_poses"]))
+            result["loss_relative"] = loss_rel
+            result["loss"] = result["loss"] + config.link_relative_weight * loss_rel
+        if config.link_metric_weight:  # both frames of every pair: 2B frames, far apart
+            loss_metric = losses.link_metric_loss(
+                torch.cat([out["poses"], out["next_poses"]]),
+                torch.cat([batch["poses"], batch["next_poses"]]), config.link_metric_share)
+            result["loss_metric"] = loss_metric
+            result["loss"] = result["loss"] + config.link_metric_weight * loss_metric
     return result
 
 
@@ -575,7 +605,7 @@ class _Run:
 
 
 LOSS_FIELDS = ["loss", "loss_3d", "loss_pose", "loss_ground", "loss_link", "loss_diff",
-               "loss_mask"]
+               "loss_mask", "loss_relative", "loss_metric"]
 
 
 class _Logs:
