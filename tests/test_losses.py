@@ -149,3 +149,42 @@ def test_mask_label_loss_is_small_for_the_true_parts_and_refuses_too_few_channel
     assert losses.mask_label_loss(uniform, parts, points).item() == pytest.approx(math.log(8))
     with pytest.raises(ValueError, match="mask channels"):
         losses.mask_label_loss(uniform[:, :4], parts.clamp_min(5), points)
+
+
+def _chain(batch, seed=0):
+    """(B, 7, 4, 4) random link poses and the (B, 8, 3, 4) pose channels equal to them."""
+    g = torch.Generator().manual_seed(seed)
+    R = se3_torch.axis_angle_to_rotation(torch.randn(batch, 7, 3, generator=g))
+    T = torch.cat([R, torch.randn(batch, 7, 3, 1, generator=g)], -1)
+    links = se3_torch.to_homogeneous(T)
+    return links, torch.cat([torch.zeros(batch, 1, 3, 4), T], 1)
+
+
+def test_relative_link_loss_counts_each_joint_once():
+    links, poses = _chain(5)
+    assert losses.relative_link_loss(poses, links).item() < 1e-10
+    # The whole chain turned together: every camera-frame rotation is wrong, no joint is.
+    turn = se3_torch.axis_angle_to_rotation(torch.tensor([0.0, 0.0, 0.3]))
+    turned = poses.clone()
+    turned[:, 1:, :, :3] = turn @ poses[:, 1:, :, :3]
+    assert losses.relative_link_loss(turned, links).item() < 1e-10
+    assert losses.link_pose_loss(turned, links).item() > 1e-2
+    # w0's link (channel 5) turned alone about its parent: w0 and w1's relative rotations.
+    folded = poses.clone()
+    folded[:, 5, :, :3] = poses[:, 5, :, :3] @ turn
+    assert losses.relative_link_loss(folded, links).item() > 1e-2
+
+
+def test_link_metric_loss_penalises_a_folded_joint_only():
+    links, poses = _chain(8, seed=1)
+    assert losses.link_metric_loss(poses, links, 0.8).item() == 0.0
+    finer = poses.clone()  # translations do not enter it
+    finer[:, 1:, :, 3] *= 2
+    assert losses.link_metric_loss(finer, links, 0.8).item() == 0.0
+    folded = poses.clone()  # channel 5 keeps channel 4's rotation: w0 folded flat
+    folded[:, 5, :, :3] = poses[:, 4, :, :3]
+    folded.requires_grad_(True)
+    loss = losses.link_metric_loss(folded, links, 0.8)
+    assert loss.item() > 1e-3
+    loss.backward()
+    assert torch.isfinite(folded.grad).all() and folded.grad[:, 5].abs().sum() > 0

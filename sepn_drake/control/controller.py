@@ -419,6 +419,11 @@ class _Controller(LeafSystem):
     def state(self, context) -> ServoState:
         return context.get_abstract_state(int(self._state)).get_value()
 
+    @property
+    def controlled_joints(self) -> np.ndarray:
+        """The joints this controller moves (0-based, s0..w2)."""
+        return self._logic.joints
+
     def _output(self, value):
         def calc(context, output):
             output.SetFromVector(value(self.state(context)))

@@ -127,9 +127,11 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
     def progress(run):
         if run.errors and (len(run.errors) % 10 == 1 or run.state.done):
             q = run.joint_positions()[-1]  # what the step read
-            err = np.degrees(np.abs(q - np.asarray(task.goal))).mean()
+            joints = run.loop.controller.controlled_joints  # a depth-only servo holds w2
+            err = np.degrees(np.abs(q - np.asarray(task.goal)))[joints].mean()
             print(f"  iteration {len(run.errors):3d}  pose error {run.errors[-1]:.4g}  "
-                  f"mean joint error {err:5.2f} deg", flush=True)
+                  f"mean joint error {err:5.2f} deg ({len(joints)} controlled joints)",
+                  flush=True)
 
     print(f"servoing {task.name} with {model} ({method})")
     result = run_task(config, model, method, task, meshcat=meshcat, progress=progress,

@@ -1,0 +1,89 @@
+"""The frame cache: the shards' values bit for bit, without inflating them; stale caches
+refused; a failed build leaves nothing under the final name."""
+
+import copy
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from sepn_drake.config import NoiseConfig
+from sepn_drake.data import frame_cache
+from sepn_drake.data.collection import collect
+from sepn_drake.data.dataset import FramePairDataset
+from sepn_drake.data.shards import ShardError, list_shards
+
+
+@pytest.fixture(scope="module")
+def data_dir(sim_config, tmp_path_factory):
+    config = copy.deepcopy(sim_config)
+    config.recording.trajectory_frames = 6
+    config.recording.trajectories_per_shard = 2
+    config.recording.seed = 13
+    config.recording.noisy_copy = True
+    out = tmp_path_factory.mktemp("cache")
+    collect(config, out, 24, show_progress=False)  # 2 shards, 4 trajectories
+    return out
+
+
+def test_sparse_moments_round_trip(rng, tmp_path):
+    moments = rng.normal(size=(3, 7, 4, 5, 6)).astype(np.float32)
+    moments *= rng.random((3, 7, 1, 5, 6)) < 0.2  # most (part, pixel) entries absent
+    moments[1, 2, :, 0, 0] = [0.0, 0.5, 0.0, 0.0]  # a zero inside an entry is kept
+    index, value, offset = frame_cache.sparse_moments(moments)
+    assert offset[-1] == len(index) == len(value)
+    assert len(index) < 0.3 * 3 * 7 * 5 * 6  # sparse
+    for part, array in zip(("index", "value", "offset"), (index, value, offset), strict=True):
+        np.save(tmp_path / f"m.{part}.npy", array)
+    decoded = frame_cache.SparseMoments(tmp_path, "m", moments.shape[1:])
+    for t in range(3):
+        np.testing.assert_array_equal(decoded[t], moments[t])
+
+
+def test_cached_items_equal_the_shards_bit_for_bit(data_dir):
+    assert frame_cache.build(data_dir, progress=False) == 2
+    assert frame_cache.build(data_dir, progress=False) == 0  # current: nothing to do
+    noise = NoiseConfig(enabled=True)
+    plain = FramePairDataset(data_dir, split=None, depth_noise=noise, noise_fraction=0.5)
+    cached = FramePairDataset(data_dir, split=None, depth_noise=noise, noise_fraction=0.5,
+                              cache=True)
+    assert len(plain) == len(cached) == 4 * 4
+    for i in range(len(plain)):
+        a, b = plain[i], cached[i]
+        for key in a:
+            assert torch.equal(a[key], b[key]), (i, key)
+            assert b[key].numpy().flags.writeable, key  # its own array, not the memory map
+
+
+def test_a_changed_shard_makes_its_cache_stale(data_dir):
+    frame_cache.build(data_dir, progress=False)
+    shard = list_shards(data_dir)[0]
+    assert frame_cache.is_current(shard)
+    stat = shard.stat()
+    os.utime(shard, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1))
+    try:
+        assert not frame_cache.is_current(shard)
+        with pytest.raises(ShardError, match="frame cache.*python -m sepn_drake.data.frame_cache"):
+            FramePairDataset(data_dir, split=None, cache=True)
+        assert frame_cache.main([str(data_dir), "--check"]) == 1
+    finally:
+        os.utime(shard, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    assert frame_cache.is_current(shard)
+
+
+def test_a_failed_build_leaves_no_cache(data_dir, monkeypatch):
+    shard = list_shards(data_dir)[1]
+    target = frame_cache.cache_path(shard)
+    frame_cache.shutil.rmtree(target)
+
+    def full_disk(path, array):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(frame_cache, "_save", full_disk)
+    with pytest.raises(ShardError, match="No space left.*nothing was left"):
+        frame_cache.build_shard(shard)
+    assert not target.exists()
+    assert not list(target.parent.glob("*.tmp-*"))
+    monkeypatch.undo()
+    assert frame_cache.build_shard(shard) and frame_cache.is_current(shard)
