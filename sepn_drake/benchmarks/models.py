@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ..control.runtimes import pose_encoder
+from ..data import frame_cache
 from ..data.dataset import FramePairDataset
 from ..learning.checkpoints import load_model
 from ..learning.models import ModelConfig, build_model
@@ -109,18 +110,30 @@ def encode_ms(channels: str = "narrow", height: int = 60, width: int = 80,
     return _median_ms(lambda: run(points), steps, warmup)
 
 
-def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: int = 60) -> float:
+def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: int = 60,
+                       cache: bool | None = None) -> float:
     """Share of training-step time spent waiting for the next batch, training ``kind`` on
-    the recorded data in ``data_dir`` with the config at ``config_path`` (first log row,
-    the warm-up, left out)."""
+    the recorded data in ``data_dir`` with the config at ``config_path`` (its noisy-pair
+    mix and workers; ``cache`` overrides its ``data_cache``; first log row, the warm-up,
+    left out). The pairs are the config's, as scripts/train.py reads them."""
     config = load_train_config(config_path)
     config.model.kind = kind
     config.iterations = iterations
+    config.init_from = ""
+    config.select_by = "val_loss"
     config.log_every = max(1, iterations // 6)
     config.val_every = config.checkpoint_every = iterations
     config.val_batches = 1
-    train_set = FramePairDataset(data_dir, split="train", step=config.frame_step)
-    val_set = FramePairDataset(data_dir, split="val", step=config.frame_step)
+    if cache is not None:
+        config.data_cache = cache
+    if config.data_cache:
+        frame_cache.build(data_dir, progress=False)
+    noise = config.depth_noise if config.depth_noise_fraction > 0 else None
+    train_set = FramePairDataset(data_dir, split="train", step=config.frame_step,
+                                 depth_noise=noise, noise_fraction=config.depth_noise_fraction,
+                                 noise_seed=config.seed, cache=config.data_cache)
+    val_set = FramePairDataset(data_dir, split="val", step=config.frame_step,
+                               cache=config.data_cache)
     with tempfile.TemporaryDirectory() as out:
         train(config, train_set, val_set, out, progress=False)
         with open(Path(out) / "train_log.csv", newline="") as f:

@@ -254,9 +254,12 @@ def benchmarks(quick: bool, data_dir: str | None = None,
              **_eager_model_rows(steps, bf16_skip),
              **_runtime_rows(steps, bf16_skip, data_dir)}
     if data_dir:
-        table["data_wait_fraction"] = Row(lambda: models.data_wait_fraction(
-            data_dir, str(REPO_ROOT / "configs" / "train_cpu.yaml"), "sepn", 60), "auto",
-            "eager")
+        # The Table I recipe's pairs (half of them noisy), read from the shards and from
+        # their frame cache (data.frame_cache; built here where missing).
+        recipe = str(REPO_ROOT / "configs" / "table1_sensor.yaml")
+        for name, cache in (("data_wait_fraction", False), ("data_wait_fraction_cached", True)):
+            table[name] = Row(lambda cache=cache: models.data_wait_fraction(
+                data_dir, recipe, "sepn", 60, cache=cache), "auto", "eager")
     table.update(_control_rows(quick, bf16_skip, names))
     table.update(_loop_rows(quick))
     return table
