@@ -205,6 +205,14 @@ class StationConfig:
     noise: NoiseConfig = dataclasses.field(default_factory=NoiseConfig)
 
     def validate(self) -> None:
+        c = self.camera
+        if c.sensor_width or c.sensor_height:  # 0 = the model's size, one ray a pixel
+            f = c.sensor_width // c.width if c.width else 0
+            if f < 1 or c.sensor_width != f * c.width or c.sensor_height != f * c.height:
+                raise ValueError(
+                    f"camera.sensor_width x sensor_height ({c.sensor_width} x "
+                    f"{c.sensor_height}) must be one integer multiple of camera.width x "
+                    f"height ({c.width} x {c.height}), the same in both directions.")
         n_q = NUM_JOINTS
         for name, value, n in (("arm.kp", self.arm.kp, n_q), ("arm.kd", self.arm.kd, n_q),
                                ("arm.initial_positions", self.arm.initial_positions, n_q),
@@ -355,7 +363,10 @@ BASE_STATION_CONFIG = DIAGRAMS_DIR / "sim.yaml"
 
 def load_station_config(path: str | Path = BASE_STATION_CONFIG) -> StationConfig:
     config = load_yaml(path, StationConfig, base=BASE_STATION_CONFIG)
-    config.validate()
+    try:
+        config.validate()
+    except ValueError as e:  # a value that loads but cannot build a station
+        raise ConfigError(f"Config file {path}: {e}") from e
     return config
 
 

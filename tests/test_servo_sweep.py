@@ -167,3 +167,13 @@ def test_a_killed_sweep_resumes(tmp_path):
     assert f"{len(finished)} of 4 runs already finished, kept" in rerun.stdout
     assert all(p.read_bytes() == data for p, data in finished.items())
     assert _summary(out) == JOBS
+
+
+def test_an_unknown_task_name_is_an_error_naming_the_known_ones(fake_runs, tmp_path):
+    runs = fake_runs()
+    out = tmp_path / "sweep"
+    with pytest.raises(sweep.SweepError, match=r"--task-names task99: not in .*tasks\.yaml, "
+                       r"whose tasks are task0 task1 .* task10"):
+        sweep.main(["--models", "oracle", "--methods", "gn", "--task-names", "task0",
+                    "task99", "--out", str(out)])
+    assert not runs.calls and not out.exists()  # nothing ran, nothing was written

@@ -362,6 +362,12 @@ def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
     """Runs this shard's jobs (every (model, method, task), every n-th from i for ``shard``
     = (i, n)) that ``out_dir`` does not hold finished, then writes the summary of every run
     in the folder and returns their records."""
+    tasks = load_tasks(tasks_path)
+    known = [t.name for t in tasks]
+    unknown = [n for n in task_names or [] if n not in known]
+    if unknown:  # before anything is written
+        raise SweepError(f"--task-names {' '.join(unknown)}: not in {tasks_path}, whose tasks "
+                         f"are {' '.join(known)}")
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     config = load_station_config(config_path)
@@ -370,7 +376,6 @@ def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
     _check_settings(out, config_text, overrides, "run it")
     _write_text(out / "config.yaml", config_text)
     _write_text(out / "servo_overrides.json", json.dumps(overrides))
-    tasks = load_tasks(tasks_path)
     if task_names:
         tasks = [t for t in tasks if t.name in set(task_names)]
     digests = {m: _file_digest(m) for m in models}

@@ -50,6 +50,11 @@ def load_tasks(path: str | Path = DIAGRAMS_DIR / "tasks.yaml") -> list[ServoTask
         for key in ("start", "goal"):
             if len(getattr(task, key)) != 7:
                 raise TaskError(f"{path}: {task.name}.{key} must have 7 joint positions.")
+        for j, box in enumerate(task.keepout):
+            if len(box) != 6 or not all(lo < hi for lo, hi in zip(box[:3], box[3:])):
+                raise TaskError(f"{path}: {task.name}.keepout[{j}] = {box} must be [x_min, "
+                                "y_min, z_min, x_max, y_max, z_max] (m, camera frame), each "
+                                "min below its max.")
     return task_set.tasks
 
 
