@@ -94,3 +94,21 @@ def test_sizes_that_do_not_divide_are_refused(tmp_path):
     path.write_text("camera:\n  sensor_width: 300\n  sensor_height: 240\n")
     with pytest.raises((ConfigError, ValueError), match="camera.sensor_width"):
         load_station_config(path).validate()
+
+
+def test_the_servos_point_cloud_is_the_recordings_without_rendering_labels(station):
+    """The point cloud (what a servo reads) comes from the depth image alone: evaluating it
+    leaves the sensor's label image unrendered, and it equals the ground-truth path's
+    points bit for bit."""
+    context = station.CreateDefaultContext()
+    sensor = station.GetSubsystemByName("camera")
+    labels = sensor.label_image_output_port().cache_entry()
+    sensor_context = sensor.GetMyContextFromRoot(context)
+    points = station.GetOutputPort("camera.point_cloud_image").Eval(context)
+    assert labels.is_out_of_date(sensor_context)
+    station.GetOutputPort("camera.part_moments").Eval(context)  # the recording's path
+    assert not labels.is_out_of_date(sensor_context)
+    resize = station.GetSubsystemByName("resize")
+    resized = resize.GetOutputPort("resized").Eval(resize.GetMyContextFromRoot(context))
+    np.testing.assert_array_equal(points, resized["points"])
+    assert (points[2] > 0).sum() > 1000

@@ -80,15 +80,21 @@ def valid_depth(depth: np.ndarray) -> np.ndarray:
     return np.isfinite(depth) & (depth > 0)
 
 
-def depth_to_xyz(depth: np.ndarray, K: Intrinsics) -> np.ndarray:
-    """(H, W) depth in metres -> (3, H, W) float32 points in the camera frame, 0 where none."""
+def pixel_rays(K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) float32 x/z and y/z of each pixel's ray: what ``depth_to_xyz`` multiplies z by
+    (computed once by a system that converts every frame)."""
+    rows, cols = np.indices((K.height, K.width), dtype=np.float32)
+    return (cols - K.cx) / K.fx, (rows - K.cy) / K.fy
+
+
+def depth_to_xyz(depth: np.ndarray, K: Intrinsics, rays=None) -> np.ndarray:
+    """(H, W) depth in metres -> (3, H, W) float32 points in the camera frame, 0 where none.
+    ``rays``: ``pixel_rays(K)``, where the caller keeps them."""
     depth = np.asarray(depth, dtype=np.float32).reshape(K.height, K.width)
     ok = valid_depth(depth)
     z = np.where(ok, depth, 0.0).astype(np.float32)
-    rows, cols = np.indices((K.height, K.width), dtype=np.float32)
-    x = (cols - K.cx) / K.fx * z
-    y = (rows - K.cy) / K.fy * z
-    return np.stack([x, y, z]).astype(np.float32)
+    ux, uy = pixel_rays(K) if rays is None else rays
+    return np.stack([ux * z, uy * z, z]).astype(np.float32, copy=False)
 
 
 def project(points: np.ndarray, K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:

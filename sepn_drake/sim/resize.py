@@ -26,7 +26,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F
 
-from .camera import Intrinsics, depth_to_xyz
+from .camera import Intrinsics, depth_to_xyz, pixel_rays
 from .ground_truth import NUM_PARTS, part_motions
 
 
@@ -40,6 +40,19 @@ def resize_factor(sensor: Intrinsics, model: Intrinsics) -> int:
             "camera.sensor_width / camera.sensor_height to a multiple of camera.width / "
             "camera.height.")
     return f
+
+
+def average_points(xyz: np.ndarray, factor: int) -> np.ndarray:
+    """(3, H, W) float32 sensor points (0 = none) -> (3, h, w) float32: each block's mean
+    over its valid pixels, 0 where it has none. The sums run in float64, where the block's
+    float32 values add exactly, so any summation order gives the same image."""
+    _, H, W = xyz.shape
+    h, w = H // factor, W // factor
+    blocks = xyz.reshape(3, h, factor, w, factor)
+    n = np.count_nonzero(blocks[2] > 0, axis=(1, 3))
+    inv = np.where(n > 0, 1.0 / np.maximum(n, 1), 0.0)
+    sums = np.einsum("chiwj->chw", blocks, dtype=np.float64, casting="safe")
+    return (sums * inv).astype(np.float32)
 
 
 def area_resize(depth: np.ndarray, parts: np.ndarray, sensor: Intrinsics, factor: int) -> dict:
@@ -59,11 +72,11 @@ def area_resize(depth: np.ndarray, parts: np.ndarray, sensor: Intrinsics, factor
     sums = sums.reshape(3, h, w, NUM_PARTS + 1)
     n = counts.sum(axis=-1)
     inv = np.where(n > 0, 1.0 / np.maximum(n, 1), 0.0)
-    points = sums.sum(axis=-1) * inv
+    points = average_points(xyz.reshape(3, H, W), factor)  # the servo's path, exactly
     shares = counts * inv[..., None]  # (h, w, 8)
     moments = np.concatenate([shares[None, ..., 1:], sums[..., 1:] * inv[..., None]])
     majority = counts.argmax(axis=-1)
-    return {"points": points.astype(np.float32),
+    return {"points": points,
             "parts": np.where(n > 0, majority, 0).astype(np.uint8),
             "part_share": shares.max(axis=-1).astype(np.float32),
             "part_moments": np.ascontiguousarray(moments.transpose(3, 0, 1, 2), np.float32)}
@@ -94,8 +107,10 @@ class AreaResize(LeafSystem):
     Inputs ``depth_image`` (ImageDepth32F) and ``part_image`` ((H, W) uint8) at the sensor's
     resolution; outputs at the model's: ``point_cloud_image`` (3, h, w), ``depth_image``
     (ImageDepth32F, z of those points, 0 = none), ``part_image``, ``part_share`` and
-    ``part_moments``. The resize runs once per new sensor image (Drake caches the
-    ``resized`` output the others read).
+    ``part_moments``. The point cloud and depth image read the depth image alone
+    (``average_points``): a servo, which reads nothing else, never has the part image (and
+    so the sensor's label image) computed. The ground truth runs once per new sensor image
+    when one of its ports is evaluated (Drake caches the ``resized`` output they read).
     """
 
     def __init__(self, sensor: Intrinsics, model: Intrinsics):
@@ -109,10 +124,14 @@ class AreaResize(LeafSystem):
         blank = area_resize(np.zeros((sensor.height, sensor.width), np.float32),
                             np.zeros((sensor.height, sensor.width), np.uint8), sensor,
                             self._factor)
+        self._rays = pixel_rays(sensor)
+        self._points = self.DeclareAbstractOutputPort(
+            "point_cloud_image", lambda: AbstractValue.Make(blank["points"].copy()),
+            self._calc_points)
         self._resized = self.DeclareAbstractOutputPort(
             "resized", lambda: AbstractValue.Make(dict(blank)), self._calc)
-        for name in ("point_cloud_image", "part_image", "part_share", "part_moments"):
-            key = {"point_cloud_image": "points", "part_image": "parts"}.get(name, name)
+        for name in ("part_image", "part_share", "part_moments"):
+            key = {"part_image": "parts"}.get(name, name)
             self.DeclareAbstractOutputPort(
                 name, lambda key=key: AbstractValue.Make(blank[key].copy()),
                 lambda context, output, key=key: output.set_value(
@@ -124,6 +143,9 @@ class AreaResize(LeafSystem):
         output.set_value(area_resize(self._depth.Eval(context).data[:, :, 0],
                                      self._parts.Eval(context), self._sensor, self._factor))
 
+    def _calc_points(self, context, output):
+        xyz = depth_to_xyz(self._depth.Eval(context).data[:, :, 0], self._sensor, self._rays)
+        output.set_value(average_points(xyz, self._factor))
+
     def _calc_depth(self, context, output):
-        output.get_mutable_value().mutable_data[:, :, 0] = \
-            self._resized.Eval(context)["points"][2]
+        output.get_mutable_value().mutable_data[:, :, 0] = self._points.Eval(context)[2]
