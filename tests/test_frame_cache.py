@@ -13,6 +13,7 @@ from sepn_drake.data import frame_cache
 from sepn_drake.data.collection import collect
 from sepn_drake.data.dataset import FramePairDataset
 from sepn_drake.data.shards import ShardError, list_shards
+from sepn_drake.sim.resize import dense_part_moments, sparse_part_moments
 
 
 @pytest.fixture(scope="module")
@@ -31,14 +32,15 @@ def test_sparse_moments_round_trip(rng, tmp_path):
     moments = rng.normal(size=(3, 7, 4, 5, 6)).astype(np.float32)
     moments *= rng.random((3, 7, 1, 5, 6)) < 0.2  # most (part, pixel) entries absent
     moments[1, 2, :, 0, 0] = [0.0, 0.5, 0.0, 0.0]  # a zero inside an entry is kept
-    index, value, offset = frame_cache.sparse_moments(moments)
+    index, value, offset = sparse_part_moments(moments)
     assert offset[-1] == len(index) == len(value)
     assert len(index) < 0.3 * 3 * 7 * 5 * 6  # sparse
     for part, array in zip(("index", "value", "offset"), (index, value, offset), strict=True):
         np.save(tmp_path / f"m.{part}.npy", array)
-    decoded = frame_cache.SparseMoments(tmp_path, "m", moments.shape[1:])
+    cached = frame_cache.SparseMoments(tmp_path, "m", moments.shape[1:])
     for t in range(3):
-        np.testing.assert_array_equal(decoded[t], moments[t])
+        np.testing.assert_array_equal(dense_part_moments(*cached.frame(t), cached.shape),
+                                      moments[t])
 
 
 def test_cached_items_equal_the_shards_bit_for_bit(data_dir):

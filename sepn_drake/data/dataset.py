@@ -48,7 +48,7 @@ from ..sim import se3
 from ..sim.camera import Intrinsics
 from ..sim.ground_truth import visibility_mask
 from ..sim.noise import jittered_camera_pose
-from ..sim.resize import flow_from_part_moments, move_part_moments
+from ..sim.resize import flow_from_sparse_moments, move_sparse_moments, sparse_part_moments
 from . import frame_cache
 from .shards import ShardError, check_consistent, list_shards, read_metadata
 
@@ -255,7 +255,11 @@ class FramePairDataset(Dataset):
             # np.array: a cached memory map becomes this item's own array.
             points = np.array(group[prefix + "points"][frames])
             parts = np.array(group[prefix + "parts"][frames])
-            moments = group[prefix + "part_moments"][t]
+            moments = group[prefix + "part_moments"]
+            if isinstance(moments, frame_cache.SparseMoments):
+                index, value = moments.frame(t)
+            else:
+                index, value, _ = sparse_part_moments(moments[t][None])
             q = np.array(group["position"][frames])
             poses = np.array(group["link_poses"][frames])
         except OSError as e:
@@ -264,9 +268,9 @@ class FramePairDataset(Dataset):
                              "delete the bad shard and rerun the collection.") from e
         if jitter is not None:
             points = [move_points(jitter, p) for p in points]
-            moments = move_part_moments(jitter, moments)
+            value = move_sparse_moments(jitter, value)
             poses = jitter @ poses  # the links as the moved camera sees them
-        flow = flow_from_part_moments(moments, poses[0], poses[1])
+        flow = flow_from_sparse_moments(index, value, self.resolution, poses[0], poses[1])
         visible = visibility_mask(points[0], parts[0], flow, points[1], parts[1],
                                   self.intrinsics)
         return {

@@ -30,6 +30,7 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
+from ..sim.resize import sparse_part_moments
 from .shards import ShardError, list_shards
 
 CACHE_DIR = "frame_cache"
@@ -58,40 +59,22 @@ def is_current(shard: Path) -> bool:
         return False
 
 
-def sparse_moments(moments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(F, K, C, H, W) moments -> (index, value, offset): frame f's non-zero entries are
-    rows offset[f]:offset[f+1]; index is the flat (part, pixel) k * H * W + p (int32),
-    value the C numbers there (float32)."""
-    F, K, C, H, W = moments.shape
-    flat = moments.reshape(F, K, C, H * W)
-    present = (flat != 0).any(axis=2)  # (F, K, HW)
-    f, k, p = np.nonzero(present)
-    index = (k * (H * W) + p).astype(np.int32)
-    value = np.ascontiguousarray(flat[f, k, :, p], np.float32)  # (N, C)
-    offset = np.zeros(F + 1, np.int64)
-    np.cumsum(np.bincount(f, minlength=F), out=offset[1:])
-    return index, value, offset
-
-
 class SparseMoments:
-    """One trajectory's cached moments: ``moments[t]`` is frame t's dense (K, C, H, W)."""
+    """One trajectory's cached moments: ``moments.frame(t)`` is frame t's (index, value)
+    (``resize.sparse_part_moments``), ``moments.shape`` a frame's dense (K, C, H, W)."""
 
     def __init__(self, folder: Path, name: str, shape: tuple):
         self.index = np.load(folder / f"{name}.index.npy", mmap_mode="r")
         self.value = np.load(folder / f"{name}.value.npy", mmap_mode="r")
         self.offset = np.load(folder / f"{name}.offset.npy", mmap_mode="r")
-        self.shape = tuple(shape)  # (K, C, H, W)
+        self.shape = tuple(shape)
 
     def __len__(self) -> int:
         return len(self.offset) - 1
 
-    def __getitem__(self, t: int) -> np.ndarray:
-        K, C, H, W = self.shape
+    def frame(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = int(self.offset[t]), int(self.offset[t + 1])
-        dense = np.zeros((K, H * W, C), np.float32)
-        index = np.asarray(self.index[lo:hi])
-        dense[index // (H * W), index % (H * W)] = self.value[lo:hi]
-        return np.ascontiguousarray(dense.transpose(0, 2, 1)).reshape(K, C, H, W)
+        return np.array(self.index[lo:hi]), np.array(self.value[lo:hi])
 
 
 def open_trajectory(shard: Path, name: str) -> dict:
@@ -135,7 +118,7 @@ def build_shard(shard: Path) -> bool:
                         moments = g[k][...]
                         shapes[k] = list(moments.shape[1:])
                         for part, array in zip(("index", "value", "offset"),
-                                               sparse_moments(moments), strict=True):
+                                               sparse_part_moments(moments), strict=True):
                             _save(folder / f"{k}.{part}.npy", array)
                 (folder / "shapes.json").write_text(json.dumps(shapes))
         (tmp / "stamp.json").write_text(json.dumps(_stamp(shard)))

@@ -82,23 +82,64 @@ def area_resize(depth: np.ndarray, parts: np.ndarray, sensor: Intrinsics, factor
             "part_moments": np.ascontiguousarray(moments.transpose(3, 0, 1, 2), np.float32)}
 
 
+def sparse_part_moments(moments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(F, K, C, H, W) part moments -> (index, value, offset), their non-zero entries: frame
+    f's are rows offset[f]:offset[f+1]; index is the flat (part, pixel) k * H * W + p
+    (int32, part k = link k + 1), value the C numbers there (float32). A frame's moments
+    are zero at ~95% of the (part, pixel) entries: the flow is computed from these."""
+    F, K, C, H, W = moments.shape
+    flat = moments.reshape(F, K, C, H * W)
+    f, k, p = np.nonzero((flat != 0).any(axis=2))
+    index = (k * (H * W) + p).astype(np.int32)
+    value = np.ascontiguousarray(flat[f, k, :, p], np.float32)  # (N, C)
+    offset = np.zeros(F + 1, np.int64)
+    np.cumsum(np.bincount(f, minlength=F), out=offset[1:])
+    return index, value, offset
+
+
+def dense_part_moments(index: np.ndarray, value: np.ndarray, shape) -> np.ndarray:
+    """One frame's sparse moments back to the dense (K, C, H, W) array."""
+    K, C, H, W = shape
+    dense = np.zeros((K, H * W, C), np.float32)
+    dense[index // (H * W), index % (H * W)] = value
+    return np.ascontiguousarray(dense.transpose(0, 2, 1)).reshape(K, C, H, W)
+
+
+def flow_from_sparse_moments(index: np.ndarray, value: np.ndarray, image_shape,
+                             poses_t: np.ndarray, poses_ts: np.ndarray) -> np.ndarray:
+    """(3, H, W) flow t -> t+s from frame t's sparse part moments (``sparse_part_moments``)
+    and the link poses at t and t+s: per entry (R_k - I) P + w t_k, summed per pixel."""
+    H, W = image_shape
+    D = part_motions(poses_t, poses_ts)[1:]  # (7, 4, 4), parts 1..7
+    k, pixel = np.divmod(np.asarray(index, np.int64), H * W)
+    value = np.asarray(value, np.float64)
+    A = D[:, :3, :3] - np.eye(3)
+    each = np.einsum("nij,nj->ni", A[k], value[:, 1:]) + D[k, :3, 3] * value[:, :1]
+    flow = np.stack([np.bincount(pixel, weights=each[:, i], minlength=H * W)
+                     for i in range(3)])
+    return flow.reshape(3, H, W).astype(np.float32)
+
+
+def move_sparse_moments(X: np.ndarray, value: np.ndarray) -> np.ndarray:
+    """Sparse moments' values of points moved by the 4x4 transform X (a camera jitter):
+    w stays, P becomes R P + t w."""
+    w, P = value[:, :1], value[:, 1:]
+    moved = P @ X[:3, :3].T + w * X[:3, 3]
+    return np.concatenate([w, moved], axis=1).astype(np.float32)
+
+
 def flow_from_part_moments(moments: np.ndarray, poses_t: np.ndarray,
                            poses_ts: np.ndarray) -> np.ndarray:
     """(3, h, w) flow t -> t+s of the model's points from frame t's ``part_moments`` and the
     link poses at t and t+s: the block average of the sensor-resolution flow."""
-    D = part_motions(poses_t, poses_ts)[1:]  # (7, 4, 4), parts 1..7
-    moments = np.asarray(moments, np.float64)
-    w, P = moments[:, 0], moments[:, 1:]
-    A = D[:, :3, :3] - np.eye(3)
-    flow = np.einsum("kij,kjhw->ihw", A, P) + np.einsum("ki,khw->ihw", D[:, :3, 3], w)
-    return flow.astype(np.float32)
+    index, value, _ = sparse_part_moments(np.asarray(moments)[None])
+    return flow_from_sparse_moments(index, value, moments.shape[-2:], poses_t, poses_ts)
 
 
 def move_part_moments(X: np.ndarray, moments: np.ndarray) -> np.ndarray:
     """Part moments of points moved by the 4x4 transform X (a camera jitter)."""
-    w, P = moments[:, :1], moments[:, 1:]
-    moved = np.einsum("ij,kjhw->kihw", X[:3, :3], P) + X[:3, 3][None, :, None, None] * w
-    return np.concatenate([w, moved], axis=1).astype(np.float32)
+    index, value, _ = sparse_part_moments(np.asarray(moments)[None])
+    return dense_part_moments(index, move_sparse_moments(X, value), moments.shape)
 
 
 class AreaResize(LeafSystem):
