@@ -105,6 +105,15 @@ def _station_rows(quick: bool) -> dict[str, Row]:
             lambda: station.render_fps(SIM, 120, 160, n, sensor=(240, 320))),
         "station_fps_240x320_to_60x80": Row(
             lambda: station.station_fps(SIM, 60, 80, n, sensor=(240, 320))),
+        # What a pose servo reads: the depth render and the resize alone (issue 29).
+        "servo_resize_ms_240x320_to_60x80": Row(
+            lambda: station.servo_resize_ms(SIM, 60, 80)),
+        "servo_resize_ms_240x320_to_120x160": Row(
+            lambda: station.servo_resize_ms(SIM, 120, 160)),
+        "servo_camera_fps_240x320_bare_depth": Row(
+            lambda: station.servo_camera_fps(SIM, 60, 80, n, bare=True)),
+        "servo_camera_fps_240x320_to_60x80": Row(
+            lambda: station.servo_camera_fps(SIM, 60, 80, n)),
     }
     frames = 300 if quick else 2400
     table["collect_fps_1worker_60x80"] = Row(lambda: collect.collect_fps(1, SIM, frames))

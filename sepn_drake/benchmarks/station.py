@@ -8,8 +8,15 @@ from pydrake.systems.analysis import Simulator
 from ..config import load_station_config
 from ..data.sampling import sample_configurations
 from ..sim.ground_truth import visibility_mask
-from ..sim.resize import flow_from_part_moments
-from ..sim.station import camera_intrinsics, joint_limits, make_station, set_arm_positions
+from ..sim.camera import depth_to_xyz, pixel_rays
+from ..sim.resize import average_points, flow_from_part_moments
+from ..sim.station import (
+    camera_intrinsics,
+    joint_limits,
+    make_station,
+    sensor_intrinsics,
+    set_arm_positions,
+)
 
 
 def _config(config_path, height, width, sensor=None):
@@ -75,3 +82,44 @@ def station_fps(config_path, height: int, width: int, frames: int = 100,
             visibility_mask(previous[0], previous[1], flow, current[0], current[1], K)
         previous = current
     return frames / (time.perf_counter() - start)
+
+
+def servo_camera_fps(config_path, height: int, width: int, frames: int = 100,
+                     sensor=(240, 320), bare: bool = False, seed: int = 0) -> float:
+    """Frames per second of what a pose servo reads at random configurations: the sensor's
+    depth render resized to the model's point cloud (no label image, no ground truth);
+    ``bare``: the depth render alone, the bound it is measured against."""
+    config = _config(config_path, height, width, sensor)
+    station = make_station(config)
+    context = station.CreateDefaultContext()
+    lower, upper = joint_limits(station)
+    qs = sample_configurations(config.sampling, lower, upper, frames + 5,
+                               np.random.default_rng(seed))
+    port = station.GetOutputPort("sensor.depth_image" if bare else "camera.point_cloud_image")
+    for i, q in enumerate(qs):
+        if i == 5:
+            start = time.perf_counter()
+        set_arm_positions(station, context, q)
+        port.Eval(context)
+    return frames / (time.perf_counter() - start)
+
+
+def servo_resize_ms(config_path, height: int, width: int, sensor=(240, 320),
+                    repeats: int = 200) -> float:
+    """Milliseconds of the servo's resize alone (a rendered sensor depth image -> the
+    model's point cloud: ``depth_to_xyz`` with kept rays and ``average_points``), the
+    median of ``repeats``."""
+    config = _config(config_path, height, width, sensor)
+    station = make_station(config)
+    context = station.CreateDefaultContext()
+    set_arm_positions(station, context, config.arm.initial_positions)
+    depth = station.GetOutputPort("sensor.depth_image").Eval(context).data[:, :, 0].copy()
+    K = sensor_intrinsics(config)
+    rays = pixel_rays(K)
+    factor = K.width // width
+    times = []
+    for _ in range(repeats + 5):
+        start = time.perf_counter()
+        average_points(depth_to_xyz(depth, K, rays), factor)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times[5:]) * 1e3)

@@ -42,17 +42,27 @@ def resize_factor(sensor: Intrinsics, model: Intrinsics) -> int:
     return f
 
 
+def _block_sums(x: np.ndarray, factor: int, dtype) -> np.ndarray:
+    """(C, H, W) -> (C, H/f, W/f): sums over each f x f block, accumulated in ``dtype``
+    (one strided slice at a time: several times faster than a reduction over small axes)."""
+    C, H, W = x.shape
+    x = x.reshape(C * (H // factor), factor, W // factor, factor)
+    cols = x[..., 0].astype(dtype)
+    for j in range(1, factor):
+        cols += x[..., j]
+    sums = cols[:, 0].copy()
+    for i in range(1, factor):
+        sums += cols[:, i]
+    return sums.reshape(C, H // factor, W // factor)
+
+
 def average_points(xyz: np.ndarray, factor: int) -> np.ndarray:
     """(3, H, W) float32 sensor points (0 = none) -> (3, h, w) float32: each block's mean
-    over its valid pixels, 0 where it has none. The sums run in float64, where the block's
+    over its valid pixels, 0 where it has none. The sums run in float64, where a block's
     float32 values add exactly, so any summation order gives the same image."""
-    _, H, W = xyz.shape
-    h, w = H // factor, W // factor
-    blocks = xyz.reshape(3, h, factor, w, factor)
-    n = np.count_nonzero(blocks[2] > 0, axis=(1, 3))
+    n = _block_sums((xyz[2] > 0)[None].view(np.uint8), factor, np.int32)[0]
     inv = np.where(n > 0, 1.0 / np.maximum(n, 1), 0.0)
-    sums = np.einsum("chiwj->chw", blocks, dtype=np.float64, casting="safe")
-    return (sums * inv).astype(np.float32)
+    return (_block_sums(xyz, factor, np.float64) * inv).astype(np.float32)
 
 
 def area_resize(depth: np.ndarray, parts: np.ndarray, sensor: Intrinsics, factor: int) -> dict:
