@@ -7,8 +7,8 @@ from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
 from ..data.sampling import sample_configurations
-from ..sim.ground_truth import visibility_mask
 from ..sim.camera import depth_to_xyz, pixel_rays
+from ..sim.ground_truth import visibility_mask
 from ..sim.resize import average_points, flow_from_part_moments
 from ..sim.station import (
     camera_intrinsics,
