@@ -38,7 +38,8 @@ from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
 from sepn_drake.control.tasks import load_tasks
 from sepn_drake.sim.station import make_station, set_arm_positions
 
-DEPTH_ONLY = MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"
+# The best depth-only model, chosen on development sets (studies/wrist, docs/results.md).
+DEPTH_ONLY = MODELS_DIR / "checkpoints" / "wrist" / "sepn_relative100.pt"
 
 
 def goal_point_cloud(station_config, q_goal) -> np.ndarray:

@@ -5,7 +5,7 @@ import importlib.util
 import numpy as np
 import pytest
 
-from sepn_drake.config import MODELS_DIR, REPO_ROOT
+from sepn_drake.config import REPO_ROOT
 from sepn_drake.control.closed_loop import run_task
 from sepn_drake.control.tasks import load_tasks
 
@@ -18,10 +18,10 @@ def _example(name):
 
 
 def _same_as_run_task(sim_config, max_steps):
-    result = _example("servo_to_goal_image").main(["--task", "0", "--max-steps",
-                                                   str(max_steps)])
-    reference = run_task(sim_config, str(MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"),
-                         "gn", load_tasks()[0], servo_overrides={"max_steps": max_steps})
+    example = _example("servo_to_goal_image")
+    result = example.main(["--task", "0", "--max-steps", str(max_steps)])
+    reference = run_task(sim_config, str(example.DEPTH_ONLY), "gn", load_tasks()[0],
+                         servo_overrides={"max_steps": max_steps})
     np.testing.assert_array_equal(result["errors"], reference["pose_errors"])
     return result
 

@@ -111,11 +111,11 @@ def encode_ms(channels: str = "narrow", height: int = 60, width: int = 80,
 
 
 def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: int = 60,
-                       cache: bool | None = None) -> float:
+                       cache: bool | None = None, workers: int | None = None) -> float:
     """Share of training-step time spent waiting for the next batch, training ``kind`` on
     the recorded data in ``data_dir`` with the config at ``config_path`` (its noisy-pair
-    mix and workers; ``cache`` overrides its ``data_cache``; first log row, the warm-up,
-    left out). The pairs are the config's, as scripts/train.py reads them."""
+    mix and workers; ``cache`` and ``workers`` override its ``data_cache`` and
+    ``num_workers``; first log row, the warm-up, left out). The pairs are the config's, as scripts/train.py reads them."""
     config = load_train_config(config_path)
     config.model.kind = kind
     config.iterations = iterations
@@ -126,6 +126,8 @@ def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: in
     config.val_batches = 1
     if cache is not None:
         config.data_cache = cache
+    if workers is not None:
+        config.num_workers = workers
     if config.data_cache:
         frame_cache.build(data_dir, progress=False)
     noise = config.depth_noise if config.depth_noise_fraction > 0 else None

@@ -266,9 +266,12 @@ def benchmarks(quick: bool, data_dir: str | None = None,
         # The Table I recipe's pairs (half of them noisy), read from the shards and from
         # their frame cache (data.frame_cache; built here where missing).
         recipe = str(REPO_ROOT / "configs" / "table1_sensor.yaml")
-        for name, cache in (("data_wait_fraction", False), ("data_wait_fraction_cached", True)):
-            table[name] = Row(lambda cache=cache: models.data_wait_fraction(
-                data_dir, recipe, "sepn", 60, cache=cache), "auto", "eager")
+        # One run alone on the machine: a loader worker on the free core (num_workers 1).
+        for name, cache, workers in (("data_wait_fraction", False, 0),
+                                     ("data_wait_fraction_cached", True, 0),
+                                     ("data_wait_fraction_cached_1worker", True, 1)):
+            table[name] = Row(lambda cache=cache, workers=workers: models.data_wait_fraction(
+                data_dir, recipe, "sepn", 60, cache=cache, workers=workers), "auto", "eager")
     table.update(_control_rows(quick, bf16_skip, names))
     table.update(_loop_rows(quick))
     return table
