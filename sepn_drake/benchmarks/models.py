@@ -115,7 +115,8 @@ def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: in
     """Share of training-step time spent waiting for the next batch, training ``kind`` on
     the recorded data in ``data_dir`` with the config at ``config_path`` (its noisy-pair
     mix and workers; ``cache`` and ``workers`` override its ``data_cache`` and
-    ``num_workers``; first log row, the warm-up, left out). The pairs are the config's, as scripts/train.py reads them."""
+    ``num_workers``; first log row, the warm-up, left out). The pairs are the config's,
+    as scripts/train.py reads them."""
     config = load_train_config(config_path)
     config.model.kind = kind
     config.iterations = iterations
