@@ -13,7 +13,7 @@ model:
   pose_head: fc
   keypoints: 32
   control_fusion: bottleneck
-iterations: 4000
+iterations: 8000
 batch_size: 16
 learning_rate: 0.0003
 weight_decay: 0.0001
