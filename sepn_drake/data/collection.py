@@ -149,6 +149,26 @@ def _remove_partials(out_dir: Path, indices) -> None:
 _WORKER: dict = {}
 
 
+class _CtrlC:
+    """A SIGINT handler that cannot be lost: Python's own raises KeyboardInterrupt wherever
+    the main thread is, and one raised inside a weakref callback or ``__del__`` is printed
+    and dropped; this one also remembers it, and the loops below check at safe points."""
+
+    def __init__(self):
+        self.hit = False
+
+    def __call__(self, signum, frame):
+        self.hit = True
+        raise KeyboardInterrupt
+
+    def check(self) -> None:
+        if self.hit:
+            raise KeyboardInterrupt
+
+
+_CTRL_C = _CtrlC()
+
+
 def _worker_init(config, queue) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     single_threaded_rendering()
@@ -211,8 +231,12 @@ def collect(config: StationConfig, out_dir: str | Path, frames: int, workers: in
         elif not processes and (workers == 1 or len(todo) == 1):
             recorder = Recorder(config)
             check_view(config, recorder.station)
+            def progress(n):
+                bar.update(n)
+                _CTRL_C.check()
+
             for k in todo:
-                stats.append(recorder.record_shard(k, out_dir, bar.update))
+                stats.append(recorder.record_shard(k, out_dir, progress))
         else:
             check_view(config, make_station(config))
             stats = _collect_parallel(config, out_dir, todo, workers, bar)
@@ -240,6 +264,7 @@ def _collect_parallel(config, out_dir: Path, todo: list[int], workers: int, bar)
     try:
         pending = pool.imap_unordered(_worker_record, [(k, out_dir) for k in todo])
         while len(stats) < len(todo):
+            _CTRL_C.check()
             _drain(progress, bar)
             try:
                 stats.append(pending.next(timeout=0.2))
@@ -326,6 +351,10 @@ def cli_main(argv=None, doc: str | None = None) -> int:
               "for the shards (one that does not exist is made).", file=sys.stderr)
         return 2
     single_threaded_rendering()
+    _CTRL_C.hit = False
+    before = signal.getsignal(signal.SIGINT)
+    if before is signal.default_int_handler:  # not ignored (a background job's is)
+        signal.signal(signal.SIGINT, _CTRL_C)
     try:
         config = load_station_config(args.config)
         shard = parse_shard_spec(args.shard)
@@ -341,6 +370,8 @@ def cli_main(argv=None, doc: str | None = None) -> int:
         print("interrupted: finished shards are kept; rerun the same command to resume.",
               file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGINT, before)
     total = num_shards(config, args.frames) * frames_per_shard(config)
     print(f"{len(result.shards)} shards ({len(result.recorded)} recorded now, "
           f"{result.frames_recorded} frames at {result.recording_fps:.1f} frames/s) in "
