@@ -181,7 +181,9 @@ def main(argv=None) -> None:
                         help="simulated seconds of the scripted motion (--station-only)")
     parser.add_argument("--model", default=str(SHIPPED_MODEL),
                         help="a checkpoint (.pt; default: the SE3-Pose-Net + joint angles "
-                        "shipped in models/checkpoints) or 'oracle' (true link poses)")
+                        "shipped in models/checkpoints; the best depth-only one is "
+                        "models/checkpoints/wrist/sepn_relative100.pt) or 'oracle' (true "
+                        "link poses)")
     # controller.METHODS, spelt out: importing it loads torch, which --station-only avoids.
     parser.add_argument("--method", default="gn", choices=["gn", "backprop", "mpc"])
     parser.add_argument("--task", type=int, default=0, help="index into the tasks file")
