@@ -44,8 +44,10 @@ def test_sparse_moments_round_trip(rng, tmp_path):
 
 
 def test_cached_items_equal_the_shards_bit_for_bit(data_dir):
-    assert frame_cache.build(data_dir, progress=False) == 2
+    missing = sum(not frame_cache.is_current(p) for p in list_shards(data_dir))
+    assert frame_cache.build(data_dir, progress=False) == missing
     assert frame_cache.build(data_dir, progress=False) == 0  # current: nothing to do
+    assert all(frame_cache.is_current(p) for p in list_shards(data_dir))
     noise = NoiseConfig(enabled=True)
     plain = FramePairDataset(data_dir, split=None, depth_noise=noise, noise_fraction=0.5)
     cached = FramePairDataset(data_dir, split=None, depth_noise=noise, noise_fraction=0.5,
@@ -75,6 +77,7 @@ def test_a_changed_shard_makes_its_cache_stale(data_dir):
 
 
 def test_a_failed_build_leaves_no_cache(data_dir, monkeypatch):
+    frame_cache.build(data_dir, progress=False)  # whatever ran before in this process
     shard = list_shards(data_dir)[1]
     target = frame_cache.cache_path(shard)
     frame_cache.shutil.rmtree(target)

@@ -63,3 +63,16 @@ def test_a_real_run_records_the_pose_errors_behind_its_class(sim_config):
     assert 0 < result["pose_error_probe"] < result["pose_error_stop"]
     assert result["failure"] == "stopped early"
     assert result["success_original"] is False
+
+
+def test_depth_only_pose_nets_servo_with_the_monitor_off(sim_config):
+    from sepn_drake.control.closed_loop import load_servo_model, servo_config_for
+    from sepn_drake.control.controller import ServoConfig
+
+    checkpoints = MODELS_DIR / "checkpoints" / "table1_sensor"
+    depth = load_servo_model(str(checkpoints / "sepn.pt"), sim_config)
+    with_ja = load_servo_model(str(checkpoints / "sepn_ja.pt"), sim_config)
+    assert servo_config_for(depth, "gn").monitor_window == 0
+    assert servo_config_for(depth, "gn", monitor_window=10).monitor_window == 10
+    assert servo_config_for(with_ja, "gn").monitor_window == ServoConfig().monitor_window > 0
+    assert servo_config_for(load_servo_model("oracle", sim_config), "gn").monitor_window > 0

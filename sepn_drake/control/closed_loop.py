@@ -139,9 +139,15 @@ def load_servo_model(model_name: str, station_config) -> ServoModel:
 
 
 def servo_config_for(model: ServoModel, method: str, **overrides) -> ServoConfig:
-    """Top six joints for models without joint angles, all seven with (and the oracle)."""
+    """Top six joints for models without joint angles, all seven with (and the oracle).
+    A depth-only SE3-Pose-Net servos with the model monitor off (``monitor_window`` 0): on
+    the development sets the monitor stopped runs that went on to converge without it
+    (issue 27, ``docs/results.md``); ``monitor_window`` in ``overrides`` turns it back on."""
     joints = list(range(7)) if model.joint_angles else list(range(6))
-    return dataclasses.replace(ServoConfig(method=method, controlled_joints=joints),
+    depth_only_sepn = (model.net is not None and model.net.config.family == "sepn"
+                       and not model.joint_angles)
+    defaults = {"monitor_window": 0} if depth_only_sepn else {}
+    return dataclasses.replace(ServoConfig(method=method, controlled_joints=joints, **defaults),
                                **overrides)
 
 
