@@ -16,12 +16,15 @@ import sys
 from pathlib import Path
 
 from sepn_drake.config import ConfigError
-from sepn_drake.data import frame_cache
-from sepn_drake.data.dataset import FramePairDataset
 from sepn_drake.data.shards import ShardError
 from sepn_drake.learning.checkpoints import CheckpointError
 from sepn_drake.learning.models import KINDS
-from sepn_drake.learning.training import TrainingDiverged, load_train_config, train
+from sepn_drake.learning.training import (
+    TrainingDiverged,
+    load_train_config,
+    train,
+    training_datasets,
+)
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_cpu.yaml"
 
@@ -43,15 +46,7 @@ def main(argv=None) -> int:
         if args.iterations is not None:
             config.iterations = args.iterations
         config.validate()
-        noise = config.depth_noise if config.depth_noise_fraction > 0 else None
-        if config.data_cache:
-            frame_cache.build(args.data, workers=max(1, config.num_workers))
-        train_set = FramePairDataset(args.data, split="train", step=config.frame_step,
-                                     skip_bad=args.skip_bad, depth_noise=noise,
-                                     noise_fraction=config.depth_noise_fraction,
-                                     noise_seed=config.seed, cache=config.data_cache)
-        val_set = FramePairDataset(args.data, split="val", step=config.frame_step,
-                                   skip_bad=args.skip_bad, cache=config.data_cache)
+        train_set, val_set = training_datasets(config, args.data, args.skip_bad)
         result = train(config, train_set, val_set, args.out)
     except (ConfigError, ShardError, ValueError, CheckpointError, TrainingDiverged) as e:
         print(f"train.py: error: {e}", file=sys.stderr)

@@ -191,6 +191,19 @@ class NoiseConfig:
     velocity_noise_sigma: float = 0.0
 
 
+def sensor_factor(sensor_width: int, sensor_height: int, width: int, height: int) -> int:
+    """The integer block size that maps the sensor's image onto the model's; a ValueError
+    naming the keys where there is none."""
+    f = sensor_width // width if width else 0
+    if f < 1 or sensor_width != f * width or sensor_height != f * height:
+        raise ValueError(
+            f"the sensor's {sensor_height}x{sensor_width} image is not an integer multiple of "
+            f"the model's {height}x{width} (same factor in both directions); set "
+            "camera.sensor_width / camera.sensor_height to a multiple of camera.width / "
+            "camera.height.")
+    return f
+
+
 @dataclasses.dataclass
 class StationConfig:
     """Everything the station builder needs."""
@@ -207,12 +220,7 @@ class StationConfig:
     def validate(self) -> None:
         c = self.camera
         if c.sensor_width or c.sensor_height:  # 0 = the model's size, one ray a pixel
-            f = c.sensor_width // c.width if c.width else 0
-            if f < 1 or c.sensor_width != f * c.width or c.sensor_height != f * c.height:
-                raise ValueError(
-                    f"camera.sensor_width x sensor_height ({c.sensor_width} x "
-                    f"{c.sensor_height}) must be one integer multiple of camera.width x "
-                    f"height ({c.width} x {c.height}), the same in both directions.")
+            sensor_factor(c.sensor_width, c.sensor_height, c.width, c.height)
         n_q = NUM_JOINTS
         for name, value, n in (("arm.kp", self.arm.kp, n_q), ("arm.kd", self.arm.kd, n_q),
                                ("arm.initial_positions", self.arm.initial_positions, n_q),

@@ -18,8 +18,6 @@ import numpy as np
 import torch
 
 from ..control.runtimes import pose_encoder
-from ..data import frame_cache
-from ..data.dataset import FramePairDataset
 from ..learning.checkpoints import load_model
 from ..learning.models import ModelConfig, build_model
 from ..learning.training import (
@@ -27,6 +25,7 @@ from ..learning.training import (
     compute_losses,
     load_train_config,
     train,
+    training_datasets,
 )
 from ..sim.baxter_model import NUM_JOINTS
 from .control import _observations
@@ -129,14 +128,7 @@ def data_wait_fraction(data_dir, config_path, kind: str = "sepn", iterations: in
         config.data_cache = cache
     if workers is not None:
         config.num_workers = workers
-    if config.data_cache:
-        frame_cache.build(data_dir, progress=False)
-    noise = config.depth_noise if config.depth_noise_fraction > 0 else None
-    train_set = FramePairDataset(data_dir, split="train", step=config.frame_step,
-                                 depth_noise=noise, noise_fraction=config.depth_noise_fraction,
-                                 noise_seed=config.seed, cache=config.data_cache)
-    val_set = FramePairDataset(data_dir, split="val", step=config.frame_step,
-                               cache=config.data_cache)
+    train_set, val_set = training_datasets(config, data_dir, progress=False)
     with tempfile.TemporaryDirectory() as out:
         train(config, train_set, val_set, out, progress=False)
         with open(Path(out) / "train_log.csv", newline="") as f:

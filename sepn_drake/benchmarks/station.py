@@ -33,15 +33,20 @@ def render_fps(config_path, height: int, width: int, frames: int = 100, seed: in
     """Renders per second at random configurations (no dynamics): the sensor's depth and
     labels, and with a ``sensor`` resolution (H, W) also the resize to the model's
     height x width images (points, majority parts, part moments)."""
-    config = _config(config_path, height, width, sensor)
+    names = ["sensor.depth_image", "sensor.label_image"]
+    if sensor is not None:
+        names += ["camera.point_cloud_image", "camera.part_moments"]
+    return _ports_fps(_config(config_path, height, width, sensor), names, frames, seed)
+
+
+def _ports_fps(config, names, frames: int, seed: int) -> float:
+    """Frames per second of evaluating the station's ports ``names`` at random
+    configurations (no dynamics), 5 warm-up frames left out."""
     station = make_station(config)
     context = station.CreateDefaultContext()
     lower, upper = joint_limits(station)
     qs = sample_configurations(config.sampling, lower, upper, frames + 5,
                                np.random.default_rng(seed))
-    names = ["sensor.depth_image", "sensor.label_image"]
-    if sensor is not None:
-        names += ["camera.point_cloud_image", "camera.part_moments"]
     ports = [station.GetOutputPort(n) for n in names]
     for i, q in enumerate(qs):
         if i == 5:
@@ -89,19 +94,8 @@ def servo_camera_fps(config_path, height: int, width: int, frames: int = 100,
     """Frames per second of what a pose servo reads at random configurations: the sensor's
     depth render resized to the model's point cloud (no label image, no ground truth);
     ``bare``: the depth render alone, the bound it is measured against."""
-    config = _config(config_path, height, width, sensor)
-    station = make_station(config)
-    context = station.CreateDefaultContext()
-    lower, upper = joint_limits(station)
-    qs = sample_configurations(config.sampling, lower, upper, frames + 5,
-                               np.random.default_rng(seed))
-    port = station.GetOutputPort("sensor.depth_image" if bare else "camera.point_cloud_image")
-    for i, q in enumerate(qs):
-        if i == 5:
-            start = time.perf_counter()
-        set_arm_positions(station, context, q)
-        port.Eval(context)
-    return frames / (time.perf_counter() - start)
+    name = "sensor.depth_image" if bare else "camera.point_cloud_image"
+    return _ports_fps(_config(config_path, height, width, sensor), [name], frames, seed)
 
 
 def servo_resize_ms(config_path, height: int, width: int, sensor=(240, 320),

@@ -37,6 +37,7 @@ from ..learning.checkpoints import (
     load_checkpoint,
     model_from_checkpoint,
 )
+from ..sim.baxter_model import PART_NAMES
 from ..sim.station import (
     camera_intrinsics,
     jitter_camera,
@@ -63,7 +64,6 @@ SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the origina
 # or stopped early (a stop rule ended it above that).
 NEAR_MISS_DEG = 3.0
 BLIND_PROBE_DEG = 1.5
-JOINT_NAMES = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 
 
 def success_original(final_error_deg) -> bool:
@@ -88,7 +88,7 @@ def failure_class(record: dict) -> str:
         return "near miss"
     stop, probe = record.get("pose_error_stop"), record.get("pose_error_probe")
     if stop is not None and probe is not None and np.isfinite(stop) and stop <= probe:
-        return f"blind ({JOINT_NAMES[joints[int(np.argmax(final))]]})"
+        return f"blind ({PART_NAMES[joints[int(np.argmax(final))]]})"
     return "stopped early"
 
 

@@ -54,8 +54,7 @@ from .shards import ShardError, check_consistent, list_shards, read_metadata
 
 SPLITS = ("train", "val", "test")
 DEFAULT_FRACTIONS = (0.7, 0.15, 0.15)
-_ITEM_DATASETS = ("points", "parts", "part_moments", "noisy_points", "noisy_parts",
-                  "noisy_part_moments", "position", "link_poses")
+_ITEM_DATASETS = frame_cache.PAIR_ARRAYS
 
 
 def camera_jitter(noise_config, rng: np.random.Generator) -> np.ndarray:
@@ -243,10 +242,10 @@ class FramePairDataset(Dataset):
                 noisy, jitter = True, camera_jitter(self.depth_noise, rng)
         prefix = "noisy_" if noisy else ""
         try:
-            group = self._groups.get(j) if self._pid == os.getpid() else None
+            if self._pid != os.getpid():  # forked (a DataLoader worker): open anew
+                self._files, self._groups, self._pid = {}, {}, os.getpid()
+            group = self._groups.get(j)
             if group is None and self.cache:
-                if self._pid != os.getpid():  # forked: open the memory maps anew
-                    self._files, self._groups, self._pid = {}, {}, os.getpid()
                 group = self._groups[j] = frame_cache.open_trajectory(self._paths[s], name)
             elif group is None:
                 g = self._file(s)[name]

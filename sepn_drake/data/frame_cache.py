@@ -6,7 +6,7 @@ floats, zero wherever a part is absent) dominate a pair's read: ~0.5 MB to infla
 ``<root>/frame_cache/<shard stem>/``, with each trajectory's arrays as plain ``.npy`` files
 that ``FramePairDataset`` memory-maps (so two training processes share one copy in the page
 cache), and the part moments sparse: their non-zero (part, pixel) entries and where each
-frame's start. Every value is the shard's own, bit for bit: a batch read from the cache is
+frame's entries start. Every value is the shard's own, bit for bit: a batch read from the cache is
 the batch read from the shard.
 
     python -m sepn_drake.data.frame_cache data/sim            # build what is missing
@@ -35,9 +35,10 @@ from .shards import ShardError, list_shards
 
 CACHE_DIR = "frame_cache"
 CACHE_FORMAT = 1
-# The arrays a training pair reads (dataset._ITEM_DATASETS); the moments are stored sparse.
+# The arrays a training pair reads (FramePairDataset), the moments stored sparse.
 DENSE = ("points", "parts", "noisy_points", "noisy_parts", "position", "link_poses")
 SPARSE = ("part_moments", "noisy_part_moments")
+PAIR_ARRAYS = DENSE + SPARSE
 
 
 def cache_path(shard: Path) -> Path:

@@ -38,6 +38,8 @@ from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
 from ..config import REPO_ROOT, NoiseConfig, dump_yaml, load_yaml
+from ..data import frame_cache
+from ..data.dataset import FramePairDataset
 from ..sim import se3_torch
 from ..sim.baxter_model import NUM_JOINTS
 from . import losses, models
@@ -194,6 +196,23 @@ def load_train_config(path) -> TrainConfig:
     config = load_yaml(path, TrainConfig, base=BASE_CONFIG)
     config.validate()
     return config
+
+
+def training_datasets(config: TrainConfig, root, skip_bad: bool = False,
+                      progress: bool = True):
+    """The training and validation splits of the shards in ``root`` as ``config`` reads
+    them: its frame step, its noisy-pair mix (training only) and its frame cache, built
+    first where missing."""
+    if config.data_cache:
+        frame_cache.build(root, workers=max(1, config.num_workers), progress=progress)
+    noise = config.depth_noise if config.depth_noise_fraction > 0 else None
+    train_set = FramePairDataset(root, split="train", step=config.frame_step,
+                                 skip_bad=skip_bad, depth_noise=noise,
+                                 noise_fraction=config.depth_noise_fraction,
+                                 noise_seed=config.seed, cache=config.data_cache)
+    val_set = FramePairDataset(root, split="val", step=config.frame_step, skip_bad=skip_bad,
+                               cache=config.data_cache)
+    return train_set, val_set
 
 
 class TrainingDiverged(RuntimeError):

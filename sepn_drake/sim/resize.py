@@ -26,20 +26,14 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F
 
+from ..config import sensor_factor
 from .camera import Intrinsics, depth_to_xyz, pixel_rays
 from .ground_truth import NUM_PARTS, part_motions
 
 
 def resize_factor(sensor: Intrinsics, model: Intrinsics) -> int:
     """The integer block size that maps the sensor's image onto the model's."""
-    f = sensor.width // model.width
-    if f < 1 or sensor.width != f * model.width or sensor.height != f * model.height:
-        raise ValueError(
-            f"the sensor's {sensor.height}x{sensor.width} image is not an integer multiple of "
-            f"the model's {model.height}x{model.width} (same factor in both directions); set "
-            "camera.sensor_width / camera.sensor_height to a multiple of camera.width / "
-            "camera.height.")
-    return f
+    return sensor_factor(sensor.width, sensor.height, model.width, model.height)
 
 
 def _block_sums(x: np.ndarray, factor: int, dtype) -> np.ndarray:

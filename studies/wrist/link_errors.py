@@ -25,8 +25,9 @@ from sepn_drake.data.dataset import FramePairDataset, batches
 from sepn_drake.learning import losses
 from sepn_drake.learning.checkpoints import load_model
 from sepn_drake.sim import se3_torch
+from sepn_drake.sim.baxter_model import PART_NAMES
 
-LINKS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
+LINKS = PART_NAMES  # link k is the one joint k turns
 
 
 @torch.no_grad()
