@@ -27,10 +27,11 @@ class ScriptResult:
 
 def run_script(name: str, *args, cwd=REPO_ROOT, env: dict | None = None,
                check: bool = False) -> ScriptResult:
-    """``scripts/<name>`` with ``args``: its exit status, stdout and stderr. An exception
-    that escapes the script is printed as the interpreter prints it, with status 1, so a
-    test can assert that none did ("Traceback" not in stderr)."""
-    path = REPO_ROOT / "scripts" / name
+    """``scripts/<name>`` (or a path from the repository root, for a study's script) with
+    ``args``: its exit status, stdout and stderr. An exception that escapes the script is
+    printed as the interpreter prints it, with status 1, so a test can assert that none
+    did ("Traceback" not in stderr)."""
+    path = REPO_ROOT / name if "/" in name else REPO_ROOT / "scripts" / name
     out, err = io.StringIO(), io.StringIO()
     saved = sys.argv, os.getcwd(), dict(os.environ), torch.get_num_threads()
     sys.argv = [str(path), *map(str, args)]

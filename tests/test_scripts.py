@@ -133,10 +133,11 @@ def test_servo_sweep_smoke(tmp_path):
     assert "| oracle | gn |" in (tmp_path / "summary.md").read_text()
     # The sweep folder feeds the combined convergence figure; a folder without a sweep
     # is refused by name.
-    out = _run("scripts/convergence_figure.py", str(tmp_path), "--out",
+    out = _run("studies/table1/convergence_figure.py", str(tmp_path), "--out",
                str(tmp_path / "fig.png")).stdout
     assert "(2 runs)" in out and (tmp_path / "fig.png").stat().st_size > 0
-    bad = run_script("convergence_figure.py", tmp_path / "runs", "--out", tmp_path / "x.png")
+    bad = run_script("studies/table1/convergence_figure.py", tmp_path / "runs", "--out",
+                     tmp_path / "x.png")
     assert bad.returncode != 0 and "summary.csv not found" in bad.stderr
 
 

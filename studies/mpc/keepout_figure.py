@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Gauss-Newton's and PoseMPC's link paths on a keep-out task, the box drawn in.
 
-    python scripts/keepout_figure.py [--tasks diagrams/tasks_keepout_seed21.yaml] \
-        [--task task0] [--model oracle] [--out docs/figures/keepout_paths.png]
+    python studies/mpc/keepout_figure.py [--tasks studies/mpc/tasks/tasks_keepout_seed21.yaml] \
+        [--task task0] [--model oracle] [--out studies/mpc/figures/keepout_paths.png]
 
 Both servos run in the closed loop (``closed_loop.run_task``); the paths are the links'
 TRUE origins in the camera frame at every controller step (the run's record), shown from
@@ -19,15 +19,17 @@ from sepn_drake.control.closed_loop import run_task
 from sepn_drake.control.tasks import load_tasks
 from sepn_drake.sim.baxter_model import PART_NAMES
 
+STUDY = Path(__file__).resolve().parent  # the study's task sets and figures
+
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks_keepout_seed21.yaml"))
+    parser.add_argument("--tasks", default=str(STUDY / "tasks" / "tasks_keepout_seed21.yaml"))
     parser.add_argument("--task", default="task0")
     parser.add_argument("--model", default="oracle")
     parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"))
-    parser.add_argument("--out", default="docs/figures/keepout_paths.png")
+    parser.add_argument("--out", default=str(STUDY / "figures" / "keepout_paths.png"))
     args = parser.parse_args(argv)
     task = next((t for t in load_tasks(args.tasks) if t.name == args.task), None)
     if task is None or not task.keepout:

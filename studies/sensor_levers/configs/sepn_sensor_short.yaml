@@ -1,4 +1,4 @@
-# The 60x80 twin of configs/sepn_sensor_120x160.yaml: the same short schedule on the same
+# The 60x80 twin of studies/sensor_levers/configs/sepn_sensor_120x160.yaml: the same short schedule on the same
 # motions (the first six shards of diagrams/sim.yaml's recording), the input at 60x80.
 # Privileged labels at training time: link poses (link_pose_weight).
 iterations: 3000

@@ -3,10 +3,10 @@
 # 2.8, the 2.0 GHz Xeon's ratio to the Xeon with AMX): /proc/cpuinfo without the amx,
 # avx512_bf16 and vnni flags (so precision "auto" chooses fp32), oneDNN kept to
 # AVX512_CORE, and a CPU quota of (cores / SLOWDOWN) for the whole run. Needs root (a
-# cgroup v1 cpu controller and a private mount namespace). docs/benchmarks.md, issue 18.
-# Usage: scripts/suite_as_on_a_slower_cpu.sh [pytest arguments...]
+# cgroup v1 cpu controller and a private mount namespace). studies/suite_time/README.md, issue 18.
+# Usage: studies/suite_time/suite_as_on_a_slower_cpu.sh [pytest arguments...]
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 slowdown="${SLOWDOWN:-2.8}"
 group=/sys/fs/cgroup/cpu/sepn_drake_slow
 mkdir -p "$group"

@@ -2,7 +2,7 @@
 """One controller step's compute time, PoseMPC against Gauss-Newton, interleaved on the same
 poses so that both see the same machine load.
 
-    python scripts/mpc_step_timing.py [--model oracle|CKPT] [--task 0] [--repeats 20]
+    python studies/mpc/mpc_step_timing.py [--model oracle|CKPT] [--task 0] [--repeats 20]
 
 The poses are the pose source's at the task's start and goal (the encoder is not timed:
 it is the same for both methods); each repeat times one Gauss-Newton step and one PoseMPC

@@ -2,8 +2,8 @@
 """Issue 21's tables from servo sweep folders: PoseMPC against Gauss-Newton, per pose
 source and task set, with each goal measured, met or missed; and the planners compared.
 
-    python scripts/mpc_report.py --root outputs/issue21 [--json docs/benchmarks_mpc.json] \
-        [--update docs/servoing.md]
+    python studies/mpc/mpc_report.py --root outputs/issue21 \
+        [--json studies/mpc/results/benchmarks_mpc.json] [--update studies/mpc/README.md]
 
 Reads the folders scripts/servo_sweep.py wrote (their runs/*.json): ``<source>_<set>``
 for the goals (source: oracle, ja, do; set: 11, far, keepout) and ``dev_<set>_<planner>``

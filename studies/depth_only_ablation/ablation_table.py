@@ -1,8 +1,9 @@
 #!/usr/bin/env python
-"""One markdown row per training run of the depth-only ablation (docs/results.md), from
-the outputs of scripts/evaluate.py and scripts/servo_sweep.py.
+"""One markdown row per training run of the depth-only ablation
+(studies/depth_only_ablation/README.md), from the outputs of scripts/evaluate.py and
+scripts/servo_sweep.py.
 
-    python scripts/ablation_table.py \\
+    python studies/depth_only_ablation/ablation_table.py \\
         --row "shipped fc, 16k" outputs/eval_base models/checkpoints/sepn_cpu_60x80.pt \\
             outputs/sweep_base \\
         --row "keypoints + noise, 16k" outputs/eval_kp runs/sepn_kp/best.pt outputs/sweep_kp
