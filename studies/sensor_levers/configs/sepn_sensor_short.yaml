@@ -1,5 +1,5 @@
-# The 60x80 twin of studies/sensor_levers/configs/sepn_sensor_120x160.yaml: the same short schedule on the same
-# motions (the first six shards of diagrams/sim.yaml's recording), the input at 60x80.
+# The 60x80 twin of sepn_sensor_120x160.yaml (beside it): the same short schedule on the
+# same motions (the first six shards of diagrams/sim.yaml's recording), the input at 60x80.
 # Privileged labels at training time: link poses (link_pose_weight).
 iterations: 3000
 lr_milestones: [2000, 2600]
