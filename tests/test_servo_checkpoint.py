@@ -171,3 +171,4 @@ def test_period_parts_time_a_shipped_joint_angle_model(sim_config):
                               net=net)
     assert all(parts[p] > 0 for p in LOOP_PARTS)
     assert parts["real_camera"] < parts["sensor"] < parts["total"]
+    assert parts[parts["bound"]] == max(parts[p] for p in LOOP_PARTS)

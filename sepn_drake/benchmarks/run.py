@@ -18,6 +18,8 @@ from ..learning import models as nets
 from . import collect, control, models, roofline, station
 
 SIM = str(DIAGRAMS_DIR / "sim.yaml")
+# The closed loop's goals from a 240x320 sensor, Hz, by model image (issue 29).
+LOOP_HZ_GOALS = {(60, 80): 60, (120, 160): 40}
 
 
 def machine_info() -> dict:
@@ -42,6 +44,8 @@ class Row:
     # threads it runs on, for its GFLOP/s and share of the peak at that thread count.
     flops: Callable[[], int] | None = None
     threads: int = 1
+    # A line said beside the number once it is measured (results["notes"][name]).
+    note: Callable[[], str] | None = None
 
 
 def _bf16_skip() -> str | None:
@@ -231,15 +235,21 @@ def _control_rows(quick: bool, bf16_skip: str | None, names) -> dict[str, Row]:
 def _loop_rows(quick: bool) -> dict[str, Row]:
     """The closed loop as the user sees it, per servo period (loop_timing.closed_loop_parts):
     a 240x320 sensor feeding the 60x80 and the 120x160 model, each part's ms, the loop's
-    rate, the sensor's control rate without simulation (render + resize + step) and the
-    rate where a real camera delivers the image (resize + step). One measurement per
-    resolution, shared by its rows; the servo's default precision ("auto")."""
+    rate (goals: 60 Hz to 60x80, 40 Hz to 120x160) with the part that bounds it, the
+    sensor's control rate without simulation (render + resize + step) and the rate where a
+    real camera delivers the image (resize + step). One measurement per resolution, shared
+    by its rows; the servo's default precision ("auto")."""
     table = {}
     frames = 5 if quick else 50
 
     @functools.cache
     def parts(h, w):
         return loop_timing.closed_loop_parts(SIM, h, w, (240, 320), frames)
+
+    def bound(h, w):
+        p = parts(h, w)
+        return (f"bounded by {p['bound']} ({p[p['bound']] / p['total']:.0%} of the period;"
+                f" goal >= {LOOP_HZ_GOALS[h, w]} Hz)")
 
     for h, w in ((60, 80), (120, 160)):
         res = f"240x320_to_{h}x{w}"
@@ -250,6 +260,7 @@ def _loop_rows(quick: bool) -> dict[str, Row]:
                           ("real_camera_control_hz", "real_camera")):
             table[f"{name}_{res}"] = Row(lambda h=h, w=w, k=key: 1000 / parts(h, w)[k],
                                          "auto", "eager")
+        table[f"loop_hz_{res}"].note = lambda h=h, w=w: bound(h, w)
     return table
 
 
@@ -291,7 +302,7 @@ def main(argv=None) -> None:
         parser.error(f"unknown benchmarks {sorted(unknown)}; known: {sorted(table)}")
     results = {"machine": machine_info(), "quick": args.quick,
                "date": time.strftime("%Y-%m-%d %H:%M:%S"), "results": {}, "rows": {},
-               "skipped": {}, "roofline": {}, "peaks": {}}
+               "skipped": {}, "roofline": {}, "peaks": {}, "notes": {}}
     start = time.perf_counter()
     for name in names:
         row = table[name]
@@ -309,6 +320,9 @@ def main(argv=None) -> None:
               f"{time.perf_counter() - t:.0f} s]", flush=True)
         if row.flops is not None:
             _add_roofline(results, name, row, value, args.quick)
+        if row.note is not None:
+            results["notes"][name] = row.note()
+            print(f"  {results['notes'][name]}", flush=True)
     results["seconds"] = round(time.perf_counter() - start, 1)
     _derived(results["results"])
     print(f"total: {results['seconds']:.0f} s (goal <= 600 s)")

@@ -23,16 +23,17 @@ LOOP_PARTS = ("simulate", "render", "resize", "encoder", "controller")
 def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
                       frames: int = 50, threads: int = 1, net=None) -> dict:
     """Median ms over ``frames`` periods of each part: ``simulate`` (the station's dynamics
-    over one period under the last command), ``render`` (depth and labels at the
-    ``sensor`` resolution (H, W), with the part image), ``resize`` (to the model's height x
-    width points and parts), ``encoder`` (the pose path) and ``controller``
+    over one period under the last command), ``render`` (the depth image at the ``sensor``
+    resolution (H, W): the servo's only image, no label image), ``resize`` (to the model's
+    height x width point cloud), ``encoder`` (the pose path) and ``controller``
     (finite-difference rollouts and the solve), as the main job's loop runs them, with the
     servo's defaults (precision "auto", eager, ``threads``) and the SE3-Pose-Net ``net``
     (default an untrained narrow one: speed does not depend on the weights), its command
     applied to the arm. Also medians of sums over the same periods: ``total`` (all parts),
     ``sensor`` (render + resize + encoder + controller: a sensor feeding the model, no
     simulation) and ``real_camera`` (resize + encoder + controller: what is left where a
-    real camera delivers the image). Wall-clock ms, as the user sees them."""
+    real camera delivers the image). ``bound``: the part that takes the largest share of
+    the period (what to make faster first). Wall-clock ms, as the user sees them."""
     config = load_station_config(config_path)
     config.camera.height, config.camera.width = height, width
     config.camera.sensor_height, config.camera.sensor_width = sensor or (0, 0)
@@ -52,8 +53,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
         transition = LearnedTransition(net)
         goal_poses = poses(goal["point_cloud"], goal["joint_angles"])
         command = station.GetInputPort("baxter.velocity_command")
-        renders = [station.GetOutputPort(n) for n in ("sensor.depth_image",
-                                                        "sensor.part_image")]
+        depth = station.GetOutputPort("sensor.depth_image")
         cloud = station.GetOutputPort("camera.point_cloud_image")
         joint_angles = station.GetOutputPort("baxter.position_measured")
         dt = 1.0 / servo.rate_hz
@@ -63,8 +63,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
             command.FixValue(context, state.command)
             simulator.AdvanceTo(context.get_time() + dt)
             clock.append(time.perf_counter())
-            for port in renders:
-                port.Eval(context)
+            depth.Eval(context)
             clock.append(time.perf_counter())
             points = cloud.Eval(context)
             clock.append(time.perf_counter())
@@ -81,4 +80,10 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
     out["total"] = float(np.median(periods.sum(0)))
     out["sensor"] = float(np.median(periods[1:].sum(0)))
     out["real_camera"] = float(np.median(periods[2:].sum(0)))
+    out["bound"] = bounding_part(out)
     return out
+
+
+def bounding_part(parts: dict) -> str:
+    """The part of a period (``LOOP_PARTS``) with the largest median ms."""
+    return max(LOOP_PARTS, key=lambda p: parts[p])
