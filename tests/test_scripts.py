@@ -64,7 +64,7 @@ def test_benchmark_quick_writes_json(tmp_path):
          "--json", str(out))
     results = json.loads(out.read_text())
     assert set(results) == {"machine", "quick", "date", "results", "rows", "skipped",
-                            "seconds", "roofline", "peaks"}
+                            "seconds", "roofline", "peaks", "notes"}
     assert results["quick"] is True and results["skipped"] == {}
     r = results["results"]
     assert set(r) == {"render_fps_60x80", "station_fps_60x80", "station_overhead_60x80"}

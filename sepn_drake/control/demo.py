@@ -163,11 +163,12 @@ def _period_parts(config_path, config, model: str) -> dict | None:
     c = config.camera
     sensor = (c.sensor_height, c.sensor_width) if c.sensor_height else None
     parts = closed_loop_parts(config_path, c.height, c.width, sensor, frames=30, net=net)
+    bound = parts.pop("bound")
     print("per period: " + ", ".join(f"{k} {v:.1f} ms" for k, v in parts.items()
                                      if k not in ("sensor", "real_camera"))
-          + f"; a real camera would leave {parts['real_camera']:.1f} ms "
+          + f" (bounded by {bound}); a real camera would leave {parts['real_camera']:.1f} ms "
           f"({1000 / parts['real_camera']:.0f} Hz)")
-    return {k: round(v, 3) for k, v in parts.items()}
+    return {**{k: round(v, 3) for k, v in parts.items()}, "bound": bound}
 
 
 def main(argv=None) -> None:
