@@ -14,11 +14,40 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 
-from .sim.baxter_model import NUM_JOINTS, BaxterModelConfig
-
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DIAGRAMS_DIR = REPO_ROOT / "diagrams"
 MODELS_DIR = REPO_ROOT / "models"
+
+
+# The right arm's joints, in the order of every per-joint setting (and of every per-joint
+# array in the package). The base layer owns them: the settings below are checked against
+# them, and sim.baxter_model builds the model that moves them.
+RIGHT_ARM_JOINTS = ("right_s0", "right_s1", "right_e0", "right_e1",
+                    "right_w0", "right_w1", "right_w2")
+NUM_JOINTS = len(RIGHT_ARM_JOINTS)
+
+# Baxter's "tucked" left arm keeps it behind the torso, out of the right arm's images.
+DEFAULT_NOMINAL_POSITIONS = {
+    "left_s0": -1.0, "left_s1": -2.07, "left_e0": 3.0, "left_e1": 2.55,
+    "left_w0": 0.0, "left_w1": 0.01, "left_w2": 0.0,
+}
+
+
+@dataclasses.dataclass
+class BaxterModelConfig:
+    """How the renderable Baxter model is built (``sepn_drake.sim.baxter_model``)."""
+
+    # Decimate meshes for rendering speed (False keeps every original triangle).
+    decimate: bool = True
+    # Triangle budget over all visual geometry instances when decimating.
+    target_triangles: int = 30000
+    # No mesh is cut below this many triangles, so small parts (fingers) stay whole.
+    min_triangles_per_mesh: int = 600
+    # Positions (rad or m) at which the non-right-arm joints are welded; others at 0.
+    nominal_positions: dict[str, float] = dataclasses.field(
+        default_factory=lambda: dict(DEFAULT_NOMINAL_POSITIONS))
+    # Where built models go; empty means $SEPN_DRAKE_CACHE or ~/.cache/sepn_drake.
+    cache_dir: str = ""
 
 
 @dataclasses.dataclass

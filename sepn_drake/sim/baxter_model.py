@@ -34,40 +34,18 @@ from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from tqdm import tqdm
 
+# The model's settings and the arm's joints belong to the base layer (config.py); NUM_JOINTS
+# is re-exported for the stages that read it with the model's other names.
+from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS, BaxterModelConfig  # noqa: F401
+
 # Bump when the conversion below changes what it writes.
 MODEL_FORMAT_VERSION = 5
 
-RIGHT_ARM_JOINTS = ("right_s0", "right_s1", "right_e0", "right_e1",
-                    "right_w0", "right_w1", "right_w2")
 PART_NAMES = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
-NUM_JOINTS = len(RIGHT_ARM_JOINTS)
-
-# Baxter's "tucked" left arm keeps it behind the torso, out of the right arm's images.
-DEFAULT_NOMINAL_POSITIONS = {
-    "left_s0": -1.0, "left_s1": -2.07, "left_e0": 3.0, "left_e1": 2.55,
-    "left_w0": 0.0, "left_w1": 0.01, "left_w2": 0.0,
-}
 
 
 class ModelBuildError(RuntimeError):
     """The Baxter model could not be built or loaded; the message names the file."""
-
-
-@dataclasses.dataclass
-class BaxterModelConfig:
-    """How the renderable Baxter model is built."""
-
-    # Decimate meshes for rendering speed (False keeps every original triangle).
-    decimate: bool = True
-    # Triangle budget over all visual geometry instances when decimating.
-    target_triangles: int = 30000
-    # No mesh is cut below this many triangles, so small parts (fingers) stay whole.
-    min_triangles_per_mesh: int = 600
-    # Positions (rad or m) at which the non-right-arm joints are welded; others at 0.
-    nominal_positions: dict[str, float] = dataclasses.field(
-        default_factory=lambda: dict(DEFAULT_NOMINAL_POSITIONS))
-    # Where built models go; empty means $SEPN_DRAKE_CACHE or ~/.cache/sepn_drake.
-    cache_dir: str = ""
 
 
 def example_robot_data_baxter() -> Path:
