@@ -104,13 +104,6 @@ def sensor_size(camera: CameraConfig) -> tuple[int, int]:
     return (camera.sensor_width or camera.width, camera.sensor_height or camera.height)
 
 
-def sensor_camera(camera: CameraConfig) -> CameraConfig:
-    """The camera config at the sensor's resolution (what Drake renders)."""
-    width, height = sensor_size(camera)
-    return dataclasses.replace(camera, width=width, height=height, sensor_width=0,
-                               sensor_height=0)
-
-
 @dataclasses.dataclass
 class RoomConfig:
     """Floor and walls, so that depth is defined almost everywhere."""

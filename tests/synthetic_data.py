@@ -94,12 +94,12 @@ def write_shard(out_dir, index: int, config, trajectories: int = 2, frames: int 
     import numpy as np
 
     from sepn_drake.data.shards import ShardWriter, shard_metadata, shard_name
-    from sepn_drake.sim.camera import look_at, scaled_intrinsics
+    from sepn_drake.sim.camera import CameraGeometry, look_at
     from sepn_drake.sim.resize import area_resize
 
     config = copy.deepcopy(config)
     c = config.camera
-    K = scaled_intrinsics(c)
+    K = CameraGeometry.from_config(c).model
     X_WC = look_at(c.position, c.target, c.up)
     config.recording.trajectories_per_shard = trajectories
     config.recording.trajectory_frames = frames

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sepn_drake.data.sampling import sample_configurations
-from sepn_drake.sim.camera import scaled_intrinsics
+from sepn_drake.sim.camera import CameraGeometry
 from sepn_drake.sim.ground_truth import NUM_PARTS
 from sepn_drake.sim.station import (
     MIN_LINK_PIXELS,
@@ -20,13 +20,32 @@ from sepn_drake.sim.station import (
 def test_intrinsics_scale_with_resolution(sim_config, height, width):
     camera = copy.deepcopy(sim_config.camera)  # the fixture is shared by the session
     camera.height, camera.width = height, width
-    K = scaled_intrinsics(camera)
+    camera.sensor_height = camera.sensor_width = 0  # one ray a pixel at every size
+    geometry = CameraGeometry.from_config(camera)
+    K = geometry.model
+    assert geometry.sensor == K and geometry.factor == 1
     s = width / 640
     assert K.fx == pytest.approx(589.366 * s) and K.fy == pytest.approx(589.366 * s)
     assert K.cx == pytest.approx((320.5 + 0.5) * s - 0.5)
     assert K.cy == pytest.approx((240.5 + 0.5) * s - 0.5)
     assert (K.width, K.height) == (width, height)
     assert sim_config.camera.width == 80 and sim_config.camera.height == 60
+
+
+def test_the_rendering_camera_has_the_geometrys_sensor_intrinsics(station, sim_config):
+    """The station's RgbdSensor renders with exactly CameraGeometry's sensor intrinsics, and
+    the model's image is the sensor's resized by the integer factor."""
+    geometry = CameraGeometry.from_config(sim_config.camera)
+    assert (geometry.sensor.width, geometry.sensor.height) == (320, 240)
+    assert (geometry.model.width, geometry.model.height) == (80, 60)
+    assert geometry.factor == 4
+    rendered = station.GetSubsystemByName("camera").default_depth_render_camera().core() \
+        .intrinsics()
+    assert (rendered.width(), rendered.height()) == (geometry.sensor.width,
+                                                    geometry.sensor.height)
+    assert (rendered.focal_x(), rendered.focal_y()) == (geometry.sensor.fx, geometry.sensor.fy)
+    assert (rendered.center_x(), rendered.center_y()) == (geometry.sensor.cx,
+                                                         geometry.sensor.cy)
 
 
 def test_every_link_visible_at_60x80(station, sim_config, rng):

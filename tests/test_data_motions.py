@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sepn_drake.data.motions import MotionGenerator, frame_commands
-from sepn_drake.sim.camera import scaled_intrinsics
+from sepn_drake.sim.camera import CameraGeometry
 
 
 @pytest.fixture(scope="module")
@@ -18,7 +18,7 @@ def _generator(config, plant, station):
     camera = station.GetSubsystemByName("camera")
     X_WC = camera.default_X_PB().GetAsMatrix4()
     return MotionGenerator(config, plant, plant.GetVelocityUpperLimits(), X_WC,
-                           scaled_intrinsics(config.camera))
+                           CameraGeometry.from_config(config.camera).model)
 
 
 def test_ik_goal_reaches_target_inside_box(sim_config, plant, station, rng):

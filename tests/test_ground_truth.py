@@ -3,9 +3,9 @@
 import numpy as np
 
 from sepn_drake.data.sampling import sample_configurations
-from sepn_drake.sim.camera import project
+from sepn_drake.sim.camera import CameraGeometry, project
 from sepn_drake.sim.ground_truth import flow_from_link_poses, visibility_mask
-from sepn_drake.sim.station import camera_intrinsics, joint_limits, set_arm_positions
+from sepn_drake.sim.station import joint_limits, set_arm_positions
 
 
 def _frame(station, context, q):
@@ -43,7 +43,7 @@ def test_flow_agrees_with_an_independent_render_at_240x320(station_240x320,
     a footprint per pixel, so two footprints cover surfaces up to ~70 degrees.
     """
     station, config = station_240x320, sim_config_240x320
-    K = camera_intrinsics(config)
+    K = CameraGeometry.from_config(config.camera).model
     lower, upper = joint_limits(station)
     context = station.CreateDefaultContext()
     fractions = []
@@ -69,7 +69,7 @@ def test_flow_agrees_with_an_independent_render_at_240x320(station_240x320,
 
 
 def test_visibility_marks_occluded_and_vanished_points(station, sim_config):
-    K = camera_intrinsics(sim_config)
+    K = CameraGeometry.from_config(sim_config.camera).model
     context = station.CreateDefaultContext()
     q = np.asarray(sim_config.arm.initial_positions)
     x0, p0, T0 = _frame(station, context, q)

@@ -4,14 +4,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sepn_drake.config import ConfigError, load_station_config
-from sepn_drake.sim.camera import Intrinsics, depth_to_xyz
+from sepn_drake.config import CameraConfig, ConfigError, load_station_config
+from sepn_drake.sim.camera import CameraGeometry, Intrinsics, depth_to_xyz
 from sepn_drake.sim.ground_truth import flow_from_link_poses
 from sepn_drake.sim.resize import (
     area_resize,
     flow_from_part_moments,
     move_part_moments,
-    resize_factor,
 )
 
 
@@ -87,9 +86,9 @@ def test_factor_one_is_one_ray_a_pixel(rng):
 
 
 def test_sizes_that_do_not_divide_are_refused(tmp_path):
-    model = Intrinsics(width=5, height=4, fx=5.0, fy=5.0, cx=2.0, cy=1.5)
     with pytest.raises(ValueError, match="integer multiple"):
-        resize_factor(SENSOR, model)
+        CameraGeometry.from_config(CameraConfig(width=5, height=4, sensor_width=16,
+                                                sensor_height=12))
     path = tmp_path / "bad.yaml"
     path.write_text("camera:\n  sensor_width: 300\n  sensor_height: 240\n")
     with pytest.raises((ConfigError, ValueError), match="camera.sensor_width"):

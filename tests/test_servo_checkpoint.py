@@ -12,7 +12,7 @@ from sepn_drake.control.tasks import load_tasks
 from sepn_drake.learning.checkpoints import CheckpointMismatch
 from sepn_drake.learning.models import ModelConfig
 from sepn_drake.learning.training import TrainConfig, train
-from sepn_drake.sim.station import camera_intrinsics
+from sepn_drake.sim.camera import CameraGeometry
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,8 @@ def checkpoints(tmp_path_factory, sim_config):
     out = {}
     for kind in ("sepn", "flow", "sepn_ja"):
         data = SyntheticPairs(8, height=60, width=80)
-        data.intrinsics = camera_intrinsics(sim_config)  # as if recorded by this station
+        # As if recorded by this station.
+        data.intrinsics = CameraGeometry.from_config(sim_config.camera).model
         config = TrainConfig(model=ModelConfig(kind=kind, height=60, width=80), iterations=2,
                              batch_size=2, val_every=2, val_batches=1, checkpoint_every=2,
                              log_every=1, min_moving=10, threads=1)

@@ -9,7 +9,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
 from sepn_drake.config import ConfigError, load_station_config
-from sepn_drake.sim.camera import depth_to_xyz
+from sepn_drake.sim.camera import CameraGeometry, depth_to_xyz
 from sepn_drake.sim.station import joint_limits, make_station, set_arm_positions
 
 PORTS_OUT = ["baxter.position_commanded", "baxter.position_measured",
@@ -95,8 +95,6 @@ def test_wrong_length_setting_is_named(tmp_path):
 
 
 def test_point_cloud_and_link_poses_agree_with_the_plant(station, sim_config):
-    from sepn_drake.sim.station import sensor_intrinsics
-
     context = station.CreateDefaultContext()
     set_arm_positions(station, context, sim_config.arm.initial_positions)
     sensor_depth = station.GetOutputPort("sensor.depth_image").Eval(context).data[:, :, 0]
@@ -106,7 +104,8 @@ def test_point_cloud_and_link_poses_agree_with_the_plant(station, sim_config):
     assert xyz.shape == (3, sim_config.camera.height, sim_config.camera.width)
     # Each model pixel is the mean of its 4x4 block of sensor points (all valid here: the
     # room fills the view).
-    sensor_xyz = depth_to_xyz(sensor_depth, sensor_intrinsics(sim_config))
+    sensor_xyz = depth_to_xyz(sensor_depth,
+                              CameraGeometry.from_config(sim_config.camera).sensor)
     assert (sensor_xyz[2] > 0).all()
     blocks = sensor_xyz.reshape(3, xyz.shape[1], 4, xyz.shape[2], 4).mean(axis=(2, 4))
     np.testing.assert_allclose(xyz, blocks, atol=1e-6)

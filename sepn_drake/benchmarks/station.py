@@ -7,16 +7,10 @@ from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
 from ..data.sampling import sample_configurations
-from ..sim.camera import depth_to_xyz, pixel_rays
+from ..sim.camera import CameraGeometry, depth_to_xyz, pixel_rays
 from ..sim.ground_truth import visibility_mask
 from ..sim.resize import average_points, flow_from_part_moments
-from ..sim.station import (
-    camera_intrinsics,
-    joint_limits,
-    make_station,
-    sensor_intrinsics,
-    set_arm_positions,
-)
+from ..sim.station import joint_limits, make_station, set_arm_positions
 
 
 def _config(config_path, height, width, sensor=None):
@@ -69,7 +63,7 @@ def station_fps(config_path, height: int, width: int, frames: int = 100,
     context = simulator.get_mutable_context()
     set_arm_positions(station, context, config.arm.initial_positions)
     command = station.GetInputPort("baxter.velocity_command")
-    K = camera_intrinsics(config)
+    K = CameraGeometry.from_config(config.camera).model
     dt = 1.0 / config.camera.fps
     ports = [station.GetOutputPort(n) for n in ("camera.point_cloud_image", "camera.part_image",
                                                 "baxter.link_poses_in_camera",
@@ -108,9 +102,9 @@ def servo_resize_ms(config_path, height: int, width: int, sensor=(240, 320),
     context = station.CreateDefaultContext()
     set_arm_positions(station, context, config.arm.initial_positions)
     depth = station.GetOutputPort("sensor.depth_image").Eval(context).data[:, :, 0].copy()
-    K = sensor_intrinsics(config)
+    geometry = CameraGeometry.from_config(config.camera)
+    K, factor = geometry.sensor, geometry.factor
     rays = pixel_rays(K)
-    factor = K.width // width
     times = []
     for _ in range(repeats + 5):
         start = time.perf_counter()

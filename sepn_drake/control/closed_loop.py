@@ -38,13 +38,8 @@ from ..learning.checkpoints import (
     model_from_checkpoint,
 )
 from ..sim.baxter_model import PART_NAMES
-from ..sim.station import (
-    camera_intrinsics,
-    jitter_camera,
-    joint_limits,
-    make_station,
-    set_arm_positions,
-)
+from ..sim.camera import CameraGeometry
+from ..sim.station import jitter_camera, joint_limits, make_station, set_arm_positions
 from .controller import PointSpaceController, PoseController, ServoConfig, error_of
 from .encoder import PoseEncoder, PoseFilter, TruePoses, average_poses
 from .mpc import PoseMPC, box_depth
@@ -129,7 +124,7 @@ def load_servo_model(model_name: str, station_config) -> ServoModel:
                                 "existing checkpoint file (.pt).")
     checkpoint = load_checkpoint(path)
     c = station_config.camera
-    check_checkpoint(checkpoint, (c.height, c.width), camera_intrinsics(station_config),
+    check_checkpoint(checkpoint, (c.height, c.width), CameraGeometry.from_config(c).model,
                      where=str(path))
     net = model_from_checkpoint(checkpoint, path)
     if net.config.family == "sepn" and not checkpoint.get("data", {}).get("dt"):

@@ -20,15 +20,14 @@ from pydrake.systems.analysis import Simulator
 from ..config import StationConfig
 from ..files import fsync_dir
 from ..sim.baxter_model import NUM_JOINTS
+from ..sim.camera import CameraGeometry
 from ..sim.ground_truth import NUM_PARTS
 from ..sim.noise import noisy_depth
-from ..sim.resize import area_resize, resize_factor
+from ..sim.resize import area_resize
 from ..sim.station import (
-    camera_intrinsics,
     command_in_frame,
     jitter_camera,
     make_station,
-    sensor_intrinsics,
     set_arm_positions,
     set_noise_seeds,
 )
@@ -64,9 +63,8 @@ class Recorder:
         self.camera = self.station.GetSubsystemByName("camera")
         self.camera_context = self.camera.GetMyMutableContextFromRoot(self.context)
         self.X_WC = np.asarray(self.camera.GetX_PB(self.camera_context).GetAsMatrix4())
-        self.intrinsics = camera_intrinsics(config)
-        self.sensor_intrinsics = sensor_intrinsics(config)
-        self._factor = resize_factor(self.sensor_intrinsics, self.intrinsics)
+        self.geometry = CameraGeometry.from_config(config.camera)
+        self.intrinsics, self.sensor_intrinsics = self.geometry.model, self.geometry.sensor
         self.dt = 1.0 / config.camera.fps
         self.motions = MotionGenerator(config, self.plant, self.plant.GetVelocityUpperLimits(),
                                        self.X_WC, self.intrinsics)
@@ -116,7 +114,7 @@ class Recorder:
             depth = noisy_depth(self._eval("sensor.depth_image").data[:, :, 0],
                                 self.config.noise, rng)
             noisy = area_resize(depth, self._eval("sensor.part_image"),
-                                self.sensor_intrinsics, self._factor)
+                                self.sensor_intrinsics, self.geometry.factor)
             for name in ("points", "parts", "part_moments"):
                 out[f"noisy_{name}"][k] = noisy[name]
         return q_cmd

@@ -31,8 +31,9 @@ from ..data.dataset import FramePairDataset, batches, collate
 from ..data.sampling import sample_configurations
 from ..sim import se3, se3_torch
 from ..sim.baxter_model import NUM_JOINTS, PART_NAMES
+from ..sim.camera import CameraGeometry
 from ..sim.ground_truth import NUM_PARTS
-from ..sim.station import camera_intrinsics, joint_limits, make_station, set_arm_positions
+from ..sim.station import joint_limits, make_station, set_arm_positions
 from ..visualize import part_image_rgb
 from . import losses
 from .checkpoints import check_checkpoint, load_model
@@ -400,7 +401,7 @@ def resolution_rows(checkpoints: list[str], station_config, tasks_path,
     from ..control.servo_models import LearnedPoses
     from ..control.tasks import load_tasks
 
-    K = camera_intrinsics(station_config)
+    K = CameraGeometry.from_config(station_config.camera).model
     encoders = {}
     for path in checkpoints:
         model, checkpoint = load_model(path)

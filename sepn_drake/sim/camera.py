@@ -1,5 +1,8 @@
 """Pinhole camera geometry shared by the station, the ground truth and the models.
 
+``CameraGeometry.from_config`` is the one place the sensor's and the model's intrinsics are
+worked out; everything else is handed them.
+
 Conventions are Drake's: the camera frame C has +x right, +y down, +z forward (optical
 axis); pixel (col, row) has its centre at integer coordinates, so a point (x, y, z) in C
 lands at col = fx x / z + cx, row = fy y / z + cy. Depth images hold z, not ray length.
@@ -11,6 +14,8 @@ import dataclasses
 
 import numpy as np
 from pydrake.systems.sensors import CameraConfig as DrakeCameraConfig
+
+from ..config import sensor_factor, sensor_size
 
 RENDERER = "vtk_egl"
 CLIPPING = (0.05, 20.0)  # near and far clipping planes (m) of the renders
@@ -32,31 +37,48 @@ class Intrinsics:
         return dataclasses.asdict(self)
 
 
-def drake_camera_config(camera_config) -> DrakeCameraConfig:
-    """The configured depth camera as Drake's ``CameraConfig``: the reference camera's
-    intrinsics resized to width x height, its depth range, rate and renderer.
-
-    A resize by s maps pixel edges, not centres: c' = (c + 0.5) s - 0.5.
-    """
+def _resized_intrinsics(camera_config, width: int, height: int) -> Intrinsics:
+    """The reference camera's intrinsics resized to width x height. A resize by s maps pixel
+    edges, not centres: c' = (c + 0.5) s - 0.5."""
     c = camera_config
-    sx = c.width / c.reference_width
-    sy = c.height / c.reference_height
+    sx = width / c.reference_width
+    sy = height / c.reference_height
+    return Intrinsics(width=width, height=height,
+                      fx=c.reference_focal * sx, fy=c.reference_focal * sy,
+                      cx=(c.reference_center[0] + 0.5) * sx - 0.5,
+                      cy=(c.reference_center[1] + 0.5) * sy - 0.5)
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraGeometry:
+    """The camera's two images, worked out once from the ``CameraConfig``: the sensor's
+    (what Drake renders, where the noise lives: the ``sensor.*`` ports) and the model's
+    (``camera.*``), each model pixel the area average of a ``factor`` x ``factor`` block of
+    sensor pixels (``sim.resize``). A sensor size of 0 is the model's size, factor 1."""
+
+    sensor: Intrinsics
+    model: Intrinsics
+    factor: int
+
+    @classmethod
+    def from_config(cls, camera_config) -> CameraGeometry:
+        c = camera_config
+        width, height = sensor_size(c)
+        return cls(sensor=_resized_intrinsics(c, width, height),
+                   model=_resized_intrinsics(c, c.width, c.height),
+                   factor=sensor_factor(width, height, c.width, c.height))
+
+
+def drake_camera_config(camera_config, K: Intrinsics) -> DrakeCameraConfig:
+    """The configured depth camera as Drake's ``CameraConfig`` rendering at ``K`` (the
+    sensor's intrinsics, ``CameraGeometry.sensor``): its depth range, rate and renderer."""
+    c = camera_config
     return DrakeCameraConfig(
-        width=c.width, height=c.height,
-        focal=DrakeCameraConfig.FocalLength(x=c.reference_focal * sx, y=c.reference_focal * sy),
-        center_x=(c.reference_center[0] + 0.5) * sx - 0.5,
-        center_y=(c.reference_center[1] + 0.5) * sy - 0.5,
+        width=K.width, height=K.height,
+        focal=DrakeCameraConfig.FocalLength(x=K.fx, y=K.fy), center_x=K.cx, center_y=K.cy,
         clipping_near=CLIPPING[0], clipping_far=CLIPPING[1],
         z_near=c.depth_range[0], z_far=c.depth_range[1],
         fps=c.fps, renderer_name=RENDERER, rgb=False, depth=True, label=True)
-
-
-def scaled_intrinsics(camera_config) -> Intrinsics:
-    """The intrinsics of ``drake_camera_config(camera_config)``."""
-    drake = drake_camera_config(camera_config)
-    cx, cy = drake.principal_point()
-    return Intrinsics(width=drake.width, height=drake.height, fx=drake.focal_x(),
-                      fy=drake.focal_y(), cx=float(cx), cy=float(cy))
 
 
 def look_at(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:

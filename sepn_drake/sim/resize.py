@@ -26,14 +26,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F
 
-from ..config import sensor_factor
-from .camera import Intrinsics, depth_to_xyz, pixel_rays
+from .camera import CameraGeometry, Intrinsics, depth_to_xyz, pixel_rays
 from .ground_truth import NUM_PARTS, part_motions
-
-
-def resize_factor(sensor: Intrinsics, model: Intrinsics) -> int:
-    """The integer block size that maps the sensor's image onto the model's."""
-    return sensor_factor(sensor.width, sensor.height, model.width, model.height)
 
 
 def _block_sums(x: np.ndarray, factor: int, dtype) -> np.ndarray:
@@ -158,9 +152,10 @@ class AreaResize(LeafSystem):
     when one of its ports is evaluated (Drake caches the ``resized`` output they read).
     """
 
-    def __init__(self, sensor: Intrinsics, model: Intrinsics):
+    def __init__(self, geometry: CameraGeometry):
         super().__init__()
-        self._sensor, self._factor = sensor, resize_factor(sensor, model)
+        sensor, model = geometry.sensor, geometry.model
+        self._sensor, self._factor = sensor, geometry.factor
         h, w = model.height, model.width
         self._depth = self.DeclareAbstractInputPort(
             "depth_image", AbstractValue.Make(ImageDepth32F(sensor.width, sensor.height)))

@@ -50,9 +50,9 @@ from pydrake.systems.primitives import (
 )
 from pydrake.systems.sensors import ImageLabel16I, RgbdSensor
 
-from ..config import StationConfig, sensor_camera
+from ..config import StationConfig
 from .baxter_model import NUM_JOINTS, PART_NAMES, RIGHT_ARM_JOINTS, baxter_urdf
-from .camera import RENDERER, drake_camera_config, look_at, scaled_intrinsics
+from .camera import RENDERER, CameraGeometry, drake_camera_config, look_at
 from .ground_truth import part_ids_from_labels
 from .noise import NoisyCommandChannel, NoisyDepthImage, jittered_camera_pose
 from .resize import AreaResize
@@ -229,9 +229,9 @@ def _add_room(plant, config: StationConfig) -> None:
                                  Box(12.0, 0.1, 8.0), "back_wall", np.array([0.7, 0.7, 0.65, 1.0]))
 
 
-def _camera(config: StationConfig, scene_graph) -> RgbdSensor:
-    c = sensor_camera(config.camera)
-    color_camera, depth_camera = drake_camera_config(c).MakeCameras()
+def _camera(config: StationConfig, geometry: CameraGeometry, scene_graph) -> RgbdSensor:
+    c = config.camera
+    color_camera, depth_camera = drake_camera_config(c, geometry.sensor).MakeCameras()
     X_WC = RigidTransform(look_at(c.position, c.target, c.up))
     return RgbdSensor(parent_id=scene_graph.world_frame_id(), X_PB=X_WC,
                       color_camera=color_camera, depth_camera=depth_camera)
@@ -290,9 +290,10 @@ def _add_camera_path(builder, config: StationConfig, plant, scene_graph, instanc
     part image, the area resize to the model's images, and the links' poses in the camera
     frame."""
     scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL")))
-    sensor = builder.AddNamedSystem("camera", _camera(config, scene_graph))
+    geometry = CameraGeometry.from_config(config.camera)
+    sensor = builder.AddNamedSystem("camera", _camera(config, geometry, scene_graph))
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
-    K_sensor = sensor_intrinsics(config)
+    K_sensor = geometry.sensor
     depth_port = sensor.depth_image_32F_output_port()
     if config.noise.enabled:
         noisy_depth = builder.AddNamedSystem(
@@ -309,8 +310,7 @@ def _add_camera_path(builder, config: StationConfig, plant, scene_graph, instanc
     builder.Connect(sensor.label_image_output_port(), to_parts.get_input_port())
     builder.ExportOutput(to_parts.get_output_port(), "sensor.part_image")
 
-    resize = builder.AddNamedSystem("resize",
-                                    AreaResize(K_sensor, scaled_intrinsics(config.camera)))
+    resize = builder.AddNamedSystem("resize", AreaResize(geometry))
     builder.Connect(depth_port, resize.GetInputPort("depth_image"))
     builder.Connect(to_parts.get_output_port(), resize.GetInputPort("part_image"))
     for name in ("depth_image", "point_cloud_image", "part_image", "part_share",
@@ -410,13 +410,3 @@ def link_pixel_counts(station, station_context, q) -> np.ndarray:
     set_arm_positions(station, station_context, q)
     parts = station.GetOutputPort("camera.part_image").Eval(station_context)
     return np.bincount(parts.ravel(), minlength=len(PART_NAMES) + 1)[1:]
-
-
-def camera_intrinsics(config: StationConfig):
-    """The intrinsics of the model's images (``camera.*`` ports)."""
-    return scaled_intrinsics(config.camera)
-
-
-def sensor_intrinsics(config: StationConfig):
-    """The intrinsics of the sensor's images (``sensor.*`` ports)."""
-    return scaled_intrinsics(sensor_camera(config.camera))
