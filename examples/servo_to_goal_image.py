@@ -53,7 +53,8 @@ def goal_point_cloud(station_config, q_goal) -> np.ndarray:
 def build(station_config, model, servo_config, goal_cloud, q_goal):
     """Station, live encoder, goal image -> goal encoder, controller -> station."""
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", make_station(station_config))
+    station = builder.AddNamedSystem("station", make_station(
+        station_config, render_hidden_bodies=False))  # as the servo's: the same images
     pose_path = LearnedPoses(model.net, servo_config.precision)  # one net for both
     encoder = builder.AddNamedSystem("encoder", PoseEncoder(pose_path))
     goal_encoder = builder.AddNamedSystem("goal_encoder", PoseEncoder(pose_path))

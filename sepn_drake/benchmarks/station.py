@@ -33,10 +33,10 @@ def render_fps(config_path, height: int, width: int, frames: int = 100, seed: in
     return _ports_fps(_config(config_path, height, width, sensor), names, frames, seed)
 
 
-def _ports_fps(config, names, frames: int, seed: int) -> float:
+def _ports_fps(config, names, frames: int, seed: int, render_hidden_bodies=True) -> float:
     """Frames per second of evaluating the station's ports ``names`` at random
     configurations (no dynamics), 5 warm-up frames left out."""
-    station = make_station(config)
+    station = make_station(config, render_hidden_bodies=render_hidden_bodies)
     context = station.CreateDefaultContext()
     lower, upper = joint_limits(station)
     qs = sample_configurations(config.sampling, lower, upper, frames + 5,
@@ -86,10 +86,12 @@ def station_fps(config_path, height: int, width: int, frames: int = 100,
 def servo_camera_fps(config_path, height: int, width: int, frames: int = 100,
                      sensor=(240, 320), bare: bool = False, seed: int = 0) -> float:
     """Frames per second of what a pose servo reads at random configurations: the sensor's
-    depth render resized to the model's point cloud (no label image, no ground truth);
-    ``bare``: the depth render alone, the bound it is measured against."""
+    depth render resized to the model's point cloud (no label image, no ground truth), on
+    the servo's station (hidden bodies left out of the renders); ``bare``: the depth render
+    alone, the bound it is measured against."""
     name = "sensor.depth_image" if bare else "camera.point_cloud_image"
-    return _ports_fps(_config(config_path, height, width, sensor), [name], frames, seed)
+    return _ports_fps(_config(config_path, height, width, sensor), [name], frames, seed,
+                      render_hidden_bodies=False)  # the servo's station
 
 
 def servo_resize_ms(config_path, height: int, width: int, sensor=(240, 320),

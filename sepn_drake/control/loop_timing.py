@@ -36,7 +36,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
     config = load_station_config(config_path)
     config.camera.height, config.camera.width = height, width
     config.camera.sensor_height, config.camera.sensor_width = sensor or (0, 0)
-    station = make_station(config)
+    station = make_station(config, render_hidden_bodies=False)  # as the servo builds it
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
     set_arm_positions(station, context, np.add(config.arm.initial_positions, 0.3))

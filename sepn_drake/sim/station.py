@@ -32,12 +32,19 @@ port                                 dir   value
 from __future__ import annotations
 
 import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import Box, MakeRenderEngineVtk, MeshcatVisualizer, RenderEngineVtkParams
-from pydrake.math import RigidTransform
+from pydrake.geometry import (
+    Box,
+    MakeRenderEngineVtk,
+    MeshcatVisualizer,
+    RenderEngineVtkParams,
+    Role,
+)
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import PdControllerGains
+from pydrake.multibody.tree import BodyIndex, PdControllerGains
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import (
     Adder,
@@ -50,7 +57,7 @@ from pydrake.systems.primitives import (
 )
 from pydrake.systems.sensors import ImageLabel16I, RgbdSensor
 
-from ..config import StationConfig
+from ..config import StationConfig, dump_yaml
 from .baxter_model import NUM_JOINTS, PART_NAMES, RIGHT_ARM_JOINTS, baxter_urdf
 from .camera import RENDERER, CameraGeometry, drake_camera_config, look_at
 from .ground_truth import part_ids_from_labels
@@ -59,6 +66,9 @@ from .resize import AreaResize
 from .se3 import from_rigid_transform, inverse
 
 MIN_LINK_PIXELS = 5  # a link counts as in view with at least this many pixels
+# Camera jitter (in noise sigmas, each direction) under which a body left out of the renders
+# (``render_hidden_bodies=False``) must still be hidden.
+HIDDEN_JITTER_SIGMAS = 4.0
 
 
 class _FiniteCommandCheck(LeafSystem):
@@ -325,12 +335,81 @@ def _add_camera_path(builder, config: StationConfig, plant, scene_graph, instanc
     builder.ExportOutput(link_poses.get_output_port(), "baxter.link_poses_in_camera")
 
 
-def make_station(config: StationConfig | None = None, meshcat=None, noise_seed: int = 0):
+def _visual_geometries(plant, body_index: int):
+    return plant.GetVisualGeometriesForBody(plant.get_body(BodyIndex(body_index)))
+
+
+def _jittered_camera_poses(X_WC: np.ndarray, noise_config) -> list[np.ndarray]:
+    """X_WC and X_WC moved by ``HIDDEN_JITTER_SIGMAS`` of the noise model's camera jitter
+    along and about each axis, one at a time (as ``noise.jittered_camera_pose`` moves it:
+    translation in the world, rotation about the camera)."""
+    dp = HIDDEN_JITTER_SIGMAS * noise_config.camera_position_sigma
+    da = HIDDEN_JITTER_SIGMAS * noise_config.camera_rotation_sigma
+    poses = [np.array(X_WC, float)]
+    for axis in np.eye(3):
+        for sign in (-1.0, 1.0):
+            moved = np.array(X_WC, float)
+            moved[:3, 3] += sign * dp * axis
+            turned = np.array(X_WC, float)
+            turned[:3, :3] = turned[:3, :3] @ RotationMatrix(AngleAxis(sign * da, axis)).matrix()
+            poses += [moved, turned]
+    return poses
+
+
+# hidden_fixed_bodies' answers in this process, by the settings they depend on: a sweep
+# builds a station per task, and the answer costs 13 label renders.
+_HIDDEN_BODIES: dict[tuple, list[int]] = {}
+
+
+def hidden_fixed_bodies(station, config: StationConfig) -> list[int]:
+    """Indices of the bodies that never show in the camera's images: fixed ones (not the
+    right arm's) that the other fixed geometry hides, or that lie outside the view, from
+    the camera's pose and from every pose in ``_jittered_camera_poses``. The right arm only
+    ever hides more, so a render without them is the same, pixel for pixel: Baxter's
+    tucked left forearm, wrist and gripper behind the torso, the sonar ring, the head's
+    collision shells."""
+    key = tuple(dump_yaml(part) for part in (config.model, config.camera, config.room)) + (
+        config.noise.camera_position_sigma, config.noise.camera_rotation_sigma)
+    if key not in _HIDDEN_BODIES:
+        _HIDDEN_BODIES[key] = _find_hidden_fixed_bodies(station, config)
+    return list(_HIDDEN_BODIES[key])
+
+
+def _find_hidden_fixed_bodies(station, config: StationConfig) -> list[int]:
+    plant = station_plant(station)
+    scene_graph = station.GetSubsystemByName("scene_graph")
+    camera = station.GetSubsystemByName("camera")
+    context = station.CreateDefaultContext()
+    scene_graph_context = scene_graph.GetMyMutableContextFromRoot(context)
+    part_of = label_to_part_lookup(plant)
+    rendered = [b for b in range(plant.num_bodies()) if _visual_geometries(plant, b)]
+    for b in rendered:  # the scene without the arm: what hides a body does not move
+        if part_of[b] > 0:
+            for g in _visual_geometries(plant, b):
+                scene_graph.RemoveRole(scene_graph_context, plant.get_source_id(), g,
+                                       Role.kPerception)
+    camera_context = camera.GetMyMutableContextFromRoot(context)
+    seen = set()
+    for X in _jittered_camera_poses(camera.default_X_PB().GetAsMatrix4(), config.noise):
+        camera.SetX_PB(camera_context, RigidTransform(X))
+        labels = station.GetOutputPort("sensor.label_image").Eval(context).data
+        seen |= set(np.unique(labels).tolist())  # render label = body index
+    world = int(plant.world_body().index())
+    return [b for b in rendered if part_of[b] == 0 and b != world and b not in seen]
+
+
+def make_station(config: StationConfig | None = None, meshcat=None, noise_seed: int = 0, *,
+                 render_hidden_bodies: bool = True):
     """Builds the station Diagram (see the module docstring for its ports).
 
     With ``config.noise.enabled`` the diagram is the noisy sensor (depth noise and
     dropout, command latency and noise; ground-truth ports stay exact), seeded by
     ``noise_seed`` (``set_noise_seeds`` changes it in a Context).
+
+    ``render_hidden_bodies=False`` leaves the bodies the camera never sees
+    (``hidden_fixed_bodies``) out of the renders: the same images, a cheaper render (14 of
+    40 geometries, ~18% of a 240x320 depth render; ``docs/station.md``). The servo builds
+    its station so; recording keeps every body.
     """
     config = config or StationConfig()
     config.validate()
@@ -345,6 +424,11 @@ def make_station(config: StationConfig | None = None, meshcat=None, noise_seed: 
     diagram = builder.Build()
     diagram.set_name("baxter_station")
     plant.SetDefaultPositions(instance, np.asarray(config.arm.initial_positions, float))
+    if not render_hidden_bodies:
+        # Off the model, before any caller makes a Context: every Context has them out.
+        for b in hidden_fixed_bodies(diagram, config):
+            for g in _visual_geometries(plant, b):
+                scene_graph.RemoveRole(plant.get_source_id(), g, Role.kPerception)
     return diagram
 
 
