@@ -7,16 +7,10 @@ from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
 from ..data.sampling import sample_configurations
-from ..sim.camera import depth_to_xyz, pixel_rays
+from ..sim.camera import CameraGeometry, depth_to_xyz, pixel_rays
 from ..sim.ground_truth import visibility_mask
 from ..sim.resize import average_points, flow_from_part_moments
-from ..sim.station import (
-    camera_intrinsics,
-    joint_limits,
-    make_station,
-    sensor_intrinsics,
-    set_arm_positions,
-)
+from ..sim.station import joint_limits, make_station, set_arm_positions
 
 
 def _config(config_path, height, width, sensor=None):
@@ -39,10 +33,10 @@ def render_fps(config_path, height: int, width: int, frames: int = 100, seed: in
     return _ports_fps(_config(config_path, height, width, sensor), names, frames, seed)
 
 
-def _ports_fps(config, names, frames: int, seed: int) -> float:
+def _ports_fps(config, names, frames: int, seed: int, render_hidden_bodies=True) -> float:
     """Frames per second of evaluating the station's ports ``names`` at random
     configurations (no dynamics), 5 warm-up frames left out."""
-    station = make_station(config)
+    station = make_station(config, render_hidden_bodies=render_hidden_bodies)
     context = station.CreateDefaultContext()
     lower, upper = joint_limits(station)
     qs = sample_configurations(config.sampling, lower, upper, frames + 5,
@@ -69,7 +63,7 @@ def station_fps(config_path, height: int, width: int, frames: int = 100,
     context = simulator.get_mutable_context()
     set_arm_positions(station, context, config.arm.initial_positions)
     command = station.GetInputPort("baxter.velocity_command")
-    K = camera_intrinsics(config)
+    K = CameraGeometry.from_config(config.camera).model
     dt = 1.0 / config.camera.fps
     ports = [station.GetOutputPort(n) for n in ("camera.point_cloud_image", "camera.part_image",
                                                 "baxter.link_poses_in_camera",
@@ -92,10 +86,12 @@ def station_fps(config_path, height: int, width: int, frames: int = 100,
 def servo_camera_fps(config_path, height: int, width: int, frames: int = 100,
                      sensor=(240, 320), bare: bool = False, seed: int = 0) -> float:
     """Frames per second of what a pose servo reads at random configurations: the sensor's
-    depth render resized to the model's point cloud (no label image, no ground truth);
-    ``bare``: the depth render alone, the bound it is measured against."""
+    depth render resized to the model's point cloud (no label image, no ground truth), on
+    the servo's station (hidden bodies left out of the renders); ``bare``: the depth render
+    alone, the bound it is measured against."""
     name = "sensor.depth_image" if bare else "camera.point_cloud_image"
-    return _ports_fps(_config(config_path, height, width, sensor), [name], frames, seed)
+    return _ports_fps(_config(config_path, height, width, sensor), [name], frames, seed,
+                      render_hidden_bodies=False)  # the servo's station
 
 
 def servo_resize_ms(config_path, height: int, width: int, sensor=(240, 320),
@@ -108,9 +104,9 @@ def servo_resize_ms(config_path, height: int, width: int, sensor=(240, 320),
     context = station.CreateDefaultContext()
     set_arm_positions(station, context, config.arm.initial_positions)
     depth = station.GetOutputPort("sensor.depth_image").Eval(context).data[:, :, 0].copy()
-    K = sensor_intrinsics(config)
+    geometry = CameraGeometry.from_config(config.camera)
+    K, factor = geometry.sensor, geometry.factor
     rays = pixel_rays(K)
-    factor = K.width // width
     times = []
     for _ in range(repeats + 5):
         start = time.perf_counter()
