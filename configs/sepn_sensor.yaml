@@ -5,6 +5,7 @@
 # the finest pose resolution near the goals of a development task set (never the 11), not
 # the lowest loss. Privileged labels at training time: link poses (link_pose_weight).
 # 12k iterations (the base's 16k did not fit a session beside a second run).
+base: train_cpu.yaml
 iterations: 12000
 lr_milestones: [8000, 10500]
 depth_noise_fraction: 0.5

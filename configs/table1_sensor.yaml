@@ -4,6 +4,7 @@
 # recording's noisy copy, as the sensor SE3-Pose-Net does (configs/sepn_sensor.yaml), so
 # the noisy column measures a model that has seen the sensor's noise. best.pt: the lowest
 # validation loss, for every model alike.
+base: train_cpu.yaml
 iterations: 10000
 lr_milestones: [7000, 8800]
 depth_noise_fraction: 0.5

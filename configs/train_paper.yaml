@@ -2,6 +2,7 @@
 # 100k iterations, lr 1e-4 (x0.1 after 75k), batch 16, gamma = 10, no grounding beyond the
 # paper (Byravan et al. 2018, Sec. III-IV); the optimiser is the base's AdamW (the paper's
 # is Adam). For GPUs.
+base: train_cpu.yaml
 model:
   channels: wide
   height: 240

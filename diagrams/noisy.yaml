@@ -2,6 +2,7 @@
 # rows: depth noise and dropout and a camera-pose jitter with sim.yaml's noise parameters,
 # plus late and noisy commands (sepn_drake.sim.noise). Ground truth (link poses, part
 # labels, joint angles) stays exact. Recording and servoing use it alike.
+base: sim.yaml
 recording:
   seed: 1000                  # other shards than sim.yaml's
   noisy_copy: false           # the recording itself is noisy

@@ -7,6 +7,7 @@ lives here and in ``diagrams/*.yaml``; nothing is a command-line flag.
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from pathlib import Path
@@ -289,29 +290,65 @@ class ConfigError(ValueError):
     """A YAML config could not be loaded; the message names the file and the key."""
 
 
-def load_yaml(path: str | Path, schema, base: str | Path | None = None):
-    """Loads ``path`` into the dataclass ``schema``; unknown keys are errors. With ``base``,
-    ``path`` holds only what it changes: every other value comes from ``base``.
+def load_yaml(path: str | Path, schema):
+    """Loads ``path`` into the dataclass ``schema``; unknown keys are errors.
+
+    A file may build on another with a top-level ``base: other.yaml`` (relative to the
+    file's folder): it then holds only what it changes, every other value coming from its
+    base, which may have a base of its own, to any depth. Without ``base:`` the values
+    not in the file are the dataclass's defaults. A missing base file or a cycle is a
+    ``ConfigError`` naming both files.
 
     Every value is checked first (``check_document``), so that a wrong type, NaN or
     infinity is a ``ConfigError`` naming the file and the dotted key."""
-    path = Path(path)
+    return _load_chain(Path(path), schema, ())
+
+
+def _load_chain(path: Path, schema, chain: tuple):
+    """``load_yaml`` of ``path``, reached through the files ``chain`` (resolved paths)."""
     if not path.is_file():
         raise ConfigError(f"Config file {path} does not exist.")
-    defaults = None
-    if base is not None and Path(base).resolve() != path.resolve():
-        defaults = load_yaml(base, schema)
     try:
         document = yaml_load(filename=str(path))
     except yaml.YAMLError as e:
         raise ConfigError(f"Config file {path} is not valid YAML: {e}") from e
+    text = path.read_text()
+    defaults = None
+    if isinstance(document, dict) and "base" in document:
+        base = _base_path(path, document.pop("base"))
+        chain = (*chain, path.resolve())
+        if base.resolve() in chain:
+            cycle = " -> ".join(str(p) for p in (*chain, base.resolve()))
+            raise ConfigError(f"Config file {path}: base: {base} makes a cycle ({cycle}); "
+                              "a file cannot build on itself.")
+        if not base.is_file():
+            raise ConfigError(f"Config file {path}: its base: {base} does not exist (base: "
+                              f"is relative to {path.parent}).")
+        defaults = _load_chain(base, schema, chain)
+        if not document:  # nothing changed: the base itself
+            return defaults
+        text = _BASE_LINE.sub("", text)
+        if yaml_load(data=text) != document:  # drake reads the text: it must lack base alone
+            raise ConfigError(f"Config file {path}: write base: on one line of its own, at the "
+                              "top level (base: other.yaml).")
     check_document(document, schema, path)
     try:
-        return yaml_load_typed(schema=schema, filename=str(path), defaults=defaults)
+        return yaml_load_typed(schema=schema, data=text, defaults=defaults)
     except (RuntimeError, TypeError, ValueError) as e:
         raise ConfigError(f"Config file {path} does not match {schema.__name__}: {e}. "
                           "Check the key's spelling against the dataclass in "
                           f"{schema.__module__}.") from e
+
+
+_BASE_LINE = re.compile(r"^base:.*$", re.M)
+
+
+def _base_path(path: Path, base) -> Path:
+    """The file a config's ``base:`` names, relative to the config's folder."""
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"Config file {path}: base must be a file name (base: other.yaml), "
+                          f"got {base!r}.")
+    return path.parent / base
 
 
 _TYPE_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
@@ -386,13 +423,12 @@ def _convert_scalar(node, schema):
     return None
 
 
-# The clean station at the CPU default; every other station config holds only what it
-# changes from it.
+# The clean station at the CPU default; every other station config builds on it (base:).
 BASE_STATION_CONFIG = DIAGRAMS_DIR / "sim.yaml"
 
 
 def load_station_config(path: str | Path = BASE_STATION_CONFIG) -> StationConfig:
-    config = load_yaml(path, StationConfig, base=BASE_STATION_CONFIG)
+    config = load_yaml(path, StationConfig)
     try:
         config.validate()
     except ValueError as e:  # a value that loads but cannot build a station

@@ -61,10 +61,10 @@ def test_non_finite_config_numbers_are_refused(tmp_path, value):
 
 
 def test_training_config_override_errors_name_the_override(tmp_path):
-    """A training config holds only what it changes from train_cpu.yaml: the error names the
-    override file, not the base."""
+    """A training config holds only what it changes from its base: (train_cpu.yaml here):
+    the error names the override file, not the base."""
     path = tmp_path / "mine.yaml"
-    path.write_text("learning_rate: .nan\n")
+    path.write_text(f"base: {REPO_ROOT / 'configs' / 'train_cpu.yaml'}\nlearning_rate: .nan\n")
     with pytest.raises(ConfigError, match=f"{path}: learning_rate is"):
         load_train_config(path)
     path.write_text("model:\n  height: sixty\n")
@@ -74,6 +74,36 @@ def test_training_config_override_errors_name_the_override(tmp_path):
     assert load_train_config(path).batch_size == 8
     assert isinstance(load_yaml(REPO_ROOT / "configs" / "train_cpu.yaml", TrainConfig),
                       TrainConfig)
+
+
+def test_configs_chain_through_base_to_any_depth(tmp_path):
+    """base: is relative to the file naming it; a base's base applies too, the nearer file
+    winning; a missing base and a cycle are errors naming both files."""
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "root.yaml").write_text(f"base: {REPO_ROOT / 'configs' / 'train_cpu.yaml'}\n"
+                                        "iterations: 300\nbatch_size: 4\n")
+    (tmp_path / "sub" / "middle.yaml").write_text("base: ../root.yaml\nbatch_size: 6\n"
+                                                  "model:\n  height: 120\n")
+    leaf = tmp_path / "sub" / "leaf.yaml"
+    leaf.write_text("# a comment first\nbase: middle.yaml\nmodel:\n  width: 160\n")
+    config = load_train_config(leaf)
+    cpu = load_train_config(REPO_ROOT / "configs" / "train_cpu.yaml")
+    assert (config.iterations, config.batch_size) == (300, 6)
+    assert (config.model.height, config.model.width) == (120, 160)
+    assert config.learning_rate == cpu.learning_rate != TrainConfig().learning_rate
+    assert load_train_config(tmp_path / "sub" / "middle.yaml").model.width == cpu.model.width
+
+    (tmp_path / "sub" / "middle.yaml").write_text("base: gone.yaml\n")
+    with pytest.raises(ConfigError, match=rf"{tmp_path / 'sub' / 'middle.yaml'}: its base: "
+                                          rf"{tmp_path / 'sub' / 'gone.yaml'} does not exist"):
+        load_train_config(leaf)
+    (tmp_path / "sub" / "middle.yaml").write_text("base: leaf.yaml\nbatch_size: 6\n")
+    with pytest.raises(ConfigError, match=r"middle\.yaml: base: .*leaf\.yaml makes a cycle "
+                                          r"\(.*leaf\.yaml -> .*middle\.yaml -> .*leaf\.yaml\)"):
+        load_train_config(leaf)
+    (tmp_path / "sub" / "middle.yaml").write_text("base: [root.yaml]\n")
+    with pytest.raises(ConfigError, match="base must be a file name"):
+        load_train_config(leaf)
 
 
 def test_broken_yaml_and_empty_files_name_the_file(tmp_path):

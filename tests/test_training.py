@@ -244,7 +244,7 @@ def test_shipped_configs_load():
                      "camera_position_sigma", "camera_rotation_sigma"):
             assert getattr(tuned.depth_noise, name) == getattr(noisy, name), (config, name)
         assert tuned.depth_noise_fraction > 0 and tuned.precision == "auto"
-        # an override file holds only what it changes: the rest is train_cpu.yaml's
+        # an override file holds only what it changes: the rest is its bases', train_cpu.yaml's
         assert tuned.consistency_weight == cpu.consistency_weight
         assert tuned.link_pose_weight == cpu.link_pose_weight
     assert load_train_config(REPO / "configs" / "sepn_depth.yaml").model.pose_head == "keypoints"
@@ -263,26 +263,35 @@ def _flat(node, key=""):
             for k, v in _flat(value, f"{key}.{name}" if key else str(name)).items()}
 
 
-@pytest.mark.parametrize("base,schema_of", [("diagrams/sim.yaml", "station"),
-                                            ("configs/train_cpu.yaml", "train")])
-def test_override_files_hold_only_what_they_change(base, schema_of):
-    """Every config over a base holds only the values it changes (a value equal to the
-    base's would hide what the variant is)."""
+CONFIG_FOLDERS = sorted(
+    [(str(p.relative_to(REPO)), "station" if p.name == "diagrams" else "train")
+     for p in [REPO / "configs", REPO / "diagrams", *REPO.glob("studies/*/configs"),
+               *REPO.glob("studies/*/diagrams")]])
+
+
+@pytest.mark.parametrize("folder,schema_of", CONFIG_FOLDERS)
+def test_override_files_hold_only_what_they_change(folder, schema_of):
+    """Every config over a base (base:) holds only the values it changes from it (a value
+    equal to the base's would hide what the variant is); only the roots, train_cpu.yaml
+    and sim.yaml, stand alone."""
     import yaml
 
     from sepn_drake.config import StationConfig, load_yaml
 
     schema = StationConfig if schema_of == "station" else TrainConfig
-    base_values = _flat(dataclasses.asdict(load_yaml(REPO / base, schema)))
-    folder = (REPO / base).parent
-    variants = [p for p in folder.glob("*.yaml")
-                if p.name != Path(base).name and not p.name.startswith("tasks")]
+    variants = [p for p in (REPO / folder).glob("*.yaml") if not p.name.startswith("tasks")]
     assert variants
     for path in variants:
-        restated = {k for k, v in _flat(yaml.safe_load(path.read_text()) or {}).items()
+        document = yaml.safe_load(path.read_text()) or {}
+        if path.name in ("train_cpu.yaml", "sim.yaml"):
+            assert "base" not in document, path
+            continue
+        assert "base" in document, path
+        base_values = _flat(dataclasses.asdict(load_yaml(path.parent / document.pop("base"),
+                                                         schema)))
+        restated = {k for k, v in _flat(document).items()
                     if base_values.get(k, object()) == v}
         assert not restated, (path.name, sorted(restated))
-
 
 
 def test_train_script_refuses_missing_data(tmp_path):

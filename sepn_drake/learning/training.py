@@ -188,12 +188,9 @@ RESUMABLE_CHANGES = {"iterations", "num_workers", "threads", "log_every", "devic
                      "data_cache"}
 
 
-# The CPU default; every other training config holds only what it changes from it.
-BASE_CONFIG = REPO_ROOT / "configs" / "train_cpu.yaml"
-
-
 def load_train_config(path) -> TrainConfig:
-    config = load_yaml(path, TrainConfig, base=BASE_CONFIG)
+    """``path`` (over its ``base:`` chain, if any), checked."""
+    config = load_yaml(path, TrainConfig)
     config.validate()
     return config
 

@@ -1,6 +1,7 @@
 # The SE3-Pose-Net segmentation run with part labels, over configs/train_cpu.yaml: the
 # shipped depth-only SE3-Pose-Net fine-tuned with its masks also tied to the true part
 # labels (losses.mask_label_loss; privileged simulator labels, training only).
+base: ../../../configs/train_cpu.yaml
 init_from: models/checkpoints/sepn_cpu_60x80.pt
 iterations: 1500
 lr_milestones: [1000]

@@ -2,8 +2,5 @@
 # gradient's global norm clipped to 1.0, about twice its typical norm (0.3-0.6, nearly all
 # in the delta head). Run as a same-seed twin of the Table I SE3-Net to 6000 iterations
 # (--iterations 6000), past where the unclipped run's loss spiked (about 5000).
+base: ../../../configs/table1_sensor.yaml
 grad_clip: 1.0
-iterations: 10000
-lr_milestones: [7000, 8800]
-depth_noise_fraction: 0.5
-num_workers: 0
