@@ -35,8 +35,8 @@ from sepn_drake.control.controller import PoseController
 from sepn_drake.control.encoder import PoseEncoder
 from sepn_drake.control.mpc import PoseMPC
 from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
-from sepn_drake.control.tasks import load_tasks
 from sepn_drake.sim.station import make_station, set_arm_positions
+from sepn_drake.task_set import load_tasks
 
 # The best depth-only model, chosen on development sets (studies/wrist, docs/results.md).
 DEPTH_ONLY = MODELS_DIR / "checkpoints" / "wrist" / "sepn_relative100.pt"

@@ -14,10 +14,11 @@ import sys
 from pathlib import Path
 
 from sepn_drake.config import DIAGRAMS_DIR, ConfigError, load_station_config
-from sepn_drake.control.tasks import TaskError
+from sepn_drake.control.encoder_resolution import write_resolution
 from sepn_drake.data.shards import ShardError
 from sepn_drake.learning.checkpoints import CheckpointError
 from sepn_drake.learning.evaluation import evaluate
+from sepn_drake.task_set import TaskError
 
 
 def main() -> None:
@@ -43,8 +44,11 @@ def main() -> None:
     if not test_sets and not args.resolution_tasks:
         parser.error("nothing to measure: give --data, --resolution-tasks or both")
     try:
-        evaluate(args.checkpoints, test_sets, load_station_config(args.config), args.out,
-                 args.pairs, args.resolution_tasks)
+        station_config = load_station_config(args.config)
+        if args.resolution_tasks:
+            write_resolution(args.checkpoints, station_config, args.resolution_tasks, args.out)
+        if test_sets:
+            evaluate(args.checkpoints, test_sets, station_config, args.out, args.pairs)
     except (CheckpointError, ConfigError, ShardError, TaskError) as e:  # name file and fix
         sys.exit(f"evaluate.py: error: {e}")
     written = ["pose_resolution.md", "pose_resolution.json"] if args.resolution_tasks else []

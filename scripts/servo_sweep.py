@@ -13,8 +13,8 @@ import sys
 
 from sepn_drake.config import ConfigError
 from sepn_drake.control.sweep import SweepError, main
-from sepn_drake.control.tasks import TaskError
 from sepn_drake.learning.checkpoints import CheckpointError
+from sepn_drake.task_set import TaskError
 
 if __name__ == "__main__":
     try:

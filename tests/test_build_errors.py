@@ -4,7 +4,7 @@ import pytest
 
 from sepn_drake.config import ConfigError, load_station_config
 from sepn_drake.control import demo
-from sepn_drake.control.tasks import TaskError, load_tasks
+from sepn_drake.task_set import TaskError, load_tasks
 
 
 def test_a_sensor_that_is_no_multiple_of_the_model_is_named_with_its_file(tmp_path):

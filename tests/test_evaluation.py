@@ -97,17 +97,19 @@ def test_table_one_puts_test_sets_side_by_side_and_names_the_labels_used():
 
 
 def test_pose_resolution_rows_rank_checkpoints_on_a_development_set(sim_config, tmp_path):
-    """Without test data, evaluate() measures the pose resolution alone: the true poses'
-    row first, then each SE3-Pose-Net's, with a markdown table."""
+    """The pose resolution near a development set's goals, as the servo encodes: the true
+    poses' row first, then each SE3-Pose-Net's."""
     from sepn_drake.config import MODELS_DIR
 
     tasks = tmp_path / "dev.yaml"
     tasks.write_text("tasks:\n- start: [0.75, -0.3, 0.0, 1.3, 0.0, 0.5, 0.0]\n"
                      "  goal: [0.8, -0.25, 0.1, 1.2, 0.1, 0.4, 0.0]\n")
-    from sepn_drake.learning.evaluation import resolution_rows
+    from sepn_drake.control import encoder_resolution
 
-    rows = resolution_rows([str(MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt")], sim_config,
-                           tasks, samples=16)
+    rows = encoder_resolution.resolution_rows(
+        [str(MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt")], sim_config, tasks, samples=16)
     assert [r["model"] for r in rows] == ["true link poses", "sepn"]
     assert rows[0]["worst_rms_deg"] < 0.05 and len(rows[1]["rms_deg"]) == 6
     assert rows[1]["worst_rms_deg"] > rows[0]["worst_rms_deg"]
+    table = encoder_resolution.resolution_markdown(rows).splitlines()
+    assert table[2].startswith("| true link poses | `-` | - |") and "| sepn | `sepn_cpu" in table[3]

@@ -7,7 +7,7 @@ import pytest
 
 from sepn_drake.config import REPO_ROOT
 from sepn_drake.control.closed_loop import run_task
-from sepn_drake.control.tasks import load_tasks
+from sepn_drake.task_set import load_tasks
 
 
 def _example(name):

@@ -21,7 +21,7 @@ from sepn_drake.control.mpc import (
     box_depth,
     limit_controls,
 )
-from sepn_drake.control.tasks import ServoTask, load_tasks
+from sepn_drake.task_set import ServoTask, load_tasks
 
 DT = 1.0 / 30.0
 

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR, load_station_config
 from sepn_drake.control import closed_loop
 from sepn_drake.control.encoder import PoseFilter, average_poses, project_rotations
-from sepn_drake.control.tasks import load_tasks
+from sepn_drake.task_set import load_tasks
 
 SHIPPED = MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"
 

@@ -17,7 +17,7 @@ from synthetic_data import SyntheticPairs, write_shard
 
 from sepn_drake.config import REPO_ROOT, ConfigError, StationConfig, dump_yaml, load_yaml
 from sepn_drake.control.closed_loop import load_servo_model
-from sepn_drake.control.tasks import ServoTask, TaskError, check_task, load_tasks
+from sepn_drake.control.tasks import check_task
 from sepn_drake.data.collection import ShardLocks, ViewError, collect
 from sepn_drake.data.dataset import FramePairDataset
 from sepn_drake.data.shards import ShardError, shard_name, verify
@@ -30,6 +30,7 @@ from sepn_drake.learning.checkpoints import (
 )
 from sepn_drake.learning.models import ModelConfig
 from sepn_drake.learning.training import TrainConfig, load_train_config, train
+from sepn_drake.task_set import ServoTask, TaskError, load_tasks
 
 # Configs ------------------------------------------------------------------------------------
 

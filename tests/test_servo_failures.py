@@ -6,7 +6,7 @@ import pytest
 from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR
 from sepn_drake.control import sweep
 from sepn_drake.control.closed_loop import failure_class, run_task, success_original
-from sepn_drake.control.tasks import load_tasks
+from sepn_drake.task_set import load_tasks
 
 SIX = list(range(6))
 

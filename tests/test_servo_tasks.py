@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from sepn_drake.control.closed_loop import run_task
-from sepn_drake.control.tasks import ServoTask, TaskError, check_task, load_tasks
+from sepn_drake.control.tasks import check_task
 from sepn_drake.sim.station import make_station
+from sepn_drake.task_set import ServoTask, TaskError, load_tasks
 
 
 def test_tasks_file_has_11_tasks_of_about_30_degrees(station):

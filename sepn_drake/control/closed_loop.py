@@ -40,6 +40,7 @@ from ..learning.checkpoints import (
 from ..sim.baxter_model import PART_NAMES
 from ..sim.camera import CameraGeometry
 from ..sim.station import jitter_camera, joint_limits, make_station, set_arm_positions
+from ..task_set import ServoTask
 from .controller import PointSpaceController, PoseController, ServoConfig, error_of
 from .encoder import PoseEncoder, PoseFilter, TruePoses, average_poses
 from .mpc import PoseMPC, box_depth
@@ -51,7 +52,7 @@ from .servo_models import (
     LearnedTransition,
     PointSpaceModel,
 )
-from .tasks import ServoTask, check_task
+from .tasks import check_task
 
 SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the original's rule)
 # A failure is a near miss when every controlled joint is within this; else it is blind

@@ -14,9 +14,9 @@ from ..config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, dump_yaml, load_stat
 from ..sim.camera import CameraGeometry
 from ..sim.ground_truth import flow_from_link_poses, visibility_mask
 from ..sim.station import make_station, set_arm_positions
+from ..task_set import TaskError, load_tasks
 from ..visualize import save_diagram_drawing, save_frame_figure
 from .sweep import model_label, plot_convergence
-from .tasks import TaskError, load_tasks
 
 # Trained by this project's pipeline at the CPU default (see models/checkpoints/README.md):
 # the SE3-Pose-Net with joint angles, the shipped model that servos every task

@@ -40,7 +40,7 @@ from ..config import DIAGRAMS_DIR, ConfigError, check_document, dump_yaml, load_
 from ..data.collection import parse_shard_spec
 from ..files import write_atomically
 from ..sim.baxter_model import NUM_JOINTS
-from .tasks import load_tasks
+from ..task_set import load_tasks
 
 
 class SweepError(ValueError):

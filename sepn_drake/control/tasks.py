@@ -1,12 +1,12 @@
-"""Servoing tasks: start and goal joint configurations, loaded from ``diagrams/tasks.yaml``."""
+"""Servoing tasks against a station: ``check_task``, and the generators of new task sets
+(the file format and ``load_tasks``: ``sepn_drake.task_set``)."""
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 
-from ..config import DIAGRAMS_DIR, dump_yaml, load_station_config, load_yaml
+from ..config import DIAGRAMS_DIR, dump_yaml, load_station_config
 from ..sim.baxter_model import PART_NAMES
 from ..sim.station import (
     MIN_LINK_PIXELS,
@@ -17,45 +17,7 @@ from ..sim.station import (
     set_arm_positions,
     station_plant,
 )
-
-
-@dataclasses.dataclass
-class ServoTask:
-    name: str = ""
-    start: list[float] = dataclasses.field(default_factory=list)
-    goal: list[float] = dataclasses.field(default_factory=list)
-    # Keep-out boxes in the camera frame, [x_min, y_min, z_min, x_max, y_max, z_max] (m),
-    # that no link origin may enter on the way (ServoConfig.keepout_boxes).
-    keepout: list[list[float]] = dataclasses.field(default_factory=list)
-
-
-@dataclasses.dataclass
-class TaskSet:
-    # How the tasks were made (for the record; loading does not regenerate them).
-    seed: int = 0
-    mean_error_deg: float = 0.0
-    tasks: list[ServoTask] = dataclasses.field(default_factory=list)
-
-
-class TaskError(ValueError):
-    """A task cannot be run (outside the joint limits, out of view); names task and joint."""
-
-
-def load_tasks(path: str | Path = DIAGRAMS_DIR / "tasks.yaml") -> list[ServoTask]:
-    task_set = load_yaml(path, TaskSet)
-    if not task_set.tasks:
-        raise TaskError(f"{path} holds no tasks.")
-    for i, task in enumerate(task_set.tasks):
-        task.name = task.name or f"task{i}"
-        for key in ("start", "goal"):
-            if len(getattr(task, key)) != 7:
-                raise TaskError(f"{path}: {task.name}.{key} must have 7 joint positions.")
-        for j, box in enumerate(task.keepout):
-            if len(box) != 6 or not all(lo < hi for lo, hi in zip(box[:3], box[3:])):
-                raise TaskError(f"{path}: {task.name}.keepout[{j}] = {box} must be [x_min, "
-                                "y_min, z_min, x_max, y_max, z_max] (m, camera frame), each "
-                                "min below its max.")
-    return task_set.tasks
+from ..task_set import ServoTask, TaskError, TaskSet
 
 
 def check_task(station, task: ServoTask) -> None:

@@ -31,13 +31,11 @@ from ..data.dataset import FramePairDataset, batches, collate
 from ..data.sampling import sample_configurations
 from ..sim import se3, se3_torch
 from ..sim.baxter_model import NUM_JOINTS, PART_NAMES
-from ..sim.camera import CameraGeometry
 from ..sim.ground_truth import NUM_PARTS
 from ..sim.station import joint_limits, make_station, set_arm_positions
 from ..visualize import part_image_rgb
 from . import losses
-from .checkpoints import check_checkpoint, load_model
-from .pose_resolution import pose_resolution, render_near_goals, true_pose_resolution
+from .checkpoints import load_model
 
 MAX_DRIFT_STEPS = 30
 
@@ -392,68 +390,14 @@ TABLE_FIELDS = ["model", "test_set", "iteration", "flow_error", "zero_flow_error
                 "joint_angle_share", "link_rotation_error_deg", "link_translation_error_cm"]
 
 
-def resolution_rows(checkpoints: list[str], station_config, tasks_path,
-                    precision: str = "auto", samples: int = 32) -> list[dict]:
-    """Pose resolution near the goals of the tasks in ``tasks_path`` (``pose_resolution``)
-    for each SE3-Pose-Net checkpoint made for the station's camera, as the servo encodes
-    (``LearnedPoses``), and for the true link poses; the renders are shared. Every
-    checkpoint is read before anything is rendered."""
-    from ..control.servo_models import LearnedPoses
-    from ..control.tasks import load_tasks
-
-    K = CameraGeometry.from_config(station_config.camera).model
-    encoders = {}
-    for path in checkpoints:
-        model, checkpoint = load_model(path)
-        if not hasattr(model, "poses"):
-            continue
-        if tuple(checkpoint["resolution"]) != (K.height, K.width):
-            print(f"pose resolution: {path} skipped, trained at {checkpoint['resolution']}, "
-                  f"the station ({station_config.camera.height}x{station_config.camera.width}"
-                  ") gives another image: pass its --config", flush=True)
-            continue
-        check_checkpoint(checkpoint, (K.height, K.width), K, where=str(path))  # same camera
-        encoders[path] = (checkpoint["model_config"]["kind"], LearnedPoses(model, precision))
-    goals = [t.goal for t in load_tasks(tasks_path)]
-    renders = render_near_goals(station_config, goals, samples)
-    rows = [{"model": "true link poses", "checkpoint": "-", "tasks": str(tasks_path),
-             **true_pose_resolution(renders)}]
-    for path, (kind, encoder) in encoders.items():
-        rows.append({"model": kind, "checkpoint": str(path), "tasks": str(tasks_path),
-                     "precision": encoder.precision.name,
-                     **pose_resolution(lambda P, Q, e=encoder: np.stack(
-                         [e(p, q) for p, q in zip(P, Q)]), renders)})
-        print(json.dumps(rows[-1]), flush=True)
-    return rows
-
-
-def resolution_markdown(rows: list[dict]) -> str:
-    head = ("| model | checkpoint | precision | linear share | RMS s0 | s1 | e0 | e1 | w0 | w1 |"
-            " worst (deg) |")
-    lines = [head, "|" + "---|" * 11]
-    for r in rows:
-        lines.append(f"| {r['model']} | `{Path(r['checkpoint']).name}` | "
-                     f"{r.get('precision', '-')} | {r['linear_share']:.2f} | "
-                     + " | ".join(f"{v:.2f}" for v in r["rms_deg"])
-                     + f" | {r['worst_rms_deg']:.2f} |")
-    return "\n".join(lines) + "\n"
-
-
 def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
-             pairs: int = 800, resolution_tasks=None,
-             sensitivity_configurations: int = 10) -> list[dict]:
-    """Runs every measure for every checkpoint on every test set, and the pose resolution
-    near the goals of ``resolution_tasks`` (a development task set); writes CSV, markdown,
+             pairs: int = 800, sensitivity_configurations: int = 10) -> list[dict]:
+    """Runs every measure for every checkpoint on every test set; writes CSV, markdown,
     JSON and the mask figure to ``out_dir``. The joint sensitivity renders 14 images for
-    each of ``sensitivity_configurations`` configurations."""
+    each of ``sensitivity_configurations`` configurations. (The pose resolution near a
+    development set's goals, as the servo encodes: ``control.encoder_resolution``.)"""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if resolution_tasks:
-        resolution = resolution_rows(checkpoints, station_config, resolution_tasks)
-        (out / "pose_resolution.json").write_text(json.dumps(resolution, indent=1))
-        (out / "pose_resolution.md").write_text(resolution_markdown(resolution))
-    if not test_sets:
-        return resolution
     rows, loaded = [], {}
     for name, root in test_sets.items():
         dataset = FramePairDataset(root, split="test")

@@ -738,7 +738,7 @@ def _resolution_renders(config: TrainConfig, train_set) -> dict | None:
     if config.select_by != "pose_resolution":
         return None
     from ..config import station_config_from_yaml
-    from ..control.tasks import load_tasks
+    from ..task_set import load_tasks
     from .pose_resolution import render_near_goals
 
     station = station_config_from_yaml(train_set.metadata["config_yaml"])

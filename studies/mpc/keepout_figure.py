@@ -16,8 +16,8 @@ import numpy as np
 
 from sepn_drake.config import DIAGRAMS_DIR, load_station_config
 from sepn_drake.control.closed_loop import run_task
-from sepn_drake.control.tasks import load_tasks
 from sepn_drake.sim.baxter_model import PART_NAMES
+from sepn_drake.task_set import load_tasks
 
 STUDY = Path(__file__).resolve().parent  # the study's task sets and figures
 

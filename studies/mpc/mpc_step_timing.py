@@ -21,8 +21,8 @@ from sepn_drake.control.closed_loop import build_servo_diagram, load_servo_model
 from sepn_drake.control.controller import ServoLogic, ServoState
 from sepn_drake.control.mpc import MPCLogic, PoseProblem
 from sepn_drake.control.servo_models import KinematicTransition, LearnedTransition
-from sepn_drake.control.tasks import load_tasks
 from sepn_drake.sim.station import set_arm_positions, station_plant
+from sepn_drake.task_set import load_tasks
 
 
 def main(argv=None) -> None:
