@@ -6,7 +6,7 @@
         --config configs/train_paper.yaml --iterations 1000
     torchrun --nproc_per_node 2 scripts/train.py --model sepn --data data/sim --out runs/sepn
 
-Every setting lives in the config file (``sepn_drake.learning.training.TrainConfig``; default
+Every setting lives in the config file (``sepn_drake.learning.train_config.TrainConfig``; default
 configs/train_cpu.yaml); --model and --iterations override its model.kind and iterations.
 Running again into the same --out resumes from its last.pt.
 """
@@ -19,12 +19,8 @@ from sepn_drake.config import ConfigError
 from sepn_drake.data.shards import ShardError
 from sepn_drake.learning.checkpoints import CheckpointError
 from sepn_drake.learning.models import KINDS
-from sepn_drake.learning.training import (
-    TrainingDiverged,
-    load_train_config,
-    train,
-    training_datasets,
-)
+from sepn_drake.learning.train_config import load_train_config
+from sepn_drake.learning.training import TrainingDiverged, train, training_datasets
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_cpu.yaml"
 

@@ -10,7 +10,8 @@ from sepn_drake.benchmarks import roofline
 from sepn_drake.benchmarks import run as benchmark_run
 from sepn_drake.benchmarks.models import _batch, _model
 from sepn_drake.learning.models import ModelConfig
-from sepn_drake.learning.training import TrainConfig, compute_losses
+from sepn_drake.learning.train_config import TrainConfig
+from sepn_drake.learning.training import compute_losses
 
 
 def test_encoder_row_has_consistent_roofline_fields(tmp_path):

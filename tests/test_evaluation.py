@@ -28,7 +28,8 @@ def test_matched_iou_is_invariant_to_channel_order():
 def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
     from sepn_drake.data.dataset import FramePairDataset
     from sepn_drake.learning.models import ModelConfig
-    from sepn_drake.learning.training import TrainConfig, train
+    from sepn_drake.learning.train_config import TrainConfig
+    from sepn_drake.learning.training import train
 
     config = copy.deepcopy(sim_config)
     config.recording.trajectory_frames = 24

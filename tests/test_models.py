@@ -186,7 +186,8 @@ def test_each_family_can_fit_rigid_motion(kind):
     from synthetic_data import SyntheticPairs
 
     from sepn_drake.learning.losses import flow_error, has_depth
-    from sepn_drake.learning.training import TrainConfig, compute_losses
+    from sepn_drake.learning.train_config import TrainConfig
+    from sepn_drake.learning.training import compute_losses
 
     torch.set_num_threads(1)  # OpenMP threads competing for shared cores are far slower
     data = SyntheticPairs(8)

@@ -10,7 +10,8 @@ from synthetic_data import SyntheticPairs
 from sepn_drake.learning import losses, training
 from sepn_drake.learning.models import ModelConfig
 from sepn_drake.learning.pose_resolution import render_near_goals, resolution_of_poses
-from sepn_drake.learning.training import TrainConfig, train
+from sepn_drake.learning.train_config import TrainConfig
+from sepn_drake.learning.training import train
 
 
 def test_linear_poses_resolve_every_joint_and_noise_blurs_them(rng):

@@ -29,7 +29,8 @@ from sepn_drake.learning.checkpoints import (
     load_model,
 )
 from sepn_drake.learning.models import ModelConfig
-from sepn_drake.learning.training import TrainConfig, load_train_config, train
+from sepn_drake.learning.train_config import TrainConfig, load_train_config
+from sepn_drake.learning.training import train
 from sepn_drake.task_set import ServoTask, TaskError, load_tasks
 
 # Configs ------------------------------------------------------------------------------------

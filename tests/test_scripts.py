@@ -14,7 +14,7 @@ from scripts_in_process import run_script
 from sepn_drake.benchmarks import run as benchmark_run
 from sepn_drake.config import REPO_ROOT
 from sepn_drake.control.runtimes import RUNTIMES, available
-from sepn_drake.learning import models
+from sepn_drake.learning import precision as precision_policy
 
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
 
@@ -77,16 +77,16 @@ def test_benchmark_quick_writes_json(tmp_path):
     # The overhead is derived from the two rows: rendering alone over the whole station.
     assert r["station_overhead_60x80"] == pytest.approx(
         r["render_fps_60x80"] / r["station_fps_60x80"] - 1.0, abs=1e-3)
-    name, flags = models.cpu_info()
+    name, flags = precision_policy.cpu_info()
     machine = results["machine"]
     assert machine["cpu"] == name  # every JSON names the CPU and what it can run
     assert machine["amx"] == ("amx_bf16" in flags)
-    assert machine["bf16_is_fast"] == models.bf16_is_fast()
+    assert machine["bf16_is_fast"] == precision_policy.bf16_is_fast()
     assert machine["cores"] == os.cpu_count()
 
 
 def test_benchmark_json_says_why_a_row_was_skipped(tmp_path, monkeypatch):
-    monkeypatch.setattr(models, "bf16_is_fast", lambda: False)  # a CPU without bf16 units
+    monkeypatch.setattr(precision_policy, "bf16_is_fast", lambda: False)  # a CPU without bf16 units
     out = tmp_path / "bench.json"
     skipped = ["encode_ms_sepn_60x80_bf16_channels_last",
                "train_step_ms_sepn_60x80_b16_bf16_channels_last"]
@@ -101,7 +101,7 @@ def test_benchmark_json_says_why_a_row_was_skipped(tmp_path, monkeypatch):
 
 def test_benchmark_rows_say_their_precision_and_skip_emulated_bf16(monkeypatch):
     benchmarks = benchmark_run.benchmarks
-    monkeypatch.setattr(models, "bf16_is_fast", lambda: False)  # a CPU without bf16 units
+    monkeypatch.setattr(precision_policy, "bf16_is_fast", lambda: False)  # a CPU without bf16 units
     table = benchmarks(quick=True)
     bf16 = [name for name, row in table.items() if row.precision == "bf16"]
     assert "control_hz_sepn_wide_240x320_bf16" in bf16
@@ -116,7 +116,7 @@ def test_benchmark_rows_say_their_precision_and_skip_emulated_bf16(monkeypatch):
             assert row.skip is None, name
         if row.runtime not in ("-", "eager") and row.runtime not in available():
             assert "not installed" in row.skip, name  # says what to install
-    monkeypatch.setattr(models, "bf16_is_fast", lambda: True)
+    monkeypatch.setattr(precision_policy, "bf16_is_fast", lambda: True)
     assert benchmarks(quick=True)["control_hz_sepn_wide_240x320_bf16"].skip is None
 
 

@@ -10,7 +10,8 @@ from sepn_drake.config import MODELS_DIR
 from sepn_drake.control.closed_loop import run_task
 from sepn_drake.learning.checkpoints import CheckpointMismatch
 from sepn_drake.learning.models import ModelConfig
-from sepn_drake.learning.training import TrainConfig, train
+from sepn_drake.learning.train_config import TrainConfig
+from sepn_drake.learning.training import train
 from sepn_drake.sim.camera import CameraGeometry
 from sepn_drake.task_set import load_tasks
 

@@ -13,14 +13,8 @@ from synthetic_data import SyntheticPairs
 from sepn_drake.data.dataset import collate
 from sepn_drake.learning.checkpoints import CheckpointMismatch, load_checkpoint, load_model
 from sepn_drake.learning.models import ModelConfig, build_model
-from sepn_drake.learning.training import (
-    IterationBatches,
-    TrainConfig,
-    TrainingDiverged,
-    compute_losses,
-    load_train_config,
-    train,
-)
+from sepn_drake.learning.train_config import TrainConfig, load_train_config
+from sepn_drake.learning.training import IterationBatches, TrainingDiverged, compute_losses, train
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -13,7 +13,8 @@ import torch
 
 from ..control.controller import finite_difference_jacobian, gauss_newton_step
 from ..learning.models import ModelConfig, build_model
-from ..learning.training import TrainConfig, compute_losses
+from ..learning.train_config import TrainConfig
+from ..learning.training import compute_losses
 from ..sim import se3_torch
 from ..sim.baxter_model import NUM_JOINTS
 from .models import _batch

@@ -20,13 +20,8 @@ import torch
 from ..control.runtimes import pose_encoder
 from ..learning.checkpoints import load_model
 from ..learning.models import ModelConfig, build_model
-from ..learning.training import (
-    TrainConfig,
-    compute_losses,
-    load_train_config,
-    train,
-    training_datasets,
-)
+from ..learning.train_config import TrainConfig, load_train_config
+from ..learning.training import compute_losses, train, training_datasets
 from ..sim.baxter_model import NUM_JOINTS
 from .control import _observations
 

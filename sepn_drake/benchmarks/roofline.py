@@ -19,7 +19,8 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from ..control.closed_loop import torch_threads
 from ..learning.models import ModelConfig
-from ..learning.training import TrainConfig, compute_losses
+from ..learning.train_config import TrainConfig
+from ..learning.training import compute_losses
 from .models import _batch, _model
 
 # The peak's workloads (full run; --quick uses smaller ones, see ``peak``): the issue's.

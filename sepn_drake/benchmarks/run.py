@@ -14,7 +14,7 @@ import torch
 from ..config import DIAGRAMS_DIR, REPO_ROOT
 from ..control import loop_timing
 from ..control.runtimes import FAST_EXTRA, RUNTIMES, calibration_points, missing_packages
-from ..learning import models as nets
+from ..learning import precision as precision_policy
 from . import collect, control, models, roofline, station
 
 SIM = str(DIAGRAMS_DIR / "sim.yaml")
@@ -23,9 +23,9 @@ LOOP_HZ_GOALS = {(60, 80): 60, (120, 160): 40}
 
 
 def machine_info() -> dict:
-    model, flags = nets.cpu_info()
+    model, flags = precision_policy.cpu_info()
     return {"cpu": model, "cores": os.cpu_count(), "amx": "amx_bf16" in flags,
-            "avx512_bf16": "avx512_bf16" in flags, "bf16_is_fast": nets.bf16_is_fast(),
+            "avx512_bf16": "avx512_bf16" in flags, "bf16_is_fast": precision_policy.bf16_is_fast(),
             "python": sys.version.split()[0], "torch": torch.__version__,
             "torch_threads": torch.get_num_threads(),
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
@@ -49,7 +49,7 @@ class Row:
 
 
 def _bf16_skip() -> str | None:
-    if nets.bf16_is_fast():
+    if precision_policy.bf16_is_fast():
         return None
     return ("no bf16 matrix units (AMX / AVX512-BF16) on this CPU: bf16 is emulated there, "
             "several times slower than fp32")

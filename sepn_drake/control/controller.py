@@ -21,6 +21,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
+from ..learning.precision import check_precision
 from ..sim.baxter_model import NUM_JOINTS
 from .runtimes import RUNTIMES
 from .servo_models import point_cloud_problem
@@ -144,9 +145,7 @@ class ServoConfig:
     keepout_weight: float = 1000.0
 
     def validate(self) -> None:
-        if self.precision not in ("auto", "fp32", "bf16"):
-            raise ValueError(f"servo precision {self.precision!r} is not 'auto', 'fp32' or "
-                             "'bf16'.")
+        check_precision(self.precision, "servo precision")
         if self.runtime not in RUNTIMES:
             raise ValueError(f"servo runtime {self.runtime!r} is not one of {RUNTIMES}.")
         if self.runtime == "openvino_int8" and not self.calibration_data:

@@ -42,7 +42,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..learning.models import resolve_precision
+from ..learning.precision import servo_precision
 from ..sim import se3
 
 RUNTIMES = ("eager", "compile", "onnxruntime", "openvino", "openvino_int8")
@@ -166,14 +166,10 @@ class Precision:
     """The precision a servo's learned model runs its convolutions in: "fp32", "bf16"
     (autocast + channels-last; the vector heads and SE(3) stay fp32, as in training), or
     "auto": bf16 where this CPU has bf16 matrix units and the net's control acts through
-    fp32 layers only (``control_path_fp32``; the flow net's goes through its decoder, and a
-    1e-3 finite difference of its flow drowns in bf16 rounding)."""
+    fp32 layers only (the policy: ``learning.precision.servo_precision``)."""
 
     def __init__(self, net, precision: str):
-        auto = precision == "auto"
-        precision = resolve_precision(precision)
-        if auto and not net.control_path_fp32:
-            precision = "fp32"
+        precision = servo_precision(precision, net.control_path_fp32)
         self.name = precision
         self.bf16 = precision == "bf16"
         if self.bf16:

@@ -13,14 +13,12 @@ A "_ja" suffix adds the robot's joint angles as an input (to the pose head, or n
 control). Points are (B, 3, H, W) XYZ images in the camera frame (metres); transforms are
 (B, K, 3, 4) matrices [R | t] in the camera frame.
 
-Precision: the convolutions may run under bf16 autocast; the vector heads, the SE(3) maths
-and the transform layer always run in fp32 (small pose deltas deserve it).
+Precision (``precision.py``): the convolutions may run under bf16 autocast; the vector
+heads, the SE(3) maths and the transform layer always run in fp32 (small pose deltas
+deserve it).
 """
 
-import contextlib
 import dataclasses
-import functools
-import platform
 
 import torch
 import torch.nn as nn
@@ -28,6 +26,7 @@ import torch.nn.functional as F
 
 from ..sim import se3_torch
 from ..sim.baxter_model import NUM_JOINTS
+from .precision import full_precision
 
 KINDS = ("sepn", "sepn_ja", "se3net", "se3net_ja", "flow", "flow_ja")
 CHANNELS = {"narrow": (8, 16, 32, 64, 128), "wide": (32, 64, 128, 256, 256)}
@@ -98,58 +97,6 @@ def bottleneck_size(height: int, width: int) -> tuple[int, int]:
     for _ in KERNELS:
         height, width = height // 2, width // 2
     return height, width
-
-
-@functools.cache
-def cpu_info() -> tuple[str, frozenset]:
-    """(model name, feature flags) of this machine's CPU from /proc/cpuinfo (empty flags
-    where it cannot be read)."""
-    model, flags = platform.processor(), frozenset()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                if line.startswith("flags"):
-                    flags = frozenset(line.split(":", 1)[1].split())
-                    break
-    except OSError:
-        pass
-    return model, flags
-
-
-def bf16_is_fast() -> bool:
-    """Whether this CPU has bf16 matrix units (AMX or AVX512-BF16), where bf16 autocast +
-    channels-last runs the convolutions several times faster; elsewhere it is slower."""
-    flags = cpu_info()[1]
-    return "amx_bf16" in flags or "avx512_bf16" in flags
-
-
-PRECISIONS = ("auto", "fp32", "bf16")
-
-
-def check_precision(precision: str, what: str = "precision") -> None:
-    """ValueError unless ``precision`` is one of PRECISIONS."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"{what} {precision!r} is not 'auto', 'fp32' or 'bf16'")
-
-
-def resolve_precision(precision: str) -> str:
-    """"auto" -> "bf16" where this CPU has bf16 matrix units, else "fp32"; "fp32" and
-    "bf16" pass through. The one place precision is chosen from the CPU."""
-    check_precision(precision)
-    if precision == "auto":
-        return "bf16" if bf16_is_fast() else "fp32"
-    return precision
-
-
-def full_precision(x: torch.Tensor):
-    """A context that switches autocast off, for the vector heads and the SE(3) maths (a
-    no-op context where autocast is off already: entering torch.autocast costs more than
-    a small layer, and the fp32 servo enters it several times a step)."""
-    if not torch.is_autocast_enabled(x.device.type):
-        return contextlib.nullcontext()
-    return torch.autocast(x.device.type, enabled=False)
 
 
 # ----------------------------------------------------------------------------------------

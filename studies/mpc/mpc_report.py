@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from sepn_drake.control.sweep import run_records
-from sepn_drake.learning.models import cpu_info
+from sepn_drake.learning.precision import cpu_info
 
 SOURCES = {"oracle": "oracle (true poses)", "ja": "SE3-Pose-Net +JA",
            "do": "SE3-Pose-Net depth-only"}
