@@ -1,9 +1,10 @@
-# The CPU default (60x80, narrow encoder) and the base of every other training config,
-# which holds only what it changes. The recipe of the shipped models; beyond the paper,
-# pose channels 1..7 are tied to the links' true camera-frame poses (losses.link_pose_loss;
-# the encoder still sees only the point cloud, plus joint angles for +JA) and the
-# consistency loss also trains the transition net. Why: docs/results.md ("How the recipe
-# was found"). Loaded into sepn_drake.learning.training.TrainConfig; scripts/train.py
+# The CPU default (60x80, narrow encoder) and the root of the training configs: every
+# other names its base (base: train_cpu.yaml, or a config over it) and holds only what it
+# changes. The recipe of the shipped models; beyond the paper, pose channels 1..7 are tied
+# to the links' true camera-frame poses (losses.link_pose_loss; the encoder still sees
+# only the point cloud, plus joint angles for +JA) and the consistency loss also trains
+# the transition net. Why: docs/results.md ("How the recipe
+# was found"). Loaded into sepn_drake.learning.train_config.TrainConfig; scripts/train.py
 # --model sets model.kind.
 model:
   channels: narrow

@@ -1,5 +1,6 @@
 # The clean simulated station (CPU default: 60x80 depth camera, side view of the right arm),
-# the base of every other station config, which holds only what it changes. Loaded with
+# the root of every other station config, which names its base (base: sim.yaml, or a
+# config over it) and holds only what it changes. Loaded with
 # sepn_drake.config.load_station_config(); every key is a field of
 # sepn_drake.config.StationConfig (unknown keys are errors). Units: metres, radians, seconds.
 model:
