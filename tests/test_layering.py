@@ -1,8 +1,9 @@
 """No import in sepn_drake runs back up the stages.
 
-The stages, in order: config.py / files.py (the base) -> sim -> data -> learning -> control
--> benchmarks; a module may import only from its own stage or an earlier one. Every import
-is read with ``ast``, function-local ones included (a lazy import is still a dependency).
+The stages, in order: config.py / files.py / task_set.py (the base) -> sim -> data ->
+learning -> control -> benchmarks; a module may import only from its own stage or an
+earlier one. Every import is read with ``ast``, function-local ones included (a lazy
+import is still a dependency).
 
 Run as a script (``python tests/test_layering.py``) to print every edge that goes up.
 """
@@ -16,7 +17,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1] / PACKAGE
 # Stage of each top-level module or subpackage of sepn_drake. visualize.py draws the
 # station's images (it reads sim's part names) for learning and control: just after sim.
 STAGES = {
-    "__init__": 0, "config": 0, "files": 0,
+    "__init__": 0, "config": 0, "files": 0, "task_set": 0,
     "sim": 1,
     "visualize": 1.5,
     "data": 2,
@@ -24,11 +25,6 @@ STAGES = {
     "control": 4,
     "benchmarks": 5,
 }
-
-# TEMPORARY: learning -> control edges are being removed on another branch (issue 28);
-# drop this allowance once that branch is merged, and the test holds every edge to the order.
-ALLOWED_UPWARD = {("learning", "control")}
-
 
 def module_name(path: Path) -> str:
     parts = path.relative_to(PACKAGE_DIR.parent).with_suffix("").parts
@@ -88,8 +84,7 @@ def upward_edges() -> list[str]:
             target_stage = stage_of(target)
             if target_stage is None or target_stage not in STAGES:
                 continue  # outside the package, or a name imported from a module
-            if STAGES[target_stage] > STAGES[source_stage] and \
-                    (source_stage, target_stage) not in ALLOWED_UPWARD:
+            if STAGES[target_stage] > STAGES[source_stage]:
                 bad.append(f"{path.relative_to(PACKAGE_DIR.parent)}:{line}: {source_stage} "
                            f"imports {target} ({target_stage}, a later stage)")
     return bad
