@@ -9,54 +9,7 @@ development task set, never diagrams/tasks.yaml) is measured; ``--resolution-tas
 skips it.
 """
 
-import argparse
-import sys
-from pathlib import Path
-
-from sepn_drake.config import DIAGRAMS_DIR, ConfigError, load_station_config
-from sepn_drake.control.encoder_resolution import write_resolution
-from sepn_drake.data.shards import ShardError
-from sepn_drake.learning.checkpoints import CheckpointError
-from sepn_drake.learning.evaluation import evaluate
-from sepn_drake.task_set import TaskError
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoints", nargs="+", required=True)
-    parser.add_argument("--data", help="clean shards (their test split)")
-    parser.add_argument("--noisy-data", help="noisy shards (their test split)")
-    parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"),
-                        help="station config for the per-joint sensitivity renders")
-    parser.add_argument("--out", default="outputs/eval")
-    parser.add_argument("--pairs", type=int, default=800, help="test pairs per measure")
-    parser.add_argument("--resolution-tasks", default=str(DIAGRAMS_DIR / "tasks_dev_seed8.yaml"),
-                        help="development task set whose goals the pose resolution is "
-                        "measured at ('' = skip)")
-    args = parser.parse_args()
-    test_sets = {"clean": args.data} if args.data else {}
-    if args.noisy_data:
-        test_sets["noisy"] = args.noisy_data
-    if Path(args.resolution_tasks or ".").resolve() == (DIAGRAMS_DIR / "tasks.yaml").resolve():
-        parser.error("--resolution-tasks: diagrams/tasks.yaml holds the 11 servo tasks, on "
-                     "which nothing is chosen; give a development set")
-    if not test_sets and not args.resolution_tasks:
-        parser.error("nothing to measure: give --data, --resolution-tasks or both")
-    try:
-        station_config = load_station_config(args.config)
-        if args.resolution_tasks:
-            write_resolution(args.checkpoints, station_config, args.resolution_tasks, args.out)
-        if test_sets:
-            evaluate(args.checkpoints, test_sets, station_config, args.out, args.pairs)
-    except (CheckpointError, ConfigError, ShardError, TaskError) as e:  # name file and fix
-        sys.exit(f"evaluate.py: error: {e}")
-    written = ["pose_resolution.md", "pose_resolution.json"] if args.resolution_tasks else []
-    if test_sets:
-        written += ["table_one.md", "prediction_table.md", "prediction_table.csv",
-                    "evaluation.json", "masks.png"]
-    print(f"wrote {', '.join(written)} in {args.out}")
-
+from sepn_drake.control.evaluate import main
 
 if __name__ == "__main__":
     main()

@@ -25,7 +25,9 @@ Datasets yield dicts with "points", "next_points" (3, H, W), "control", "joint_a
 ``.intrinsics``, ``.resolution`` (H, W) and ``.metadata`` (as ``FramePairDataset``).
 """
 
+import argparse
 import dataclasses
+import sys
 import time
 from pathlib import Path
 
@@ -35,18 +37,19 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
-from ..config import REPO_ROOT, dump_yaml, station_config_from_yaml
+from ..config import REPO_ROOT, ConfigError, dump_yaml, station_config_from_yaml
 from ..data import frame_cache
 from ..data.dataset import FramePairDataset
+from ..data.shards import ShardError
 from ..sim import se3_torch
 from ..task_set import load_tasks
 from . import losses
-from .checkpoints import save_checkpoint
-from .models import set_iteration
+from .checkpoints import CheckpointError, save_checkpoint
+from .models import KINDS, set_iteration
 from .pose_resolution import pose_resolution, render_near_goals
 from .precision import autocast, cpu_info, training_precision
 from .run_state import Run, TrainResult, distributed, save_last, set_rng_state, training_device
-from .train_config import TrainConfig
+from .train_config import TrainConfig, load_train_config
 from .train_logs import TrainLogs, gradient_groups, gradient_norms
 
 
@@ -428,3 +431,53 @@ def _to_device(batch: dict, device, channels_last: bool) -> dict:
             v = v.contiguous(memory_format=torch.channels_last)
         out[k] = v
     return out
+
+
+# The command line (``scripts/train.py``).
+TRAIN_USAGE = """Trains one model on recorded frame pairs.
+
+    python scripts/train.py --model sepn --data data/sim --out runs/sepn
+    python scripts/train.py --model flow_ja --data data/sim --out runs/flow_ja \\
+        --config configs/train_paper.yaml --iterations 1000
+    torchrun --nproc_per_node 2 scripts/train.py --model sepn --data data/sim --out runs/sepn
+
+Every setting lives in the config file (``sepn_drake.learning.train_config.TrainConfig``;
+default configs/train_cpu.yaml); --model and --iterations override its model.kind and
+iterations. A config of your own names the file it builds on (``base: train_cpu.yaml``,
+relative to it) and holds only what it changes; without ``base:`` every setting it leaves
+out is TrainConfig's default (the paper's recipe).
+Running again into the same --out resumes from its last.pt.
+"""
+DEFAULT_CONFIG = REPO_ROOT / "configs" / "train_cpu.yaml"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=TRAIN_USAGE,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", required=True, choices=KINDS)
+    parser.add_argument("--data", required=True, type=Path, help="directory of shards")
+    parser.add_argument("--out", required=True, type=Path, help="run directory")
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    parser.add_argument("--iterations", type=int, help="overrides the config's iterations")
+    parser.add_argument("--skip-bad", action="store_true",
+                        help="leave out unreadable shards with a warning instead of stopping")
+    args = parser.parse_args(argv)
+    try:
+        config = load_train_config(args.config)
+        config.model.kind = args.model
+        if args.iterations is not None:
+            config.iterations = args.iterations
+        config.validate()
+        train_set, val_set = training_datasets(config, args.data, args.skip_bad)
+        result = train(config, train_set, val_set, args.out)
+    except (ConfigError, ShardError, ValueError, CheckpointError, TrainingDiverged) as e:
+        print(f"train.py: error: {e}", file=sys.stderr)
+        return 1
+    if result.best_iteration:
+        print(f"done: {result.iteration} iterations; best validation score "
+              f"{result.best_val_loss:.6g} ({config.select_by}) at iteration "
+              f"{result.best_iteration} ({result.best}); last: {result.last}")
+    else:
+        print(f"done: {result.iteration} iterations, no best.pt yet (select_from "
+              f"{config.select_from}); last: {result.last}")
+    return 0

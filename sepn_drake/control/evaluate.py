@@ -1,0 +1,60 @@
+"""The evaluate command (``scripts/evaluate.py``): the prediction table and pose-space
+diagnostics for trained checkpoints. It sits in control because one of its measures is
+the servo's own: the pose resolution of the encoder near a development set's goals
+(``encoder_resolution``); the rest is ``learning.evaluation``.
+
+    python scripts/evaluate.py --checkpoints runs/sepn/best.pt ... --data data/sim \
+        [--noisy-data data/noisy] [--config diagrams/sim.yaml] --out outputs/eval
+
+Without ``--data`` only the pose resolution near the goals of ``--resolution-tasks`` (a
+development task set, never diagrams/tasks.yaml) is measured; ``--resolution-tasks ''``
+skips it.
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..config import DIAGRAMS_DIR, ConfigError, load_station_config
+from ..data.shards import ShardError
+from ..learning.checkpoints import CheckpointError
+from ..learning.evaluation import evaluate
+from ..task_set import TaskError
+from .encoder_resolution import write_resolution
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoints", nargs="+", required=True)
+    parser.add_argument("--data", help="clean shards (their test split)")
+    parser.add_argument("--noisy-data", help="noisy shards (their test split)")
+    parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"),
+                        help="station config for the per-joint sensitivity renders")
+    parser.add_argument("--out", default="outputs/eval")
+    parser.add_argument("--pairs", type=int, default=800, help="test pairs per measure")
+    parser.add_argument("--resolution-tasks", default=str(DIAGRAMS_DIR / "tasks_dev_seed8.yaml"),
+                        help="development task set whose goals the pose resolution is "
+                        "measured at ('' = skip)")
+    args = parser.parse_args(argv)
+    test_sets = {"clean": args.data} if args.data else {}
+    if args.noisy_data:
+        test_sets["noisy"] = args.noisy_data
+    if Path(args.resolution_tasks or ".").resolve() == (DIAGRAMS_DIR / "tasks.yaml").resolve():
+        parser.error("--resolution-tasks: diagrams/tasks.yaml holds the 11 servo tasks, on "
+                     "which nothing is chosen; give a development set")
+    if not test_sets and not args.resolution_tasks:
+        parser.error("nothing to measure: give --data, --resolution-tasks or both")
+    try:
+        station_config = load_station_config(args.config)
+        if args.resolution_tasks:
+            write_resolution(args.checkpoints, station_config, args.resolution_tasks, args.out)
+        if test_sets:
+            evaluate(args.checkpoints, test_sets, station_config, args.out, args.pairs)
+    except (CheckpointError, ConfigError, ShardError, TaskError) as e:  # name file and fix
+        sys.exit(f"evaluate.py: error: {e}")
+    written = ["pose_resolution.md", "pose_resolution.json"] if args.resolution_tasks else []
+    if test_sets:
+        written += ["table_one.md", "prediction_table.md", "prediction_table.csv",
+                    "evaluation.json", "masks.png"]
+    print(f"wrote {', '.join(written)} in {args.out}")
