@@ -12,7 +12,7 @@ several processes or machines can share one collection.
 
 import sys
 
-from sepn_drake.data.collection import cli_main
+from sepn_drake.data.collection import main
 
 if __name__ == "__main__":
-    sys.exit(cli_main(sys.argv[1:], doc=__doc__))
+    sys.exit(main())

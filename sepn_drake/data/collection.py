@@ -292,8 +292,21 @@ def _drain(progress, bar) -> None:
 
 # Command line (scripts/collect_data.py) ----------------------------------------------------
 
-def _parser(doc: str | None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=doc,
+COLLECT_USAGE = """
+Records training data from the station into HDF5 shards (see docs/data-format.md).
+
+    python scripts/collect_data.py --config diagrams/sim.yaml --out data/sim --frames 200000 \\
+        --workers 2
+    python scripts/collect_data.py --out data/sim --verify
+
+Rerunning the same command resumes: finished shards are kept, unfinished ones redone.
+``--shard i/n`` (or RANK / WORLD_SIZE under torchrun) records every n-th shard from i, so
+several processes or machines can share one collection.
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=COLLECT_USAGE,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"),
                         help="station config (default diagrams/sim.yaml)")
@@ -337,8 +350,8 @@ def _file_in_the_way(out: str) -> Path | None:
     return None
 
 
-def cli_main(argv=None, doc: str | None = None) -> int:
-    parser = _parser(doc)
+def main(argv=None) -> int:
+    parser = _parser()
     args = parser.parse_args(argv)
     if args.verify:
         return _verify_main(args.out)
