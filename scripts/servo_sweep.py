@@ -9,15 +9,7 @@ rest. ``--shard i/n`` (or RANK / WORLD_SIZE under torchrun) runs every n-th job 
 ``--out outputs/sweep --merge shard0 shard1 ...`` merges shard folders into one summary.
 """
 
-import sys
-
-from sepn_drake.config import ConfigError
-from sepn_drake.control.sweep import SweepError, main
-from sepn_drake.learning.checkpoints import CheckpointError
-from sepn_drake.task_set import TaskError
+from sepn_drake.control.sweep import main
 
 if __name__ == "__main__":
-    try:
-        main()
-    except (CheckpointError, ConfigError, SweepError, TaskError, FileNotFoundError) as e:
-        sys.exit(f"servo_sweep.py: error: {e}")
+    main()

@@ -1,13 +1,16 @@
 """Runs a script of ``scripts/`` in the test's own process, as ``python scripts/NAME ARGS``
-would run it, without a new interpreter: importing torch and Drake again costs 2-3 s a
+would run it, without a new interpreter, by calling the package's ``main(argv)`` that the
+script calls (a study's script: its own ``main``): importing torch and Drake again costs 2-3 s a
 script on the fastest CPU and twice that on the slowest. What a real process alone can show
 (signals, ``kill -9``, resource limits, torchrun) stays in a subprocess in its test."""
 
+import ast
 import contextlib
 import dataclasses
+import importlib
+import importlib.util
 import io
 import os
-import runpy
 import sys
 import traceback
 
@@ -23,6 +26,22 @@ class ScriptResult:
     returncode: int
     stdout: str
     stderr: str
+
+
+def script_main(path):
+    """The ``main`` a script runs: the one it imports from the package (``from
+    sepn_drake.X import main``), or a study script's own."""
+    tree = ast.parse(path.read_text())
+    for node in tree.body:
+        if isinstance(node, ast.ImportFrom) and node.module.startswith("sepn_drake") \
+                and any(a.name == "main" for a in node.names):
+            return importlib.import_module(node.module).main
+    spec = importlib.util.spec_from_file_location(f"study_script_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    if not callable(getattr(module, "main", None)):
+        raise AssertionError(f"{path} neither imports a package main nor defines main(argv)")
+    return module.main
 
 
 def run_script(name: str, *args, cwd=REPO_ROOT, env: dict | None = None,
@@ -41,7 +60,7 @@ def run_script(name: str, *args, cwd=REPO_ROOT, env: dict | None = None,
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             try:
-                runpy.run_path(str(path), run_name="__main__")
+                code = script_main(path)(list(map(str, args))) or 0
             except SystemExit as e:  # as the interpreter reads sys.exit's argument
                 if e.code is None or isinstance(e.code, int):
                     code = e.code or 0

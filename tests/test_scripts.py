@@ -169,3 +169,19 @@ def test_gpu_benchmark_runs_on_the_cpu(tmp_path):
     assert (result["device"], result["resolution"], result["channels"]) == \
         ("cpu", [60, 80], "narrow")
     assert all(math.isfinite(result[m]) and result[m] > 0 for m in measures)
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (REPO_ROOT / "scripts").glob("*.py")))
+def test_each_script_only_calls_a_package_main(script):
+    """A script's command line lives in the package (``main(argv)``), so tests and users
+    call the same function the script does; the script itself holds no logic."""
+    import ast
+
+    from scripts_in_process import script_main
+
+    path = REPO_ROOT / "scripts" / script
+    main = script_main(path)
+    assert main.__module__.startswith("sepn_drake."), (script, main.__module__)
+    defined = [n.name for n in ast.parse(path.read_text()).body
+               if isinstance(n, (ast.FunctionDef, ast.ClassDef))]
+    assert defined == [], f"scripts/{script} defines {defined}: move them into the package"

@@ -28,6 +28,7 @@ import io
 import json
 import multiprocessing
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -40,7 +41,7 @@ from ..config import DIAGRAMS_DIR, ConfigError, check_document, dump_yaml, load_
 from ..data.collection import parse_shard_spec
 from ..files import write_atomically
 from ..sim.baxter_model import NUM_JOINTS
-from ..task_set import load_tasks
+from ..task_set import TaskError, load_tasks
 
 
 class SweepError(ValueError):
@@ -441,6 +442,17 @@ def merge_sweeps(folders, out_dir) -> list[dict]:
 
 
 def main(argv=None) -> None:
+    """The sweep's command line (``scripts/servo_sweep.py``): a bad checkpoint, station
+    config, task file or sweep folder ends it with one line that names it."""
+    from ..learning.checkpoints import CheckpointError  # torch: as in _run_one
+
+    try:
+        _main(argv)
+    except (CheckpointError, ConfigError, SweepError, TaskError, FileNotFoundError) as e:
+        sys.exit(f"servo_sweep.py: error: {e}")
+
+
+def _main(argv) -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--models", nargs="+", default=["oracle"],

@@ -189,7 +189,7 @@ FAMILIES = {
 }
 
 
-def main() -> None:
+def main(argv=None) -> None:
     """Writes diagrams/tasks.yaml (deterministic for a seed), or a far or keep-out family."""
 
     parser = argparse.ArgumentParser(description=main.__doc__)
@@ -198,7 +198,7 @@ def main() -> None:
     parser.add_argument("--family", choices=sorted(FAMILIES), default="standard")
     parser.add_argument("--seed", type=int, default=2018)
     parser.add_argument("-n", type=int, default=11)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     config = load_station_config(args.config)
     generate, what = FAMILIES[args.family]
     task_set = generate(make_station(config), config.sampling, args.n, args.seed)

@@ -347,10 +347,10 @@ def baxter_urdf(config: BaxterModelConfig | None = None, *,
     return model_dir / "baxter.urdf"
 
 
-def main() -> None:
+def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Build the cached Baxter render model.")
     parser.add_argument("--full-detail", action="store_true", help="do not decimate")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     path = baxter_urdf(BaxterModelConfig(decimate=not args.full_detail))
     manifest = json.loads((path.parent / "manifest.json").read_text())
     print(f"{path} ({manifest['triangles']} triangles)")

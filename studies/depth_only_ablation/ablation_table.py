@@ -86,12 +86,12 @@ HEADER = ("| run | iterations | wall time, CPU, precision | link rotation error 
           "|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
-def main() -> None:
+def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--row", nargs=4, action="append", required=True,
                         metavar=("LABEL", "EVAL_DIR", "CHECKPOINT", "SWEEP_PREFIX"))
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     print(HEADER)
     for label, eval_dir, checkpoint, prefix in args.row:
         print(row(label, Path(eval_dir), Path(checkpoint), prefix))

@@ -18,12 +18,12 @@ from sepn_drake.control.sweep import load_results, plot_convergence
 TOP_SIX = list(range(6))
 
 
-def main() -> None:
+def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sweeps", nargs="+", type=Path)
     parser.add_argument("--out", required=True, type=Path)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     try:
         results = [r for folder in args.sweeps for r in load_results(folder)]
     except FileNotFoundError as e:
