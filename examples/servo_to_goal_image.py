@@ -26,10 +26,10 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR, load_station_config
 from sepn_drake.control.closed_loop import (
+    compute_threads,
     goal_configuration,
     load_servo_model,
     servo_config_for,
-    torch_threads,
 )
 from sepn_drake.control.controller import PoseController
 from sepn_drake.control.encoder import PoseEncoder
@@ -102,7 +102,7 @@ def main(argv=None) -> dict:
         simulator.get_mutable_context()), task.start)
     controller_context = controller.GetMyContextFromRoot(simulator.get_context())
     errors = []
-    with torch_threads(servo_config.threads):
+    with compute_threads(servo_config.threads):
         while not controller.state(controller_context).done:
             # To just before the controller's next step: the one before it has run.
             simulator.AdvanceTo((len(errors) + 1) / servo_config.rate_hz - 1e-9)

@@ -7,17 +7,21 @@ poses so that both see the same machine load.
 The poses are the pose source's at the task's start and goal (the encoder is not timed:
 it is the same for both methods); each repeat times one Gauss-Newton step and one PoseMPC
 step from a fresh state (PoseMPC's first step, the costliest: no warm start), on one torch
-thread as in the closed loop. Prints the median and minimum of each, in ms.
+and BLAS thread as in the closed loop. Prints the median and minimum of each, in ms.
 """
 
 import argparse
 import time
 
 import numpy as np
-import torch
 
 from sepn_drake.config import DIAGRAMS_DIR, load_station_config
-from sepn_drake.control.closed_loop import build_servo_diagram, load_servo_model, servo_config_for
+from sepn_drake.control.closed_loop import (
+    build_servo_diagram,
+    compute_threads,
+    load_servo_model,
+    servo_config_for,
+)
 from sepn_drake.control.controller import ServoLogic, ServoState
 from sepn_drake.control.mpc import MPCLogic, PoseProblem
 from sepn_drake.control.servo_models import KinematicTransition, LearnedTransition
@@ -51,14 +55,14 @@ def main(argv=None) -> None:
                   else LearnedTransition(model.net, model.horizon(dt)))
     logics = {"gn": ServoLogic(servo_config_for(model, "gn")), "mpc": MPCLogic(servo, transition)}
     times = {name: [] for name in logics}
-    torch.set_num_threads(servo.threads)
-    for _ in range(args.repeats):
-        for name, logic in logics.items():
-            residuals = transition.residuals(poses["start"], poses["goal"], logic.joints)
-            problem = PoseProblem(residuals, poses["start"], poses["goal"])
-            start = time.perf_counter()
-            logic.step(ServoState(), problem)
-            times[name].append(1e3 * (time.perf_counter() - start))
+    with compute_threads(servo.threads):  # torch and NumPy on the closed loop's threads
+        for _ in range(args.repeats):
+            for name, logic in logics.items():
+                residuals = transition.residuals(poses["start"], poses["goal"], logic.joints)
+                problem = PoseProblem(residuals, poses["start"], poses["goal"])
+                start = time.perf_counter()
+                logic.step(ServoState(), problem)
+                times[name].append(1e3 * (time.perf_counter() - start))
     for name, t in times.items():
         print(f"{args.model} {name}: median {np.median(t):.1f} ms, min {np.min(t):.1f} ms "
               f"({args.repeats} steps)")

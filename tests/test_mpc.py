@@ -33,7 +33,7 @@ class PointTransition:
     num_poses = 1
     horizon = 1.0
 
-    def predict_batch(self, poses, controls, periods=1.0):
+    def rollout(self, poses, controls, periods=1.0):
         out = np.array(poses, float, copy=True)
         out[:, 0, :, 3] += periods * DT * np.asarray(controls, float)[:, :3]
         return out
@@ -42,8 +42,7 @@ class PointTransition:
         def r(U):
             full = np.zeros((len(U), 7))
             full[:, joints] = U
-            moved = self.predict_batch(np.broadcast_to(poses, (len(U), *np.shape(poses))),
-                                       full)
+            moved = self.rollout(np.broadcast_to(poses, (len(U), *np.shape(poses))), full)
             return (moved - goal_poses).reshape(len(U), -1)
 
         return r
@@ -69,7 +68,7 @@ def _servo(config, start, goal, steps=150):
         if state.done:
             break
         commands.append(state.command[:3])
-        P = transition.predict_batch(P[None], state.command[None])[0]
+        P = transition.rollout(P[None], state.command[None])[0]
         path.append(P[0, :, 3])
     return state, np.asarray(commands), np.asarray(path)
 
@@ -183,7 +182,7 @@ def test_pose_mpc_has_the_controllers_ports_in_a_fresh_diagram():
     u = controller.GetOutputPort("joint_velocities").Eval(ctx)
     assert np.all(np.abs(u) <= 1.0 + 1e-12) and np.linalg.norm(u) > 0 and u[3:].sum() == 0
     assert controller.state(ctx).iterations == 2
-    with pytest.raises(TypeError, match="predict_batch"):
+    with pytest.raises(TypeError, match="rollout"):
         PoseMPC(object(), config)
 
 

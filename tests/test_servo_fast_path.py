@@ -81,7 +81,7 @@ def test_rodrigues_matches_roma_and_has_a_gradient_at_zero():
 
 
 def test_numpy_transition_and_rodrigues_match_torch():
-    from sepn_drake.control.runtimes import NumpyTransition
+    from sepn_drake.control.servo_models import NumpyTransition
     from sepn_drake.sim import se3
 
     v = torch.randn(64, 3, generator=torch.Generator().manual_seed(1)) * 1.5
@@ -107,3 +107,29 @@ def test_servo_residual_calls_and_gradient_agree():
     r = LearnedTransition(net).residuals(P.numpy(), goal.numpy(), np.arange(6))
     r0, _ = r.gradient(1000.0)
     np.testing.assert_allclose(r(np.zeros((1, 6)))[0], r0, atol=1e-6)
+
+
+def test_numpy_rollouts_match_the_torch_transition():
+    """PoseMPC's rollouts on the NumPy transition: every pose of 64 trajectories over the
+    default horizon, each step 3 periods (the default move blocking), within 1e-5 of the
+    same rollouts through the torch net (``predict_batch``), on the shipped +JA weights."""
+    from sepn_drake.control.mpc import Rollouts
+
+    net, _ = load_model(CHECKPOINTS / "sepn_ja_cpu_60x80.pt")
+    with torch.no_grad():
+        P = net.poses(_cloud(), torch.linspace(-0.5, 0.5, 7)[None])[0].numpy()
+    transition = LearnedTransition(net, horizon=2.0)
+    U = np.random.default_rng(3).uniform(-1, 1, (64, 8, 7))
+    step = Rollouts(transition, range(7), periods=3).step
+
+    class TorchRollouts:  # the same transition through the torch net
+        def rollout(self, poses, controls, periods):
+            return transition.predict_batch(poses, controls, periods)
+
+    got = Rollouts(transition, range(7), periods=3).trajectories(P, U)
+    expected = Rollouts(TorchRollouts(), range(7), periods=3).trajectories(P, U)
+    assert got.shape == (64, 8, *P.shape) and got.dtype == np.float64
+    assert np.abs(got[:, -1] - P).max() > 0.01  # the rollouts move the poses
+    np.testing.assert_allclose(got, expected, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(step(P[None], U[:1, 0]), transition.predict_batch(
+        P[None], U[:1, 0], 3), atol=1e-6, rtol=0)

@@ -1,4 +1,5 @@
-"""Controller speed: one servo step (encode + finite-difference Jacobian + solve).
+"""Controller speed: one servo step (encode + finite-difference Jacobian + solve; for
+method "mpc", encode + PoseMPC's warm-started plan).
 
 ``control_rates`` measures several models / precisions / runtimes interleaved in one
 process (rounds of steps, each variant in turn), so that their ratios hold on a machine
@@ -12,8 +13,9 @@ import numpy as np
 import torch
 
 from ..config import load_station_config
-from ..control.closed_loop import observe, torch_threads
+from ..control.closed_loop import compute_threads, observe
 from ..control.controller import ServoConfig, ServoLogic, ServoState
+from ..control.mpc import MPCLogic, PoseProblem
 from ..control.servo_models import LearnedPoses, LearnedTransition, PointSpaceModel
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import make_station, set_arm_positions
@@ -50,13 +52,16 @@ def station_clouds(config_path, height: int, width: int, count: int, seed: int =
     return np.stack(clouds).astype(np.float32)
 
 
-def _stepper(observations, kind, channels, height, width, precision, runtime):
+def _stepper(observations, kind, channels, height, width, precision, runtime,
+             method="gn"):
     """One servo step at a time for an (untrained: speed does not depend on the weights)
-    model, what a controller's update runs; restarts the servo state when it stops."""
+    model, what a controller's update runs; restarts the servo state when it stops.
+    ``method`` "mpc": PoseMPC's step (SE3-Pose-Nets only), its plan warm-started."""
     start, goal = observations
     torch.manual_seed(0)
     net = build_model(ModelConfig(kind=kind, channels=channels, height=height, width=width))
-    logic = ServoLogic(ServoConfig(method="gn"))
+    config = ServoConfig(method=method)
+    logic = ServoLogic(config)
     if kind.startswith("sepn"):
         calibration = None  # the speed of int8 does not depend on its ranges either
         if runtime == "openvino_int8":
@@ -64,11 +69,14 @@ def _stepper(observations, kind, channels, height, width, precision, runtime):
         poses = LearnedPoses(net, precision, runtime=runtime, calibration=calibration)
         transition = LearnedTransition(net)
         goal_poses = poses(goal["point_cloud"], goal["joint_angles"])
+        if method == "mpc":
+            logic = MPCLogic(config, transition)
 
         def residuals():
             current = poses(start["point_cloud"], start["joint_angles"])
-            return transition.residuals(current, goal_poses, logic.joints)
-    elif runtime == "eager":
+            r = transition.residuals(current, goal_poses, logic.joints)
+            return PoseProblem(r, current, goal_poses) if method == "mpc" else r
+    elif runtime == "eager" and method != "mpc":
         model = PointSpaceModel(net, precision)
 
         def residuals():
@@ -76,7 +84,8 @@ def _stepper(observations, kind, channels, height, width, precision, runtime):
                                    start["link_poses"], goal["link_poses"],
                                    start["joint_angles"], logic.joints)
     else:
-        raise ValueError("runtimes other than eager are for SE3-Pose-Nets' pose path only")
+        raise ValueError("runtimes other than eager, and method mpc, are for SE3-Pose-Nets "
+                         "only")
     state = [ServoState()]
 
     @torch.no_grad()
@@ -90,14 +99,13 @@ def _stepper(observations, kind, channels, height, width, precision, runtime):
 def control_rates(config_path, variants: dict, height: int, width: int, steps: int = 50,
                   rounds: int = 5, threads: int = 1) -> dict:
     """Servo steps per second of each variant, name -> (kind, channels, precision,
-    runtime), measured interleaved: ``rounds`` rounds of ``steps`` steps of every variant
+    runtime[, method]), measured interleaved: ``rounds`` rounds of ``steps`` steps of every variant
     in turn, the median round per variant. ``threads``: torch's (and the runtimes') thread
     count, the servo's own default (``ServoConfig.threads``, 1)."""
-    with torch_threads(threads):
+    with compute_threads(threads):
         observations = _observations(config_path, height, width)
-        steppers = {name: _stepper(observations, kind, channels, height, width, precision,
-                                   runtime)
-                    for name, (kind, channels, precision, runtime) in variants.items()}
+        steppers = {name: _stepper(observations, kind, channels, height, width, *rest)
+                    for name, (kind, channels, *rest) in variants.items()}
         for step in steppers.values():
             for _ in range(3):
                 step()

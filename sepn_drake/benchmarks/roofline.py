@@ -17,7 +17,7 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from ..control.closed_loop import torch_threads
+from ..control.closed_loop import compute_threads
 from ..learning.models import ModelConfig
 from ..learning.training import TrainConfig, compute_losses
 from .models import _batch, _model
@@ -114,7 +114,7 @@ def peak(precision: str, threads: int, quick: bool = False) -> dict:
     "precision", and the workloads}. Measured once per run (cached). ``quick``: smaller
     workloads (a 1024 matmul, a 60x80 convolution) for smoke runs: a lower peak."""
     n, conv = (1024, (64, 60, 80)) if quick else (MATMUL_N, CONV)
-    with torch_threads(threads):
+    with compute_threads(threads):
         mm = matmul_gflops(n, precision, 3 if quick else 5)
         cv = conv_gflops(*conv, precision=precision, reps=3 if quick else 5)
     return {"precision": precision, "threads": threads, "matmul": round(mm, 2),

@@ -208,16 +208,20 @@ def _control_rows(quick: bool, bf16_skip: str | None, names) -> dict[str, Row]:
             if runtime == "eager":
                 rows[f"control_hz_pointspace_se3net_60x80{p}"] = ("60x80", "se3net", "narrow")
                 if precision == "fp32":
+                    # PoseMPC's step (its rollouts on the NumPy transition), interleaved
+                    # with Gauss-Newton's (control_hz_sepn_60x80).
+                    rows["control_hz_mpc_sepn_60x80"] = ("60x80", "sepn", "narrow", "mpc")
+                if precision == "fp32":
                     # The flow net servos in fp32 only: its controls enter before the bf16
                     # decoder, and the finite-difference Jacobian drowns in bf16 rounding
                     # (servo_models.PointSpaceModel).
                     rows["control_hz_pointspace_flow_60x80"] = ("60x80", "flow", "narrow")
-            for name, (group, kind, channels) in rows.items():
+            for name, (group, kind, channels, *method) in rows.items():
                 table[name] = Row(lambda g=group, nm=name: _rates(g)[nm], precision, runtime,
                                   skip)
                 if not skip:
                     variants[group][name] = (kind, channels, _model_precision(precision),
-                                             runtime)
+                                             runtime, *method)
 
     @functools.cache
     def _rates(group):

@@ -29,6 +29,7 @@ import torch
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
+from threadpoolctl import threadpool_limits
 
 from ..learning.checkpoints import (
     CheckpointError,
@@ -275,13 +276,16 @@ def observe(station, station_context) -> dict:
 
 
 @contextlib.contextmanager
-def torch_threads(n: int):
-    """Torch runs on ``n`` threads inside, as before outside: a convolution's sums are
-    ordered by its thread count, and a servo near its tolerance can tip either way."""
+def compute_threads(n: int):
+    """Torch and NumPy's BLAS run on ``n`` threads inside, as before outside: a
+    convolution's sums are ordered by its thread count, and a servo near its tolerance can
+    tip either way; the NumPy transition's matmuls (the planner's rollouts) on a BLAS pool
+    of every core ran 4-5x slower than on one thread on a loaded machine."""
     before = torch.get_num_threads()
     torch.set_num_threads(n)
     try:
-        yield
+        with threadpool_limits(limits=n, user_api="blas"):
+            yield
     finally:
         torch.set_num_threads(before)
 
@@ -446,7 +450,7 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
                       station_config.noise, np.random.default_rng(seed))
     target_q = goal_configuration(task, config)
     # The goal's encoding too runs on the servo's threads: its sums follow the thread count.
-    with torch_threads(config.threads):
+    with compute_threads(config.threads):
         _fix_goal(loop, context, target_q, task.start, config.goal_frames,
                   station_config.camera.fps)
         run = ServoRun(loop, simulator, 1.0 / config.rate_hz)

@@ -13,7 +13,7 @@ from pydrake.systems.analysis import Simulator
 from ..config import load_station_config
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import make_station, set_arm_positions
-from .closed_loop import observe, torch_threads
+from .closed_loop import compute_threads, observe
 from .controller import ServoConfig, ServoLogic, ServoState
 from .servo_models import LearnedPoses, LearnedTransition
 
@@ -47,7 +47,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
         net = build_model(ModelConfig(height=height, width=width))
     servo = ServoConfig()
     logic = ServoLogic(servo)
-    with torch_threads(threads):
+    with compute_threads(threads):
         poses = LearnedPoses(net, servo.precision)
         transition = LearnedTransition(net)
         goal_poses = poses(goal["point_cloud"], goal["joint_angles"])

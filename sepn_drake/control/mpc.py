@@ -179,8 +179,8 @@ def gauss_newton_metric(J: np.ndarray, damping: float) -> np.ndarray:
 
 class Rollouts:
     """The transition's batch step over the controlled joints: poses (B, K, 3, 4) and
-    controls (B, n) -> the poses ``periods`` periods later (``predict_batch`` of a
-    ``LearnedTransition`` or ``KinematicTransition``)."""
+    controls (B, n) -> the poses ``periods`` periods later (``rollout`` of a
+    ``LearnedTransition``, in NumPy, or of a ``KinematicTransition``)."""
 
     def __init__(self, transition, joints, periods: int = 1):
         self._transition = transition
@@ -190,7 +190,7 @@ class Rollouts:
     def step(self, poses, controls) -> np.ndarray:
         full = np.zeros((len(controls), NUM_JOINTS))
         full[:, self.joints] = controls
-        return self._transition.predict_batch(poses, full, self.periods)
+        return self._transition.rollout(poses, full, self.periods)
 
     def trajectories(self, poses, U) -> np.ndarray:
         """X (B, H, K, 3, 4): the poses after each control of the sequences U (B, H, n),
@@ -219,7 +219,8 @@ def gauss_newton_plan(rollouts: Rollouts, poses, goal, config: ServoConfig) -> n
         r0, J = finite_difference_jacobian(residuals, n, c.fd_eps)
         plan[t] = limit_controls(gauss_newton_step(r0, J, c.damping), c.u_max,
                                  c.mpc_velocity_limit)
-        x = rollouts.step(x[None], plan[t][None])[0]
+        if t + 1 < c.mpc_horizon:  # where the next step starts (none after the last)
+            x = rollouts.step(x[None], plan[t][None])[0]
     return plan
 
 
@@ -395,13 +396,13 @@ class PoseMPC(PoseController):
     """The receding-horizon planner as a controller: ``PoseController``'s ports (inputs
     ``poses`` and ``goal_poses``, (K, 3, 4) in the camera frame; outputs
     ``joint_velocities`` (7), ``error``, ``done``, ``failed``) and stop rules, with
-    ``MPCLogic``'s command. ``transition`` needs ``predict_batch`` (``LearnedTransition``,
+    ``MPCLogic``'s command. ``transition`` needs ``rollout`` (``LearnedTransition``,
     ``KinematicTransition``)."""
 
     def __init__(self, transition, config: ServoConfig):
-        if not hasattr(transition, "predict_batch"):
+        if not hasattr(transition, "rollout"):
             raise TypeError(f"PoseMPC plans by rolling its transition forward: "
-                            f"{type(transition).__name__} has no predict_batch(poses, "
+                            f"{type(transition).__name__} has no rollout(poses, "
                             "controls); use a LearnedTransition or KinematicTransition.")
         super().__init__(transition, config, MPCLogic(config, transition))
 

@@ -225,52 +225,6 @@ class FoldedEncoder:
         return features
 
 
-def _numpy_layers(sequential: nn.Sequential) -> list:
-    """An ``mlp``'s layers as numpy float32: ("linear", W^T, b) and ("prelu", slope)."""
-    layers = []
-    for m in sequential:
-        w = m.weight.detach().float().numpy().copy()
-        if isinstance(m, nn.Linear):
-            layers.append(("linear", w.T.copy(), m.bias.detach().float().numpy().copy()))
-        elif isinstance(m, nn.PReLU):
-            layers.append(("prelu", w))
-        else:
-            raise ValueError(f"an mlp holds Linear and PReLU layers, not {type(m).__name__}")
-    return layers
-
-
-def _run_layers(layers, x: np.ndarray) -> np.ndarray:
-    for kind, a, *b in layers:
-        x = x @ a + b[0] if kind == "linear" else np.where(x >= 0, x, a * x)
-    return x
-
-
-class NumpyTransition:
-    """An eval-mode ``PoseTransition`` in NumPy float32 for inference, on its weights at
-    build time. A servo step's rollouts are some thirty ops on a handful of rows: ~5-10 us
-    each in torch, ~1-2 us in numpy (a batch-7 rollout 85 us against 250). The first output
-    layer is split into its pose-embedding and control columns, so that the poses' share is
-    computed once a step (``embed_poses``) for every control tried (``deltas``)."""
-
-    def __init__(self, transition: nn.Module):
-        self.poses = _numpy_layers(transition.poses)
-        self.control = _numpy_layers(transition.control)
-        (_, W, b), *self.out = _numpy_layers(transition.out)  # mlp: a Linear first
-        half = W.shape[0] // 2  # the input is [pose embedding, control embedding]
-        self._W_poses, self._b, self._W_control = W[:half], b, W[half:]
-
-    def embed_poses(self, poses: np.ndarray) -> np.ndarray:
-        """(K, 3, 4) poses -> their term of the first output layer (1, width)."""
-        e = _run_layers(self.poses, np.asarray(poses, np.float32).reshape(1, -1))
-        return e @ self._W_poses + self._b
-
-    def deltas(self, embedded: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        """(B, K, 3, 4) deltas D for (B, 7) controls from ``embed_poses``' output."""
-        c = _run_layers(self.control, np.asarray(controls, np.float32))
-        x = _run_layers(self.out, c @ self._W_control + embedded).reshape(len(c), -1, 6)
-        return se3.pose_to_matrix(x)
-
-
 def _torch_encoder(net, bf16: bool, compiled: bool):
     precision = Precision(net, "bf16" if bf16 else "fp32")
     folded = None if bf16 or compiled else FoldedEncoder(net.encoder)

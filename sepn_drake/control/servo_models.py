@@ -3,7 +3,8 @@ servo period ahead.
 
 - ``LearnedPoses``: an SE3-Pose-Net's pose path (encoder + pose head, no mask decoder) on a
   runtime and precision: point cloud (+ joint angles) -> poses (K, 3, 4).
-- ``LearnedTransition``: its transition net; residual D(P, u) P - P_goal.
+- ``LearnedTransition``: its transition net; residual D(P, u) P - P_goal (the net in NumPy:
+  ``NumpyTransition``).
 - ``KinematicTransition``: the oracle's: the arm's true kinematics applied to the links'
   true poses.
 - ``PointSpaceModel``: an SE3-Net or flow net predicting the point cloud, compared with the
@@ -19,12 +20,13 @@ import zlib
 
 import numpy as np
 import torch
+import torch.nn as nn
 
 from ..sim import se3, se3_torch
 from ..sim.baxter_model import NUM_JOINTS, RIGHT_ARM_JOINTS
 from ..sim.ground_truth import flow_from_link_poses
 from ..sim.station import arm_instance, arm_link_bodies
-from .runtimes import NumpyTransition, Precision, pose_encoder
+from .runtimes import Precision, pose_encoder
 
 
 def point_cloud_problem(points: np.ndarray) -> str:
@@ -123,6 +125,64 @@ class JitteredPoses:
         return (P + self.scale * noise).astype(P.dtype)
 
 
+def _numpy_layers(sequential: nn.Sequential) -> list:
+    """An ``mlp``'s layers as numpy float32: ("linear", W^T, b) and ("prelu", slope)."""
+    layers = []
+    for m in sequential:
+        w = m.weight.detach().float().numpy().copy()
+        if isinstance(m, nn.Linear):
+            layers.append(("linear", w.T.copy(), m.bias.detach().float().numpy().copy()))
+        elif isinstance(m, nn.PReLU):
+            layers.append(("prelu", w))
+        else:
+            raise ValueError(f"an mlp holds Linear and PReLU layers, not {type(m).__name__}")
+    return layers
+
+
+def _run_layers(layers, x: np.ndarray) -> np.ndarray:
+    for kind, a, *b in layers:
+        x = x @ a + b[0] if kind == "linear" else np.where(x >= 0, x, a * x)
+    return x
+
+
+class NumpyTransition:
+    """An eval-mode ``PoseTransition`` in NumPy float32 for inference, on its weights at
+    build time. A servo step's calls are some thirty ops on a handful of rows: ~5-10 us
+    each in torch, ~1-2 us in numpy (a batch-7 rollout 85 us against 250). The first output
+    layer is split into its pose-embedding and control columns, so that the poses' share is
+    computed once a step (``embed_poses``) for every control tried (``deltas``);
+    ``moved`` is the whole step for a batch of poses (the planner's rollouts)."""
+
+    def __init__(self, transition: nn.Module):
+        self.poses = _numpy_layers(transition.poses)
+        self.control = _numpy_layers(transition.control)
+        (_, W, b), *self.out = _numpy_layers(transition.out)  # mlp: a Linear first
+        half = W.shape[0] // 2  # the input is [pose embedding, control embedding]
+        self._W_poses, self._b, self._W_control = W[:half], b, W[half:]
+
+    def embed_poses(self, poses: np.ndarray) -> np.ndarray:
+        """(B, K, 3, 4) or (K, 3, 4) poses -> their term of the first output layer (B or
+        1, width)."""
+        P = np.asarray(poses, np.float32)
+        e = _run_layers(self.poses, P.reshape(-1, P.shape[-3] * 12))
+        return e @ self._W_poses + self._b
+
+    def deltas(self, embedded: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """(B, K, 3, 4) deltas D for (B, 7) controls from ``embed_poses``' output."""
+        c = _run_layers(self.control, np.asarray(controls, np.float32))
+        x = _run_layers(self.out, c @ self._W_control + embedded).reshape(len(c), -1, 6)
+        return se3.pose_to_matrix(x)
+
+    def moved(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """D(P, u) P (B, K, 3, 4) float32 for poses (B, K, 3, 4) and controls (B, 7): the
+        transition's step (as ``se3_torch.compose``)."""
+        P = np.asarray(poses, np.float32)
+        D = self.deltas(self.embed_poses(P), controls)
+        moved = D[..., :3] @ P
+        moved[..., 3] += D[..., 3]
+        return moved
+
+
 class LearnedTransition:
     """An SE3-Pose-Net's transition net: r(u) = D(P_t, u) P_t - P_goal over the K poses'
     3x4 matrices. ``horizon``: servo periods between the frames of the net's training pairs
@@ -174,6 +234,15 @@ class LearnedTransition:
         u = torch.as_tensor(np.asarray(controls), dtype=torch.float32)
         moved = se3_torch.compose(self.net.transition(P, u), P).double().numpy()
         P = P.double().numpy()
+        return P + (moved - P) * (periods / self.horizon)
+
+    def rollout(self, poses, controls, periods: float = 1.0) -> np.ndarray:
+        """``predict_batch`` on the ``NumpyTransition`` (the same poses to ~1e-6): the
+        planner's rollouts, dozens of sequential calls a period, each a torch call's
+        overhead (1-2 ms) in torch and a few batched matmuls here."""
+        P = np.asarray(poses, np.float32)
+        moved = self._numpy.moved(P, controls).astype(np.float64)
+        P = P.astype(np.float64)
         return P + (moved - P) * (periods / self.horizon)
 
 
@@ -244,6 +313,10 @@ class KinematicTransition:
             out[:, k, :, :3] = R_prev @ R_M[:, k]
             out[:, k, :, 3] = (R_prev @ p_M[:, k, :, None])[..., 0] + out[:, k - 1, :, 3]
         return out
+
+    def rollout(self, poses, controls, periods: float = 1.0) -> np.ndarray:
+        """``predict_batch`` (already NumPy): the planner's rollouts."""
+        return self.predict_batch(poses, controls, periods)
 
     def residuals(self, poses, goal_poses, joints):
         def r(U):
