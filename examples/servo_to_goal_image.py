@@ -31,9 +31,8 @@ from sepn_drake.control.closed_loop import (
     load_servo_model,
     servo_config_for,
 )
-from sepn_drake.control.controller import PoseController
+from sepn_drake.control.controller import PoseController, PoseMPC
 from sepn_drake.control.encoder import PoseEncoder
-from sepn_drake.control.mpc import PoseMPC
 from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
 from sepn_drake.control.tasks import load_tasks
 from sepn_drake.sim.station import make_station, set_arm_positions
@@ -54,7 +53,7 @@ def build(station_config, model, servo_config, goal_cloud, q_goal):
     """Station, live encoder, goal image -> goal encoder, controller -> station."""
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_station(station_config))
-    pose_path = LearnedPoses(model.net, servo_config.precision)  # one net for both
+    pose_path = LearnedPoses(model.net, servo_config.runtime.precision)  # one net for both
     encoder = builder.AddNamedSystem("encoder", PoseEncoder(pose_path))
     goal_encoder = builder.AddNamedSystem("goal_encoder", PoseEncoder(pose_path))
     goal_image = builder.AddNamedSystem(
@@ -91,7 +90,7 @@ def main(argv=None) -> dict:
     model = load_servo_model(args.model, config)
     if model.net is None or model.net.config.family != "sepn":
         parser.error(f"--model {args.model} is not an SE3-Pose-Net checkpoint")
-    servo_config = servo_config_for(model, args.method, max_steps=args.max_steps)
+    servo_config = servo_config_for(model, args.method, {"stop.max_steps": args.max_steps})
     task = load_tasks(args.tasks)[args.task]
     q_goal = goal_configuration(task, servo_config)  # w2 held for a six-joint servo
     diagram, station, controller = build(config, model, servo_config,
@@ -102,7 +101,7 @@ def main(argv=None) -> dict:
         simulator.get_mutable_context()), task.start)
     controller_context = controller.GetMyContextFromRoot(simulator.get_context())
     errors = []
-    with compute_threads(servo_config.threads):
+    with compute_threads(servo_config.runtime.threads):
         while not controller.state(controller_context).done:
             # To just before the controller's next step: the one before it has run.
             simulator.AdvanceTo((len(errors) + 1) / servo_config.rate_hz - 1e-9)

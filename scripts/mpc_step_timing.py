@@ -22,8 +22,7 @@ from sepn_drake.control.closed_loop import (
     load_servo_model,
     servo_config_for,
 )
-from sepn_drake.control.controller import ServoLogic, ServoState
-from sepn_drake.control.mpc import MPCLogic, PoseProblem
+from sepn_drake.control.servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
 from sepn_drake.control.servo_models import KinematicTransition, LearnedTransition
 from sepn_drake.control.tasks import load_tasks
 from sepn_drake.sim.station import set_arm_positions, station_plant
@@ -55,7 +54,7 @@ def main(argv=None) -> None:
                   else LearnedTransition(model.net, model.horizon(dt)))
     logics = {"gn": ServoLogic(servo_config_for(model, "gn")), "mpc": MPCLogic(servo, transition)}
     times = {name: [] for name in logics}
-    with compute_threads(servo.threads):  # torch and NumPy on the closed loop's threads
+    with compute_threads(servo.runtime.threads):  # torch and NumPy on the closed loop's threads
         for _ in range(args.repeats):
             for name, logic in logics.items():
                 residuals = transition.residuals(poses["start"], poses["goal"], logic.joints)

@@ -11,23 +11,22 @@ from pydrake.systems.primitives import ConstantValueSource
 
 from sepn_drake.config import MODELS_DIR
 from sepn_drake.control.closed_loop import observe
-from sepn_drake.control.controller import (
-    PoseController,
-    ServoConfig,
-    ServoLogic,
-    ServoState,
-    backprop_step,
-    error_of,
-    finite_difference_jacobian,
-    gauss_newton_step,
-)
+from sepn_drake.control.controller import PoseController
 from sepn_drake.control.encoder import PoseEncoder
+from sepn_drake.control.servo_config import ServoConfig, StopConfig
+from sepn_drake.control.servo_logic import ServoLogic, ServoState
 from sepn_drake.control.servo_models import (
     JitteredPoses,
     KinematicTransition,
     LearnedPoses,
     LearnedTransition,
     PointSpaceModel,
+)
+from sepn_drake.control.steps import (
+    backprop_step,
+    error_of,
+    finite_difference_jacobian,
+    gauss_newton_step,
 )
 from sepn_drake.learning.checkpoints import load_model
 from sepn_drake.learning.models import ModelConfig, build_model
@@ -115,13 +114,13 @@ def test_linear_servo_converges_and_never_at_step_zero():
             break
         r = r + state.command[:6] @ model.A / 30.0
     assert state.reason == "converged" and not state.failed
-    assert state.iterations > 1 and state.error < ServoConfig().stop_below * state.first_error
+    assert state.iterations > 1 and state.error < ServoConfig().stop.below * state.first_error
 
 
 def _servo_linear_plant(A_model, A_world, max_rises=10, steps=300):
     """The servo steering with A_model while the observations move by A_world; returns
     the last state and every model-monitor record."""
-    logic = ServoLogic(ServoConfig(max_rises=max_rises))
+    logic = ServoLogic(ServoConfig(stop=StopConfig(max_rises=max_rises)))
     r = A_model.T @ np.random.default_rng(1).normal(size=len(A_model))
     state, surprise = ServoState(), []
     for _ in range(steps):
@@ -138,8 +137,8 @@ def test_servo_state_keeps_a_fixed_size():
     """The state Drake copies every step holds no history: the monitor keeps one window."""
     A = LinearModel(n=6, m=12).A
     state, surprise = _servo_linear_plant(A, A)
-    assert len(surprise) > ServoConfig().monitor_window
-    assert state.recent_surprise == tuple(surprise[-ServoConfig().monitor_window:])
+    assert len(surprise) > ServoConfig().monitor.window
+    assert state.recent_surprise == tuple(surprise[-ServoConfig().monitor.window:])
     assert not any(isinstance(v, list) for v in vars(state).values())
 
 
@@ -157,7 +156,7 @@ def test_model_monitor_fails_a_servo_whose_model_is_wrong():
     A = LinearModel(n=6, m=12).A
     state, _ = _servo_linear_plant(A, -A, max_rises=1000)
     assert state.failed and "model monitor" in state.reason
-    assert state.iterations == ServoConfig().monitor_window + 1
+    assert state.iterations == ServoConfig().monitor.window + 1
 
 
 def test_model_monitor_fails_a_servo_whose_sensor_froze():
@@ -353,3 +352,22 @@ def test_bf16_servo_matches_fp32_on_the_shipped_model(station, sim_config, name)
             steps.append(gauss_newton_step(r0, J, 1e-4))
         cosine = steps[0] @ steps[1] / np.linalg.norm(steps[0]) / np.linalg.norm(steps[1])
         assert cosine > 0.95, cosine
+
+
+def test_servo_config_loads_nested_from_yaml_and_takes_dotted_overrides():
+    from pydrake.common.yaml import yaml_load_typed
+
+    from sepn_drake.config import ConfigError
+    from sepn_drake.control.servo_config import apply_overrides, setting_keys
+
+    config = yaml_load_typed(schema=ServoConfig, data="method: mpc\nstop:\n  max_steps: 7\n"
+                             "monitor:\n  window: 0\nmpc:\n  horizon: 4\n",
+                             defaults=ServoConfig())
+    assert (config.method, config.stop.max_steps, config.monitor.window,
+            config.mpc.horizon) == ("mpc", 7, 0, 4)
+    assert config.stop.below == StopConfig().below and config.mpc.samples == 64
+    changed = apply_overrides(config, {"mpc.planner": "ilqr", "u_max": 0.5})
+    assert (changed.mpc.planner, changed.u_max, config.mpc.planner) == ("ilqr", 0.5, "mppi")
+    assert "runtime.precision" in setting_keys() and "mpc" not in setting_keys()
+    with pytest.raises(ConfigError, match=r"mpc\.horizn: not a servo setting"):
+        apply_overrides(config, {"mpc.horizn": 3})

@@ -21,7 +21,7 @@ def _same_as_run_task(sim_config, max_steps):
     example = _example("servo_to_goal_image")
     result = example.main(["--task", "0", "--max-steps", str(max_steps)])
     reference = run_task(sim_config, str(example.DEPTH_ONLY), "gn", load_tasks()[0],
-                         servo_overrides={"max_steps": max_steps})
+                         servo_overrides={"stop.max_steps": max_steps})
     np.testing.assert_array_equal(result["errors"], reference["pose_errors"])
     return result
 

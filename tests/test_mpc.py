@@ -11,16 +11,11 @@ from pydrake.systems.primitives import ConstantValueSource
 from sepn_drake.config import DIAGRAMS_DIR
 from sepn_drake.control import closed_loop, sweep
 from sepn_drake.control.closed_loop import run_task
-from sepn_drake.control.controller import ServoConfig, ServoLogic, ServoState
-from sepn_drake.control.mpc import (
-    MPCLogic,
-    PlanCost,
-    PoseMPC,
-    PoseProblem,
-    Rollouts,
-    box_depth,
-    limit_controls,
-)
+from sepn_drake.control.controller import PoseMPC
+from sepn_drake.control.monitor import MonitorConfig
+from sepn_drake.control.mpc import MPCConfig, PlanCost, Rollouts, box_depth, limit_controls
+from sepn_drake.control.servo_config import ServoConfig
+from sepn_drake.control.servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
 from sepn_drake.control.tasks import ServoTask, load_tasks
 
 DT = 1.0 / 30.0
@@ -73,9 +68,11 @@ def _servo(config, start, goal, steps=150):
     return state, np.asarray(commands), np.asarray(path)
 
 
-def _config(**kw):
-    return ServoConfig(method="mpc", controlled_joints=[0, 1, 2], monitor_window=0,
-                       mpc_horizon=15, mpc_samples=32, **kw)
+def _config(keepout_boxes=(), u_max=1.0, **mpc):
+    """PoseMPC on the toy's three joints, the monitor off; ``mpc``: MPCConfig settings."""
+    return ServoConfig(method="mpc", controlled_joints=[0, 1, 2], u_max=u_max,
+                       monitor=MonitorConfig(window=0), keepout_boxes=list(keepout_boxes),
+                       mpc=MPCConfig(**{"horizon": 15, "samples": 32, **mpc}))
 
 
 START, GOAL = [0.0, 0.0, 1.0], [0.3, 0.1, 1.0]
@@ -83,7 +80,7 @@ START, GOAL = [0.0, 0.0, 1.0], [0.3, 0.1, 1.0]
 
 @pytest.mark.parametrize("planner", ["mppi", "ilqr"])
 def test_planner_reaches_the_goal_of_a_toy(planner):
-    state, commands, path = _servo(_config(mpc_planner=planner), START, GOAL)
+    state, commands, path = _servo(_config(planner=planner), START, GOAL)
     assert state.reason == "converged" and not state.failed
     assert np.linalg.norm(path[-1] - GOAL) < 1e-2 * np.linalg.norm(np.subtract(GOAL, START))
     assert state.plan.shape == (15, 3)
@@ -91,7 +88,7 @@ def test_planner_reaches_the_goal_of_a_toy(planner):
 
 @pytest.mark.parametrize("mode", ["joint", "norm"])
 def test_commands_respect_the_velocity_limit(mode):
-    config = _config(u_max=0.5, mpc_velocity_limit=mode)
+    config = _config(u_max=0.5, velocity_limit=mode)
     _, commands, _ = _servo(config, START, [1.0, -0.8, 1.5], steps=40)
     size = np.abs(commands).max(1) if mode == "joint" else np.linalg.norm(commands, axis=1)
     assert size.max() <= 0.5 + 1e-9
@@ -101,7 +98,7 @@ def test_commands_respect_the_velocity_limit(mode):
 
 @pytest.mark.parametrize("planner", ["mppi", "ilqr"])
 def test_commands_change_smoothly(planner):
-    config = _config(mpc_planner=planner, mpc_max_accel=6.0)
+    config = _config(planner=planner, max_accel=6.0)
     _, commands, _ = _servo(config, START, GOAL, steps=40)
     changes = np.abs(np.diff(commands, axis=0, prepend=0.0))  # from rest
     assert changes.max() <= 6.0 * DT + 1e-9
@@ -109,7 +106,7 @@ def test_commands_change_smoothly(planner):
 
 def test_smoothness_weight_smooths_ilqrs_commands():
     def largest_change(weight):  # from rest: the arm starts still
-        config = _config(mpc_planner="ilqr", mpc_smoothness=weight, mpc_max_accel=1e3)
+        config = _config(planner="ilqr", smoothness=weight, max_accel=1e3)
         _, commands, _ = _servo(config, START, GOAL, steps=40)
         return np.abs(np.diff(commands, axis=0, prepend=0.0)).max()
 
@@ -119,7 +116,7 @@ def test_smoothness_weight_smooths_ilqrs_commands():
 def test_mpc_keeps_out_of_a_box_that_gauss_newton_crosses():
     # A cube half way along the straight line from start to goal.
     box = [0.13, 0.02, 0.97, 0.17, 0.08, 1.03]
-    gn_config = ServoConfig(controlled_joints=[0, 1, 2], monitor_window=0)
+    gn_config = ServoConfig(controlled_joints=[0, 1, 2], monitor=MonitorConfig(window=0))
     _, _, gn_path = _servo(gn_config, START, GOAL)
     assert (box_depth(gn_path, np.asarray([box])) > 0).any()  # the box is in GN's way
     state, _, path = _servo(_config(keepout_boxes=[box]), START, GOAL)
@@ -130,7 +127,7 @@ def test_mpc_keeps_out_of_a_box_that_gauss_newton_crosses():
 @pytest.mark.parametrize("metric", [False, True])
 def test_plan_cost_gradient_matches_finite_differences(metric):
     # One period a planned step: the derivatives leave out the periods in between.
-    config = _config(keepout_boxes=[[0.0, 0.0, 0.9, 0.2, 0.2, 1.1]], mpc_step=1)
+    config = _config(keepout_boxes=[[0.0, 0.0, 0.9, 0.2, 0.2, 1.1]], step=1)
     goal = _pose(GOAL)
     M = np.random.default_rng(0).normal(size=(3, 12)) if metric else None
     cost = PlanCost(config, goal, np.zeros(3), _pose(START), M)
@@ -138,28 +135,36 @@ def test_plan_cost_gradient_matches_finite_differences(metric):
     g, _ = cost.state_derivatives(x, 3)
 
     def c(x):  # step 3's pose terms alone: the others do not depend on x
-        X = np.broadcast_to(goal, (1, config.mpc_horizon, 1, 3, 4)).copy()
+        X = np.broadcast_to(goal, (1, config.mpc.horizon, 1, 3, 4)).copy()
         X[0, 3] = x.reshape(1, 3, 4)
-        return cost(X, np.zeros((1, config.mpc_horizon, 3)))[0]
+        return cost(X, np.zeros((1, config.mpc.horizon, 3)))[0]
 
     numeric = np.array([(c(x + 1e-6 * e) - c(x - 1e-6 * e)) / 2e-6 for e in np.eye(x.size)])
     np.testing.assert_allclose(g, numeric, rtol=1e-4, atol=1e-6)
 
 
 @pytest.mark.parametrize("setting, value, message", [
-    ("mpc_planner", "cem", "mpc_planner 'cem' is not 'mppi' or 'ilqr'"),
-    ("mpc_horizon", 0, r"mpc_horizon \(0\) must be >= 1"),
-    ("mpc_samples", 2, r"mpc_samples \(2\) must be >= 4"),
-    ("mpc_noise", 0.0, r"mpc_noise \(0.0\) must be > 0"),
-    ("mpc_max_accel", -1.0, r"mpc_max_accel \(-1.0\) must be > 0"),
-    ("mpc_smoothness", -1.0, r"mpc_smoothness \(-1.0\) must be >= 0"),
-    ("mpc_velocity_limit", "box", "mpc_velocity_limit 'box' is not 'joint' or 'norm'"),
-    ("mpc_cost", "pos", "mpc_cost 'pos' is not 'joint', 'pose' or 'auto'"),
+    ("planner", "cem", "mpc.planner 'cem' is not 'mppi' or 'ilqr'"),
+    ("horizon", 0, r"mpc.horizon \(0\) must be >= 1"),
+    ("samples", 2, r"mpc.samples \(2\) must be >= 4"),
+    ("noise", 0.0, r"mpc.noise \(0.0\) must be > 0"),
+    ("max_accel", -1.0, r"mpc.max_accel \(-1.0\) must be > 0"),
+    ("smoothness", -1.0, r"mpc.smoothness \(-1.0\) must be >= 0"),
+    ("velocity_limit", "box", "mpc.velocity_limit 'box' is not 'joint' or 'norm'"),
+    ("cost", "pos", "mpc.cost 'pos' is not 'joint', 'pose' or 'auto'"),
+    ("keepout_margin", 0.0, r"mpc.keepout_margin \(0.0\) must be > 0"),
+])
+def test_settings_are_checked_by_name(setting, value, message):
+    with pytest.raises(ValueError, match=message):
+        ServoConfig(method="mpc", mpc=MPCConfig(**{setting: value})).validate()
+
+
+@pytest.mark.parametrize("setting, value, message", [
     ("keepout_boxes", [[0, 0, 0, 1, 1]], r"keepout_boxes\[0\] .* must be \[x_min"),
     ("keepout_boxes", [[0, 0, 0, -1, 1, 1]], r"keepout_boxes\[0\] .* each min below"),
     ("method", "ilqr", "servo method 'ilqr' is not one of"),
 ])
-def test_settings_are_checked_by_name(setting, value, message):
+def test_servo_settings_are_checked_by_name(setting, value, message):
     with pytest.raises(ValueError, match=message):
         ServoConfig(**{"method": "mpc", setting: value}).validate()
 
@@ -212,7 +217,7 @@ def test_oracle_runs_count_keepout_violations_with_the_true_link_poses(sim_confi
     """Gauss-Newton crosses the task's box: its run fails on the violations however close it
     ends (a short run: the box is half way)."""
     task = _keepout_task()
-    result = run_task(sim_config, "oracle", "gn", task, servo_overrides={"max_steps": 30})
+    result = run_task(sim_config, "oracle", "gn", task, servo_overrides={"stop.max_steps": 30})
     assert result["keepout_violations"] > 0 and not result["success"]
     assert result["keepout_boxes"] == task.keepout
     assert np.shape(result["link_origins"])[1:] == (7, 3)
@@ -243,9 +248,9 @@ def test_the_sweep_accepts_method_mpc(monkeypatch, tmp_path):
     monkeypatch.delenv("RANK", raising=False)
     monkeypatch.delenv("WORLD_SIZE", raising=False)
     sweep.main(["--models", "oracle", "--methods", "gn,mpc", "--task-names", "task0",
-                "--servo", "mpc_planner=ilqr", "--out", str(tmp_path)])
+                "--servo", "mpc.planner=ilqr", "--out", str(tmp_path)])
     assert [c[:2] for c in calls] == [("gn", "task0"), ("mpc", "task0")]
-    assert calls[0][2] == {"mpc_planner": "ilqr"}
+    assert calls[0][2] == {"mpc.planner": "ilqr"}
     assert "| oracle | mpc | 1/1 |" in (tmp_path / "summary.md").read_text()
     with pytest.raises(SystemExit):
         sweep.main(["--models", "oracle", "--methods", "mpcc", "--out", str(tmp_path)])

@@ -72,7 +72,7 @@ def test_filtered_servo_runs_in_the_loop(noisy_config):
     task = load_tasks(DIAGRAMS_DIR / "tasks_dev_seed8.yaml")[0]
     built = []
     result = closed_loop.run_task(noisy_config, str(SHIPPED), "gn", task,
-                                  {"pose_filter": True, "max_steps": 3},
+                                  {"pose_filter": True, "stop.max_steps": 3},
                                   on_built=built.append)
     assert built[0].HasSubsystemNamed("pose_filter")
     assert 1 <= result["iterations"] <= 4 and np.isfinite(result["pose_errors"]).all()

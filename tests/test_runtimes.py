@@ -178,9 +178,10 @@ def test_a_missing_runtime_package_is_named(runtime, monkeypatch):
 
 
 def test_servo_config_asks_int8_for_calibration_data():
-    from sepn_drake.control.controller import ServoConfig
+    from sepn_drake.control.servo_config import RuntimeConfig, ServoConfig
 
     with pytest.raises(ValueError, match="calibration_data=data/sim"):
-        ServoConfig(runtime="openvino_int8").validate()
-    ServoConfig(runtime="openvino_int8", calibration_data="data/sim").validate()
+        ServoConfig(runtime=RuntimeConfig(name="openvino_int8")).validate()
+    ServoConfig(runtime=RuntimeConfig(name="openvino_int8",
+                                      calibration_data="data/sim")).validate()
     ServoConfig().validate()  # the default (eager) needs no data

@@ -124,7 +124,7 @@ def test_servo_sweep_smoke(tmp_path):
     """A few servo steps per run, in this process: the sweep's table, logs and figure."""
     _run("scripts/servo_sweep.py", "--models", "oracle", "--methods", "gn,backprop",
          "--task-names", "task0", "--out", str(tmp_path), "--workers", "1", "--servo",
-         "max_steps=3")
+         "stop.max_steps=3")
     rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
     assert {(r["model"], r["method"]) for r in rows} == {("oracle", "gn"), ("oracle", "backprop")}
     assert all(r["task"] == "task0" and int(r["iterations"]) <= 4 for r in rows)

@@ -41,7 +41,7 @@ def test_checkpoint_servos_in_the_loop(checkpoints, sim_config, kind):
     history from the task's start, and a stop for a reason within the step budget."""
     task = load_tasks()[0]
     result = run_task(sim_config, str(checkpoints[kind]), "gn", task,
-                      servo_overrides={"max_steps": 3})
+                      servo_overrides={"stop.max_steps": 3})
     n = result["iterations"]
     assert 1 <= n <= 3 + 1 and len(result["pose_errors"]) == n
     assert all(np.isfinite(result["pose_errors"])) or result["servo_failed"]
@@ -60,7 +60,7 @@ def test_shipped_checkpoint_servos_toward_the_goal(sim_config):
     test_main_job_servos_task0): the shipped +JA model lowers the pose error at every step
     and brings the arm closer to the goal."""
     model = str(MODELS_DIR / "checkpoints" / "sepn_ja_cpu_60x80.pt")
-    result = run_task(sim_config, model, "gn", load_tasks()[0], {"max_steps": 5})
+    result = run_task(sim_config, model, "gn", load_tasks()[0], {"stop.max_steps": 5})
     errors = result["pose_errors"]
     assert result["stop_reason"] == "maximum steps" and len(errors) == 6
     assert all(b < a for a, b in zip(errors, errors[1:])), errors
@@ -82,11 +82,11 @@ def test_controlled_joints_follow_what_the_checkpoint_holds(checkpoints, sim_con
     # The target frame holds the joints the servo cannot move at their start values.
     task = load_tasks()[0]
     six = run_task(sim_config, str(checkpoints["sepn"]), "gn", task,
-                   servo_overrides={"max_steps": 1})
+                   servo_overrides={"stop.max_steps": 1})
     assert six["target_positions"][:6] == pytest.approx(list(task.goal[:6]), abs=1e-6)
     assert six["target_positions"][6] == pytest.approx(task.start[6], abs=1e-6)
     seven = run_task(sim_config, str(checkpoints["sepn_ja"]), "gn", task,
-                     servo_overrides={"max_steps": 1})
+                     servo_overrides={"stop.max_steps": 1})
     assert seven["target_positions"] == pytest.approx(list(task.goal), abs=1e-6)
 
 
@@ -101,7 +101,7 @@ def test_a_servo_run_reads_its_checkpoint_once(checkpoints, sim_config, monkeypa
 
     monkeypatch.setattr(torch, "load", counting_load)
     run_task(sim_config, str(checkpoints["sepn_ja"]), "gn", load_tasks()[0],
-             servo_overrides={"max_steps": 1})
+             servo_overrides={"stop.max_steps": 1})
     assert reads == [str(checkpoints["sepn_ja"])]
 
 
@@ -129,7 +129,7 @@ def test_exported_checkpoint_is_smaller_and_servos(checkpoints, sim_config, tmp_
     assert exported.stat().st_size < checkpoints["sepn"].stat().st_size
     assert "optimizer" not in load_checkpoint(exported)
     runs = [run_task(sim_config, str(path), "gn", load_tasks()[0],
-                     servo_overrides={"max_steps": 2})
+                     servo_overrides={"stop.max_steps": 2})
             for path in (exported, checkpoints["sepn"])]
     assert runs[0]["iterations"] >= 1
     # The same weights: the exported copy servos exactly as its source.
@@ -150,7 +150,7 @@ def test_servo_result_does_not_depend_on_the_callers_torch_threads(sim_config):
     try:
         for threads in (1, 2):
             torch.set_num_threads(threads)
-            runs.append(run_task(sim_config, model, "gn", task, {"max_steps": 8}))
+            runs.append(run_task(sim_config, model, "gn", task, {"stop.max_steps": 8}))
             assert torch.get_num_threads() == threads  # the caller's setting is restored
     finally:
         torch.set_num_threads(before)

@@ -57,7 +57,7 @@ def test_summary_counts_the_classes():
 def test_a_real_run_records_the_pose_errors_behind_its_class(sim_config):
     task = load_tasks(DIAGRAMS_DIR / "tasks.yaml")[0]
     model = str(MODELS_DIR / "checkpoints" / "table1_sensor" / "sepn.pt")
-    result = run_task(sim_config, model, "gn", task, servo_overrides={"max_steps": 8})
+    result = run_task(sim_config, model, "gn", task, servo_overrides={"stop.max_steps": 8})
     assert not result["success"] and result["stop_reason"].startswith("max")
     # eight steps from ~30 degrees away: far, and rated far by the encoder
     assert 0 < result["pose_error_probe"] < result["pose_error_stop"]
@@ -67,12 +67,12 @@ def test_a_real_run_records_the_pose_errors_behind_its_class(sim_config):
 
 def test_depth_only_pose_nets_servo_with_the_monitor_off(sim_config):
     from sepn_drake.control.closed_loop import load_servo_model, servo_config_for
-    from sepn_drake.control.controller import ServoConfig
+    from sepn_drake.control.servo_config import ServoConfig
 
     checkpoints = MODELS_DIR / "checkpoints" / "table1_sensor"
     depth = load_servo_model(str(checkpoints / "sepn.pt"), sim_config)
     with_ja = load_servo_model(str(checkpoints / "sepn_ja.pt"), sim_config)
-    assert servo_config_for(depth, "gn").monitor_window == 0
-    assert servo_config_for(depth, "gn", monitor_window=10).monitor_window == 10
-    assert servo_config_for(with_ja, "gn").monitor_window == ServoConfig().monitor_window > 0
-    assert servo_config_for(load_servo_model("oracle", sim_config), "gn").monitor_window > 0
+    assert servo_config_for(depth, "gn").monitor.window == 0
+    assert servo_config_for(depth, "gn", {"monitor.window": 10}).monitor.window == 10
+    assert servo_config_for(with_ja, "gn").monitor.window == ServoConfig().monitor.window > 0
+    assert servo_config_for(load_servo_model("oracle", sim_config), "gn").monitor.window > 0

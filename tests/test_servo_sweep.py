@@ -91,7 +91,7 @@ def test_a_crashed_sweep_resumes_keeping_its_finished_runs(fake_runs, tmp_path):
     assert redo.calls == [("gn", "task1")]
     # ... and other --servo overrides are refused by name, for the whole folder.
     with pytest.raises(sweep.SweepError, match=r"another --servo overrides .*new --out"):
-        sweep.main([*ARGS, "--out", str(out), "--servo", "max_steps=5"])
+        sweep.main([*ARGS, "--out", str(out), "--servo", "stop.max_steps=5"])
 
 
 def test_shards_split_the_jobs_and_merge_into_one_summary(fake_runs, monkeypatch, tmp_path):
@@ -125,7 +125,7 @@ def test_shards_split_the_jobs_and_merge_into_one_summary(fake_runs, monkeypatch
     assert _summary(tmp_path / "shared") == JOBS
 
     # Folders of other settings do not merge; a folder without runs is named.
-    sweep.main([*ARGS, "--out", str(tmp_path / "other"), "--servo", "max_steps=5"])
+    sweep.main([*ARGS, "--out", str(tmp_path / "other"), "--servo", "stop.max_steps=5"])
     with pytest.raises(sweep.SweepError, match="cannot be merged"):
         sweep.main(["--out", str(tmp_path / "x"), "--merge", str(tmp_path / "a"),
                     str(tmp_path / "other")])
@@ -177,3 +177,32 @@ def test_an_unknown_task_name_is_an_error_naming_the_known_ones(fake_runs, tmp_p
         sweep.main(["--models", "oracle", "--methods", "gn", "--task-names", "task0",
                     "task99", "--out", str(out)])
     assert not runs.calls and not out.exists()  # nothing ran, nothing was written
+
+
+def test_servo_overrides_by_dotted_key_and_an_old_folders_flat_keys(fake_runs, tmp_path):
+    """--servo names nested settings by dotted key; a key that is not one is refused with
+    the valid keys (a renamed one with its new name); a folder written with the flat
+    config's keys resumes under their new names."""
+    assert sweep.parse_overrides(["monitor.window=0", "mpc.planner=ilqr", "u_max=0.5"]) \
+        == {"monitor.window": 0, "mpc.planner": "ilqr", "u_max": 0.5}
+    with pytest.raises(sweep.ConfigError, match=r"monitor\.windw: not a servo setting; "
+                       r"the settings are method, .*monitor\.window"):
+        sweep.parse_overrides(["monitor.windw=0"])
+    with pytest.raises(sweep.ConfigError, match=r"max_steps: the servo setting is now "
+                       r"stop\.max_steps"):
+        sweep.parse_overrides(["max_steps=5"])
+    with pytest.raises(sweep.ConfigError, match="monitor.window must be an integer"):
+        sweep.parse_overrides(["monitor.window=ten"])
+
+    out = tmp_path / "old"
+    first = fake_runs()
+    sweep.main([*ARGS, "--out", str(out), "--servo", "stop.max_steps=5", "monitor.window=0"])
+    assert len(first.calls) == 4
+    # The folder as the flat config wrote it: the same settings under their old keys.
+    (out / "servo_overrides.json").write_text(json.dumps({"max_steps": 5,
+                                                          "monitor_window": 0}))
+    again = fake_runs()
+    sweep.main([*ARGS, "--out", str(out), "--servo", "monitor.window=0", "stop.max_steps=5"])
+    assert again.calls == []  # every run kept
+    assert json.loads((out / "servo_overrides.json").read_text()) == \
+        {"monitor.window": 0, "stop.max_steps": 5}

@@ -14,8 +14,8 @@ import torch
 
 from ..config import load_station_config
 from ..control.closed_loop import compute_threads, observe
-from ..control.controller import ServoConfig, ServoLogic, ServoState
-from ..control.mpc import MPCLogic, PoseProblem
+from ..control.servo_config import ServoConfig
+from ..control.servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
 from ..control.servo_models import LearnedPoses, LearnedTransition, PointSpaceModel
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import make_station, set_arm_positions
@@ -101,7 +101,7 @@ def control_rates(config_path, variants: dict, height: int, width: int, steps: i
     """Servo steps per second of each variant, name -> (kind, channels, precision,
     runtime[, method]), measured interleaved: ``rounds`` rounds of ``steps`` steps of every variant
     in turn, the median round per variant. ``threads``: torch's (and the runtimes') thread
-    count, the servo's own default (``ServoConfig.threads``, 1)."""
+    count, the servo's own default (``ServoConfig.runtime.threads``, 1)."""
     with compute_threads(threads):
         observations = _observations(config_path, height, width)
         steppers = {name: _stepper(observations, kind, channels, height, width, *rest)

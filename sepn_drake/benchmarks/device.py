@@ -11,7 +11,7 @@ import time
 
 import torch
 
-from ..control.controller import finite_difference_jacobian, gauss_newton_step
+from ..control.steps import finite_difference_jacobian, gauss_newton_step
 from ..learning.models import ModelConfig, build_model
 from ..learning.training import TrainConfig, compute_losses
 from ..sim import se3_torch

@@ -46,10 +46,11 @@ from ..sim.station import (
     make_station,
     set_arm_positions,
 )
-from .controller import PointSpaceController, PoseController, ServoConfig, error_of
+from .controller import PointSpaceController, PoseController, PoseMPC
 from .encoder import PoseEncoder, PoseFilter, TruePoses, average_poses
-from .mpc import PoseMPC, box_depth
+from .mpc import box_depth
 from .runtimes import calibration_points
+from .servo_config import ServoConfig, apply_overrides
 from .servo_models import (
     JitteredPoses,
     KinematicTransition,
@@ -57,6 +58,7 @@ from .servo_models import (
     LearnedTransition,
     PointSpaceModel,
 )
+from .steps import error_of
 from .tasks import ServoTask, check_task
 
 SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the original's rule)
@@ -139,17 +141,18 @@ def load_servo_model(model_name: str, station_config) -> ServoModel:
     return ServoModel(model_name, net, checkpoint)
 
 
-def servo_config_for(model: ServoModel, method: str, **overrides) -> ServoConfig:
+def servo_config_for(model: ServoModel, method: str,
+                     overrides: dict | None = None) -> ServoConfig:
     """Top six joints for models without joint angles, all seven with (and the oracle).
-    A depth-only SE3-Pose-Net servos with the model monitor off (``monitor_window`` 0): on
+    A depth-only SE3-Pose-Net servos with the model monitor off (``monitor.window`` 0): on
     the development sets the monitor stopped runs that went on to converge without it
-    (issue 27, ``docs/results.md``); ``monitor_window`` in ``overrides`` turns it back on."""
+    (issue 27, ``docs/results.md``); ``monitor.window`` in ``overrides`` turns it back on.
+    ``overrides``: settings by dotted key (``{"stop.max_steps": 8}``, ``servo_config``)."""
     joints = list(range(7)) if model.joint_angles else list(range(6))
-    depth_only_sepn = (model.net is not None and model.net.config.family == "sepn"
-                       and not model.joint_angles)
-    defaults = {"monitor_window": 0} if depth_only_sepn else {}
-    return dataclasses.replace(ServoConfig(method=method, controlled_joints=joints, **defaults),
-                               **overrides)
+    config = ServoConfig(method=method, controlled_joints=joints)
+    if model.net is not None and model.net.config.family == "sepn" and not model.joint_angles:
+        config.monitor.window = 0
+    return apply_overrides(config, overrides)
 
 
 def _check_camera_placement(model: ServoModel, station) -> None:
@@ -186,9 +189,10 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
         builder.Connect(out("baxter.link_poses_in_camera"), source.get_input_port())
         return source, KinematicTransition(station.GetSubsystemByName("plant"), dt)
     calibration = None  # read only for the runtime that needs it
-    if config.runtime == "openvino_int8":
-        calibration = calibration_points(config.calibration_data)
-    poses = LearnedPoses(model.net, config.precision, config.runtime, calibration)
+    runtime = config.runtime
+    if runtime.name == "openvino_int8":
+        calibration = calibration_points(runtime.calibration_data)
+    poses = LearnedPoses(model.net, runtime.precision, runtime.name, calibration)
     if config.pose_jitter > 0:
         poses = JitteredPoses(poses, config.pose_jitter, config.pose_jitter_seed)
     source = builder.AddNamedSystem("encoder", PoseEncoder(poses))
@@ -224,7 +228,7 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
                          f"oracle's; {model.name} is a point-space "
                          f"{model.net.config.family} model: use --methods gn or backprop.")
     controller = builder.AddNamedSystem(
-        "controller", PointSpaceController(PointSpaceModel(model.net, config.precision),
+        "controller", PointSpaceController(PointSpaceModel(model.net, config.runtime.precision),
                                            config))
     for port, name in (("camera.point_cloud_image", "point_cloud"),
                        ("camera.part_image", "part_image"),
@@ -435,7 +439,7 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
     ``progress(run)``, if given, is called with the ``ServoRun`` after every controller
     step; ``on_built(diagram)`` with the loop's Diagram before it runs (to draw it, say)."""
     model = load_servo_model(model_name, station_config)
-    config = servo_config_for(model, method, **(servo_overrides or {}))
+    config = servo_config_for(model, method, servo_overrides)
     # A task's keep-out boxes join the config's: the planner avoids them, every run counts them.
     config.keepout_boxes = [*config.keepout_boxes, *task.keepout]
     seed = zlib.crc32(task.name.encode())  # each task its own, repeatable, sensor noise
@@ -450,14 +454,14 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
                       station_config.noise, np.random.default_rng(seed))
     target_q = goal_configuration(task, config)
     # The goal's encoding too runs on the servo's threads: its sums follow the thread count.
-    with compute_threads(config.threads):
+    with compute_threads(config.runtime.threads):
         _fix_goal(loop, context, target_q, task.start, config.goal_frames,
                   station_config.camera.fps)
         run = ServoRun(loop, simulator, 1.0 / config.rate_hz)
         start = time.perf_counter()
         if meshcat is not None:
             meshcat.StartRecording(frames_per_second=30.0)
-        while not run.state.done and run.steps <= config.max_steps + 1:
+        while not run.state.done and run.steps <= config.stop.max_steps + 1:
             run.advance()
             if progress is not None:
                 progress(run)

@@ -184,7 +184,7 @@ def main(argv=None) -> None:
                         "shipped in models/checkpoints; the best depth-only one is "
                         "models/checkpoints/wrist/sepn_relative100.pt) or 'oracle' (true "
                         "link poses)")
-    # controller.METHODS, spelt out: importing it loads torch, which --station-only avoids.
+    # servo_config.METHODS, spelt out: importing it loads torch, which --station-only avoids.
     parser.add_argument("--method", default="gn", choices=["gn", "backprop", "mpc"])
     parser.add_argument("--task", type=int, default=0, help="index into the tasks file")
     parser.add_argument("--tasks", default=str(DIAGRAMS_DIR / "tasks.yaml"))

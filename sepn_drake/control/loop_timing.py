@@ -14,7 +14,8 @@ from ..config import load_station_config
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import make_station, set_arm_positions
 from .closed_loop import compute_threads, observe
-from .controller import ServoConfig, ServoLogic, ServoState
+from .servo_config import ServoConfig
+from .servo_logic import ServoLogic, ServoState
 from .servo_models import LearnedPoses, LearnedTransition
 
 LOOP_PARTS = ("simulate", "render", "resize", "encoder", "controller")
@@ -48,7 +49,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
     servo = ServoConfig()
     logic = ServoLogic(servo)
     with compute_threads(threads):
-        poses = LearnedPoses(net, servo.precision)
+        poses = LearnedPoses(net, servo.runtime.precision)
         transition = LearnedTransition(net)
         goal_poses = poses(goal["point_cloud"], goal["joint_angles"])
         command = station.GetInputPort("baxter.velocity_command")

@@ -2,7 +2,7 @@
 
 The paper's future work: "long-term planning using model based techniques such as iterative
 LQG to leverage the full strength of the latent pose space". Every servo period the planner
-plans ``mpc_horizon`` periods of controls by rolling the transition forward in batch, and
+plans ``mpc.horizon`` periods of controls by rolling the transition forward in batch, and
 commands the plan's first control; the rest warm-starts the next period's plan.
 
 - ``PlanCost``: the cost of a batch of pose trajectories and control sequences: the pose
@@ -13,29 +13,26 @@ commands the plan's first control; the rest warm-starts the next period's plan.
   batched transition call per planned step;
 - ``ilqr``: iterative LQR, linearisations by finite differences through the transition (one
   batched call for every step of the horizon), the line search's rollouts batched;
-- ``MPCLogic``: ``ServoLogic`` (the same stop rules, thresholds, model monitor and state)
-  with the planner for its command; no Drake in here;
-- ``PoseMPC``: the LeafSystem, ``PoseController``'s ports (``poses``, ``goal_poses`` in;
-  ``joint_velocities``, ``error``, ``done``, ``failed`` out).
+- ``MPCConfig``: the planner's settings (``ServoConfig.mpc``).
 
-Controls are limited to ``u_max`` per joint (``mpc_velocity_limit: joint``) or in norm
+No Drake and no servo state in here: ``servo_logic.MPCLogic`` (``ServoLogic`` with the
+planner for its command) and ``controller.PoseMPC`` (the LeafSystem) use these.
+
+Controls are limited to ``u_max`` per joint (``mpc.velocity_limit: joint``) or in norm
 (``norm``, Gauss-Newton's rule), and in how much each joint's command changes from one
-period to the next (``mpc_max_accel``): every plan the planners roll out is feasible.
+period to the next (``mpc.max_accel``): every plan the planners roll out is feasible.
 """
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..sim.baxter_model import NUM_JOINTS
-from .controller import (
-    PoseController,
-    ServoConfig,
-    ServoLogic,
-    ServoState,
-    finite_difference_jacobian,
-    gauss_newton_step,
-)
+from .steps import finite_difference_jacobian, gauss_newton_step
+
+if TYPE_CHECKING:  # servo_config holds an MPCConfig: a runtime import would be circular
+    from .servo_config import ServoConfig
 
 # MPPI's noise is correlated from step to step (an AR(1) process with this coefficient), so
 # that its rollouts are smooth motions rather than jitter that the smoothness cost rejects.
@@ -47,6 +44,70 @@ LINE_SEARCH = (1.0, 0.5, 0.25, 0.1, 0.0)
 # feedback gains that blow the line search's rollouts up (measured: every step fraction
 # costlier than the plan; 1e-3 and above keep them stable).
 REGULARISATION = 1e-3
+
+
+@dataclasses.dataclass
+class MPCConfig:
+    """PoseMPC (method "mpc"): every period it plans ``horizon`` controls, each held
+    ``step`` periods (move blocking: horizon x step periods ahead in ``horizon``
+    transition calls per rollout), over the transition with ``planner`` "mppi"
+    (sampling) or "ilqr", ``iterations`` planner iterations (warm-started from last
+    period's plan), and commands the plan's first control."""
+
+    planner: str = "mppi"
+    horizon: int = 8
+    step: int = 3
+    iterations: int = 2
+    # MPPI: ``samples`` rollouts per iteration, with noise of std noise x u_max (x the
+    # Gauss-Newton speed where that is less: near the goal) and temperature
+    # temperature x (median - best rollout cost); ``seed`` seeds each period's noise.
+    samples: int = 64
+    noise: float = 0.5
+    temperature: float = 0.1
+    seed: int = 0
+    # The plan's cost: the pose error at each planned step over the current one (weight 1,
+    # the last step 1 + terminal), plus smoothness x ||u_t - u_{t-1}||^2 / u_max^2.
+    terminal: float = 1.0
+    # The pose error measured "joint": through Gauss-Newton's metric (each joint's error
+    # counts alike), "pose": the plain mean square of the residual, or "auto": pose until
+    # the error is below decay_below x the initial error, joint from there (the metric is
+    # a linearisation: far from the goal it misled the wrist roll the wrong way round).
+    cost: str = "auto"
+    smoothness: float = 0.05
+    # "joint": every joint's speed within u_max (the joints' velocity limit); "norm": the
+    # command's norm within u_max, as Gauss-Newton's.
+    velocity_limit: str = "joint"
+    # Smooth controls: no joint's command changes by more than max_accel / rate_hz from
+    # one period to the next (rad/s^2; 10: full speed from rest in 3 periods).
+    max_accel: float = 10.0
+    # A pose's origin within keepout_margin of a keep-out box (ServoConfig.keepout_boxes)
+    # costs keepout_weight x (depth / margin)^2.
+    keepout_margin: float = 0.03
+    keepout_weight: float = 1000.0
+
+    def validate(self) -> None:
+        """Checked for every method: a sweep's overrides are shared."""
+        if self.planner not in ("mppi", "ilqr"):
+            raise ValueError(f"servo mpc.planner {self.planner!r} is not 'mppi' or 'ilqr'.")
+        if self.cost not in ("joint", "pose", "auto"):
+            raise ValueError(f"servo mpc.cost {self.cost!r} is not 'joint', 'pose' or "
+                             "'auto'.")
+        if self.velocity_limit not in ("joint", "norm"):
+            raise ValueError(f"servo mpc.velocity_limit {self.velocity_limit!r} is not "
+                             "'joint' or 'norm'.")
+        for name in ("horizon", "step", "iterations", "samples"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"servo mpc.{name} ({getattr(self, name)}) must be >= 1.")
+        if self.planner == "mppi" and self.samples < 4:
+            raise ValueError(f"servo mpc.samples ({self.samples}) must be >= 4: MPPI keeps "
+                             "three of its rollouts for the last plan, Gauss-Newton and "
+                             "standing still.")
+        for name in ("noise", "temperature", "max_accel", "keepout_margin"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"servo mpc.{name} ({getattr(self, name)}) must be > 0.")
+        for name in ("terminal", "smoothness", "keepout_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"servo mpc.{name} ({getattr(self, name)}) must be >= 0.")
 
 
 def limit_controls(U: np.ndarray, u_max: float, mode: str) -> np.ndarray:
@@ -67,22 +128,22 @@ def project_controls(U: np.ndarray, u_max: float, mode: str) -> np.ndarray:
     return limit_controls(U, u_max, mode)
 
 
-def feasible_plans(U: np.ndarray, previous, config: ServoConfig, first: int = 0) -> np.ndarray:
+def feasible_plans(U: np.ndarray, previous, config: "ServoConfig", first: int = 0) -> np.ndarray:
     """Control sequences (B, H, n) made feasible step by step: each control within
-    mpc_max_accel / rate_hz of the one before (the first of ``previous``, the last
+    mpc.max_accel / rate_hz of the one before (the first of ``previous``, the last
     command) on every joint, then within the velocity limit (projected). Both sets are
     convex: an average of feasible plans (MPPI's) is feasible. ``first``: the plan's step
     that U[:, 0] is."""
     c = config
-    change = c.mpc_max_accel / c.rate_hz
+    change = c.mpc.max_accel / c.rate_hz
     out = np.empty_like(np.asarray(U, float))
     last = np.broadcast_to(np.asarray(previous, float), out[:, 0].shape)
     for t in range(out.shape[1]):
         # The first control follows the last command by one period; the others are
-        # mpc_step periods apart.
-        most = change if t + first == 0 else change * c.mpc_step
+        # mpc.step periods apart.
+        most = change if t + first == 0 else change * c.mpc.step
         u = np.clip(U[:, t], last - most, last + most)
-        out[:, t] = last = project_controls(u, c.u_max, c.mpc_velocity_limit)
+        out[:, t] = last = project_controls(u, c.u_max, c.mpc.velocity_limit)
     return out
 
 
@@ -105,23 +166,23 @@ class PlanCost:
     Gauss-Newton's step; None: the plain mean square (the wrist roll, which moves the
     poses least, then comes last: measured, it ended 1.5-2 degrees off on far tasks)."""
 
-    def __init__(self, config: ServoConfig, goal, previous, start, metric=None):
+    def __init__(self, config: "ServoConfig", goal, previous, start, metric=None):
         c = config
         self.metric = metric
         residual = (np.asarray(start, float) - goal).reshape(-1)
         reference = np.mean(np.square(residual if metric is None else metric @ residual))
-        # Keep-out is checked at every period between the planned steps too (mpc_step > 1),
+        # Keep-out is checked at every period between the planned steps too (mpc.step > 1),
         # from ``start`` (the current poses): a link must not jump a box.
         self.start = None if start is None else np.asarray(start, float)[:, :3, 3]
-        self.substeps = c.mpc_step
+        self.substeps = c.mpc.step
         self.goal = np.asarray(goal, float)
         self.reference = max(float(reference), 1e-300)
         self.previous = np.asarray(previous, float)
-        self.weights = np.ones(c.mpc_horizon)
-        self.weights[-1] += c.mpc_terminal
-        self.smoothness = c.mpc_smoothness / c.u_max**2
+        self.weights = np.ones(c.mpc.horizon)
+        self.weights[-1] += c.mpc.terminal
+        self.smoothness = c.mpc.smoothness / c.u_max**2
         self.boxes = np.asarray(c.keepout_boxes, float).reshape(-1, 6)
-        self.margin, self.keepout = c.keepout_margin, c.keepout_weight
+        self.margin, self.keepout = c.mpc.keepout_margin, c.mpc.keepout_weight
 
     def __call__(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         residual = (X - self.goal).reshape(*X.shape[:2], -1)
@@ -203,38 +264,38 @@ class Rollouts:
         return X
 
 
-def gauss_newton_plan(rollouts: Rollouts, poses, goal, config: ServoConfig) -> np.ndarray:
+def gauss_newton_plan(rollouts: Rollouts, poses, goal, config: "ServoConfig") -> np.ndarray:
     """(H, n): Gauss-Newton's controls over the horizon, as the servo would command them
     (each from a finite-difference Jacobian, ONE batched call per step) but scaled to the
     planner's velocity limit: the plan a planner starts from and has to beat."""
     c = config
     n = len(rollouts.joints)
     x = np.asarray(poses, float)
-    plan = np.empty((c.mpc_horizon, n))
+    plan = np.empty((c.mpc.horizon, n))
 
     def residuals(U):
         return rollouts.step(np.broadcast_to(x, (len(U), *x.shape)), U) - goal
 
-    for t in range(c.mpc_horizon):
+    for t in range(c.mpc.horizon):
         r0, J = finite_difference_jacobian(residuals, n, c.fd_eps)
         plan[t] = limit_controls(gauss_newton_step(r0, J, c.damping), c.u_max,
-                                 c.mpc_velocity_limit)
-        if t + 1 < c.mpc_horizon:  # where the next step starts (none after the last)
+                                 c.mpc.velocity_limit)
+        if t + 1 < c.mpc.horizon:  # where the next step starts (none after the last)
             x = rollouts.step(x[None], plan[t][None])[0]
     return plan
 
 
-def mppi(rollouts: Rollouts, poses, cost: PlanCost, plan, seeds, config: ServoConfig,
+def mppi(rollouts: Rollouts, poses, cost: PlanCost, plan, seeds, config: "ServoConfig",
          sigma: float, rng) -> np.ndarray:
-    """MPPI: ``mpc_iterations`` times, ``mpc_samples`` noisy copies of ``plan`` (H, n),
+    """MPPI: ``mpc.iterations`` times, ``mpc.samples`` noisy copies of ``plan`` (H, n),
     rolled out in batch and averaged with weights exp(-cost / temperature); ``seeds``
     (S, H, n) replace the first noisy rollouts (the last plan, Gauss-Newton's...). The
     result is the average or the best rollout, whichever costs less: an average of noisy
     rollouts blurs the controls that change the cost least (the wrist roll)."""
     c = config
-    N = c.mpc_samples
+    N = c.mpc.samples
     best, best_cost = plan, np.inf
-    for _ in range(c.mpc_iterations):
+    for _ in range(c.mpc.iterations):
         white = rng.standard_normal((N, *plan.shape))
         noise = np.empty_like(white)
         noise[:, 0] = white[:, 0]
@@ -247,7 +308,7 @@ def mppi(rollouts: Rollouts, poses, cost: PlanCost, plan, seeds, config: ServoCo
         S = cost(rollouts.trajectories(poses, U), U)
         if S.min() < best_cost:
             best, best_cost = U[np.argmin(S)], S.min()
-        temperature = c.mpc_temperature * max(np.median(S) - S.min(), 1e-12)
+        temperature = c.mpc.temperature * max(np.median(S) - S.min(), 1e-12)
         w = np.exp(-(S - S.min()) / temperature)
         plan = np.tensordot(w / w.sum(), U, 1)
         seeds = plan[None]
@@ -272,8 +333,8 @@ def _linearise(rollouts: Rollouts, X0: np.ndarray, U: np.ndarray, eps: float) ->
     return np.swapaxes(J[:, :nx], 1, 2), np.swapaxes(J[:, nx:], 1, 2)
 
 
-def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: ServoConfig) -> np.ndarray:
-    """iLQR from ``plan`` (H, n), ``mpc_iterations`` times: finite-difference
+def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: "ServoConfig") -> np.ndarray:
+    """iLQR from ``plan`` (H, n), ``mpc.iterations`` times: finite-difference
     linearisations, a backward Riccati pass on the state [poses, last control] (the
     smoothness term couples consecutive controls), a batched line search."""
     c = config
@@ -282,7 +343,7 @@ def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: ServoConfig) -
     nz = nx + n
     lam = cost.smoothness
     X = rollouts.trajectories(poses, plan[None])[0]
-    for _ in range(c.mpc_iterations):
+    for _ in range(c.mpc.iterations):
         before = np.concatenate([np.asarray(poses, float)[None], X[:-1]])
         fx, fu = _linearise(rollouts, before, plan, c.fd_eps)
         # z_t = [x_t, u_{t-1}]; z_{t+1} = [f(x_t, u_t), u_t].
@@ -310,7 +371,7 @@ def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: ServoConfig) -
             # Box-DDP's clamping: a joint at its limit that the step would push further out
             # is held there (no feedforward, no feedback); the others solve the rest.
             free = np.ones(n, bool)
-            if c.mpc_velocity_limit == "joint":
+            if c.mpc.velocity_limit == "joint":
                 free = ~((np.abs(plan[t]) >= c.u_max - 1e-9) & (Qu * plan[t] < 0))
             k_ff[t], K_fb[t] = 0.0, 0.0
             if free.any():
@@ -336,77 +397,3 @@ def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: ServoConfig) -
         best = int(np.argmin(cost(Xs, U)))
         plan, X = U[best], Xs[best]
     return plan
-
-
-class MPCLogic(ServoLogic):
-    """``ServoLogic`` with a planner for its command: its stop rules, thresholds, step
-    count and model monitor are the servo's. The plan is kept in ``ServoState.plan``."""
-
-    def __init__(self, config: ServoConfig, transition):
-        super().__init__(config)
-        self._rollouts = Rollouts(transition, self.joints, config.mpc_step)
-
-    def _command(self, s: ServoState, r0, J, gradient, residuals) -> np.ndarray:
-        # The servo's step-size decay near the goal limits the plan's speed as it limits
-        # Gauss-Newton's: the arm follows its command with a lag, and a plan that reaches
-        # the goal in one period (Gauss-Newton's own step) then overshoots (measured: the
-        # error wandered at 1e-3 e0 for 130 steps on a development keep-out task).
-        c = dataclasses.replace(self.config, u_max=self.config.u_max * s.step_size)
-        # Gauss-Newton's one-period step says how far the goal is; its plan seeds the planner.
-        gn = gauss_newton_step(r0, J, c.damping)
-        # Gauss-Newton's plan: the first plan, and one of MPPI's seeds (iLQR starts from the
-        # last plan alone).
-        gn_plan = gauss_newton_plan(self._rollouts, residuals.poses, residuals.goal, c) \
-            if s.plan is None or c.mpc_planner == "mppi" else None
-        if s.plan is None:
-            plan = gn_plan
-        else:  # last period's plan, one period on (1 / mpc_step of a planned step)
-            plan = s.plan + (np.concatenate([s.plan[1:], s.plan[-1:]]) - s.plan) / c.mpc_step
-        previous = s.command[self.joints]
-        near = s.error < c.decay_below * s.first_error
-        joint_metric = c.mpc_cost == "joint" or (c.mpc_cost == "auto" and near)
-        metric = gauss_newton_metric(J, c.damping) if joint_metric else None
-        cost = PlanCost(c, residuals.goal, previous, residuals.poses, metric)
-        if c.mpc_planner == "mppi":
-            sigma = c.mpc_noise * min(c.u_max, float(np.linalg.norm(gn)))
-            rng = np.random.default_rng([c.mpc_seed, s.iterations])
-            seeds = np.stack([plan, gn_plan, np.zeros_like(plan)])
-            plan = mppi(self._rollouts, residuals.poses, cost, plan, seeds, c, sigma, rng)
-        else:
-            plan = ilqr(self._rollouts, residuals.poses, cost, plan, c)
-        s.plan = plan
-        u = np.zeros(NUM_JOINTS)
-        u[self.joints] = plan[0]
-        return u
-
-
-class PoseProblem:
-    """The residual function r(U) with the poses and goal it was formed from: what a
-    planner needs beyond one step."""
-
-    def __init__(self, residuals, poses, goal):
-        self.residuals, self.poses, self.goal = residuals, poses, goal
-        self.horizon = getattr(residuals, "horizon", 1.0)
-
-    def __call__(self, U):
-        return self.residuals(U)
-
-
-class PoseMPC(PoseController):
-    """The receding-horizon planner as a controller: ``PoseController``'s ports (inputs
-    ``poses`` and ``goal_poses``, (K, 3, 4) in the camera frame; outputs
-    ``joint_velocities`` (7), ``error``, ``done``, ``failed``) and stop rules, with
-    ``MPCLogic``'s command. ``transition`` needs ``rollout`` (``LearnedTransition``,
-    ``KinematicTransition``)."""
-
-    def __init__(self, transition, config: ServoConfig):
-        if not hasattr(transition, "rollout"):
-            raise TypeError(f"PoseMPC plans by rolling its transition forward: "
-                            f"{type(transition).__name__} has no rollout(poses, "
-                            "controls); use a LearnedTransition or KinematicTransition.")
-        super().__init__(transition, config, MPCLogic(config, transition))
-
-    def _residuals(self, context):
-        poses, goal = self._inputs(context)
-        return PoseProblem(self._transition.residuals(poses, goal, self._logic.joints),
-                           np.asarray(poses, float), np.asarray(goal, float))

@@ -113,7 +113,7 @@ def pose_encoder(net, runtime: str = "eager", precision: str = "fp32", batch: in
     if runtime == "openvino_int8":
         if bf16:
             raise ValueError("openvino_int8 runs the layers it does not quantise in fp32: "
-                             "pass precision 'fp32' (in a servo: precision=fp32)")
+                             "pass precision 'fp32' (in a servo: runtime.precision=fp32)")
         calibration = _check_calibration(net, calibration)
     elif calibration is not None:
         raise ValueError(f"calibration is for runtime 'openvino_int8', not {runtime!r}")
@@ -150,8 +150,9 @@ def _check_calibration(net, calibration) -> np.ndarray:
             "runtime 'openvino_int8' needs calibration data to set its int8 ranges: pass "
             f"calibration=<real depth point clouds, an array (N, 3, {c.height}, {c.width})>, "
             "e.g. sepn_drake.control.runtimes.calibration_points('data/sim') from recorded shards; "
-            "in a servo config, calibration_data: <directory of recorded shards> (--servo "
-            "runtime=openvino_int8 precision=fp32 calibration_data=data/sim)")
+            "in a servo config, runtime.calibration_data: <directory of recorded shards> "
+            "(--servo runtime.name=openvino_int8 runtime.precision=fp32 "
+            "runtime.calibration_data=data/sim)")
     calibration = np.asarray(calibration, np.float32)
     if calibration.ndim != 4 or calibration.shape[1:] != (3, c.height, c.width) \
             or not len(calibration):

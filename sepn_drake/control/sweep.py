@@ -164,12 +164,17 @@ def run_records(folder: Path) -> list[dict]:
 
 
 def _sweep_settings(folder: Path) -> tuple[str | None, dict | None]:
-    """A folder's station config (the text of its config.yaml) and --servo overrides."""
+    """A folder's station config (the text of its config.yaml) and --servo overrides (by
+    dotted key: a folder written before ServoConfig was nested has the flat keys, read
+    as their new names)."""
+    from .servo_config import canonical_overrides  # torch: as in _run_one
+
     folder = Path(folder)
     config = folder / "config.yaml"
     overrides = folder / "servo_overrides.json"
     return (config.read_text() if config.exists() else None,
-            json.loads(overrides.read_text()) if overrides.exists() else None)
+            canonical_overrides(json.loads(overrides.read_text()))
+            if overrides.exists() else None)
 
 
 def _check_settings(folder: Path, config_text: str, overrides: dict, what: str) -> None:
@@ -328,23 +333,37 @@ def _format_ms(ms: float) -> str:
 
 
 def parse_overrides(items: list[str]) -> dict:
-    """["stop_below=1e-6", "controlled_joints=[0, 1]", ...] -> {"stop_below": 1e-6, ...}:
-    ServoConfig fields, each value read as YAML and checked as a config file's would be
-    (a ConfigError names the bad key)."""
-    from .controller import ServoConfig  # torch: as in _run_one
+    """["stop.below=1e-6", "controlled_joints=[0, 1]", ...] -> {"stop.below": 1e-6, ...}:
+    ServoConfig settings by dotted key (``servo_config.setting_keys``), each value read as
+    YAML and checked as a config file's would be (a ConfigError names the bad key, and
+    the valid ones for a key that is not a setting)."""
+    from .servo_config import ServoConfig, check_keys, nested  # torch: as in _run_one
 
     lines = []
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep:
             raise ConfigError(f"--servo {item!r}: expected KEY=VALUE")
-        lines.append(f"{key}: {value}")
+        lines.append((key.strip(), value))
     if not lines:
         return {}
-    data = "\n".join(lines)
+    check_keys([key for key, _ in lines])
+    data = _yaml_document(nested(dict(lines)))  # the values' text as a config file has it
     check_document(yaml_load(data=data), ServoConfig, "--servo")
     typed = yaml_load_typed(schema=ServoConfig, data=data, defaults=ServoConfig())
-    return {key: getattr(typed, key) for key in yaml_load(data=data)}
+    return {key: _setting(typed, key) for key, _ in lines}
+
+
+def _yaml_document(tree: dict, indent: str = "") -> str:
+    """{"monitor": {"window": "10"}} -> "monitor:\n  window: 10\n" (values as written)."""
+    return "".join(f"{indent}{k}:\n{_yaml_document(v, indent + '  ')}" if isinstance(v, dict)
+                   else f"{indent}{k}: {v}\n" for k, v in tree.items())
+
+
+def _setting(config, key: str):
+    for part in key.split("."):
+        config = getattr(config, part)
+    return config
 
 
 def _task_settings(task) -> dict:
@@ -454,8 +473,8 @@ def main(argv=None) -> None:
     parser.add_argument("--replays", action="store_true", help="write Meshcat HTML replays")
     parser.add_argument("--task-names", nargs="*", help="run only these tasks")
     parser.add_argument("--servo", nargs="*", metavar="KEY=VALUE",
-                        help="ServoConfig overrides (YAML values), e.g. stop_below=1e-6 "
-                        "monitor_window=0")
+                        help="ServoConfig settings by dotted key (YAML values), e.g. "
+                        "stop.below=1e-6 monitor.window=0 mpc.planner=ilqr")
     parser.add_argument("--shard", default=None,
                         help="i/n: run every n-th job from i (default RANK/WORLD_SIZE from "
                              "torchrun, else 0/1)")
@@ -467,7 +486,7 @@ def main(argv=None) -> None:
     if args.merge:
         results = merge_sweeps(args.merge, args.out)
     else:
-        from .controller import METHODS  # torch: as in _run_one
+        from .servo_config import METHODS  # torch: as in _run_one
 
         try:
             overrides = parse_overrides(args.servo)

@@ -155,7 +155,8 @@ def gauss_newton_path(station, task: ServoTask, rate_hz: float = 30.0) -> np.nda
     servo's path from ``task.start`` to ``task.goal`` (all seven joints, the default
     ServoConfig), each step's velocity integrated over one period within the joint
     limits, as the station's integrator does."""
-    from .controller import ServoConfig, ServoLogic, ServoState  # torch: see sweep.py
+    from .servo_config import ServoConfig  # torch: see sweep.py
+    from .servo_logic import ServoLogic, ServoState
     from .servo_models import KinematicTransition
 
     config = ServoConfig(method="gn", controlled_joints=list(range(7)), rate_hz=rate_hz)

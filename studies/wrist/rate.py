@@ -23,7 +23,7 @@ import numpy as np
 from sepn_drake.config import DIAGRAMS_DIR
 from sepn_drake.control import sweep
 
-VARIANTS = {f"{p}{'' if s is None else f'_j{s}'}": {"precision": p, **(
+VARIANTS = {f"{p}{'' if s is None else f'_j{s}'}": {"runtime.precision": p, **(
     {} if s is None else {"pose_jitter": 1e-6, "pose_jitter_seed": s})}
     for p in ("fp32", "bf16") for s in (None, 1, 2, 3)}
 
@@ -67,7 +67,7 @@ def main(argv=None) -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS),
                         choices=list(VARIANTS))
     parser.add_argument("--servo", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="servo overrides every sweep shares (e.g. monitor_window=0)")
+                        help="servo overrides every sweep shares (e.g. monitor.window=0)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", required=True)
     args = parser.parse_args(argv)

@@ -1,0 +1,229 @@
+"""The servo's settings: ``ServoConfig``, Drake-style dataclasses that load from YAML
+(``yaml_load_typed(schema=ServoConfig, ...)``), with a sub-config per job:
+
+- ``stop``: the stop rules (``StopConfig``);
+- ``monitor``: the model monitor (``monitor.MonitorConfig``);
+- ``runtime``: where and in what precision a learned model runs (``RuntimeConfig``);
+- ``mpc``: PoseMPC's planner (``mpc.MPCConfig``);
+
+and the step's own constants at the top. Overrides (a sweep's ``--servo KEY=VALUE``) name
+a setting by its dotted key, ``monitor.window`` or ``u_max`` (``setting_keys``,
+``apply_overrides``); the flat keys of the config before it was nested (``mpc_horizon``,
+``monitor_window``, ...) are read from old sweep folders (``LEGACY_KEYS``) and refused on
+the command line with their new name.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from ..config import ConfigError
+from ..sim.baxter_model import NUM_JOINTS
+from .monitor import MonitorConfig
+from .mpc import MPCConfig
+from .runtimes import RUNTIMES
+
+# Algorithm 1's two steps, Gauss-Newton and the gradient of the error, and the
+# receding-horizon planner over the transition (PoseMPC, sepn_drake.control.mpc).
+METHODS = ("gn", "backprop", "mpc")
+
+
+@dataclasses.dataclass
+class StopConfig:
+    """When the servo stops: the error below ``below`` x the initial error (converged),
+    after ``max_steps``, or when the error rose ``max_rises`` times in a row. 1e-5 helps
+    the noise-trained depth-only models on a 33-task development set but doubles the clean
+    iterations and never fires under sensor noise (docs/results.md). An initial error below
+    ``min_initial_error`` means the model cannot tell start and goal apart (a collapsed
+    pose space): the servo fails instead of "converging" at step 0."""
+
+    below: float = 1e-4
+    max_steps: int = 200
+    max_rises: int = 10
+    min_initial_error: float = 1e-9
+
+
+@dataclasses.dataclass
+class RuntimeConfig:
+    """How a learned model runs in the closed loop."""
+
+    # Torch's threads (and NumPy's BLAS's, closed_loop.compute_threads): fixed, so that a
+    # task's result does not depend on how many cores or workers ran it.
+    threads: int = 1
+    # Learned models' convolutions: "auto" (bf16 + channels-last where the CPU has bf16
+    # matrix units, else fp32), "fp32" or "bf16".
+    precision: str = "auto"
+    # SE3-Pose-Nets' pose path (the per-frame encoder call) on "eager" PyTorch, or on
+    # "openvino", "onnxruntime" (fp32 only), "openvino_int8" (fp32 only; int8
+    # convolutions, needs calibration_data) or "compile" (torch.compile): the runtimes of
+    # sepn_drake.control.runtimes (pip install -e ".[fast]" for all but compile).
+    name: str = "eager"
+    # Recorded shards (a scripts/collect_data.py directory) at the model's resolution,
+    # whose "val" point clouds calibrate the int8 ranges of "openvino_int8"; read only
+    # for that runtime.
+    calibration_data: str = ""
+
+    def validate(self) -> None:
+        if self.precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"servo runtime.precision {self.precision!r} is not 'auto', "
+                             "'fp32' or 'bf16'.")
+        if self.name not in RUNTIMES:
+            raise ValueError(f"servo runtime.name {self.name!r} is not one of {RUNTIMES}.")
+        if self.name == "openvino_int8" and not self.calibration_data:
+            raise ValueError("servo runtime 'openvino_int8' needs calibration point clouds: "
+                             "set runtime.calibration_data to a directory of recorded "
+                             "shards at the model's resolution (--servo "
+                             "runtime.name=openvino_int8 runtime.precision=fp32 "
+                             "runtime.calibration_data=data/sim).")
+        if self.threads < 1:
+            raise ValueError(f"servo runtime.threads ({self.threads}) must be >= 1.")
+
+
+@dataclasses.dataclass
+class ServoConfig:
+    """Constants of the controller (the original's, with thresholds made relative)."""
+
+    # "gn" (Gauss-Newton), "backprop" (gradient of the error) or "mpc": METHODS.
+    method: str = "gn"
+    # Maximum joint speed (rad/s); the command is u_max * step / ||step||.
+    u_max: float = 1.0
+    # Control rate (Hz); the model predicts one period ahead.
+    rate_hz: float = 30.0
+    # Finite-difference step on the controls and Gauss-Newton damping (lambda).
+    fd_eps: float = 1e-3
+    damping: float = 1e-4
+    # The step size decays by this factor each step once the error is below
+    # decay_below x the initial error (the original: 0.975 once its error fell below 1).
+    decay: float = 0.975
+    decay_below: float = 0.05
+    # Joints the servo moves (0-based, s0..w2); the others get zero velocity.
+    controlled_joints: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2, 3, 4, 5])
+    # Error = error_scale x 0.5 x mean squared residual (the original's x1000).
+    error_scale: float = 1000.0
+    # SE3-Pose-Nets: a PoseFilter between encoder and controller fuses each encoded pose
+    # set with the transition's one-period prediction, weight pose_filter_gain on the
+    # encoder (encoder.PoseFilter); off by default.
+    pose_filter: bool = False
+    pose_filter_gain: float = 0.3
+    # A sensitivity probe, off (0) by default: Gaussian noise of this std (m, and unitless
+    # for the rotation entries) added to every pose a learned encoder returns, seeded by
+    # pose_jitter_seed and the frame itself (servo_models.JitteredPoses). Sweeps with a
+    # few seeds at ~1e-6 (fp32 rounding) tell a servo outcome that holds from one that
+    # turns on the encoder's last bits (docs/results.md).
+    pose_jitter: float = 0.0
+    pose_jitter_seed: int = 0
+    # The goal poses: the pose source's output averaged over this many frames of the goal
+    # scene (each with its own sensor noise; closed_loop.goal_poses).
+    goal_frames: int = 1
+    # Keep-out boxes in the camera frame, [x_min, y_min, z_min, x_max, y_max, z_max] (m),
+    # that no link's true origin may enter: every method's run counts the steps one was
+    # inside as violations (closed_loop.run_task, which adds the task's own boxes), and
+    # PoseMPC's cost keeps its poses' origins out (mpc.keepout_margin, keepout_weight).
+    keepout_boxes: list[list[float]] = dataclasses.field(default_factory=list)
+    stop: StopConfig = dataclasses.field(default_factory=StopConfig)
+    monitor: MonitorConfig = dataclasses.field(default_factory=MonitorConfig)
+    runtime: RuntimeConfig = dataclasses.field(default_factory=RuntimeConfig)
+    mpc: MPCConfig = dataclasses.field(default_factory=MPCConfig)
+
+    def validate(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"servo method {self.method!r} is not one of {METHODS}.")
+        if not 0.0 < self.pose_filter_gain <= 1.0 or self.goal_frames < 1:
+            raise ValueError(f"pose_filter_gain ({self.pose_filter_gain}) must be in (0, 1] "
+                             f"and goal_frames ({self.goal_frames}) >= 1.")
+        if not self.pose_jitter >= 0.0:
+            raise ValueError(f"servo pose_jitter ({self.pose_jitter}) must be >= 0.")
+        self.runtime.validate()
+        self.monitor.validate()
+        self.mpc.validate()  # for every method: a sweep's overrides are shared
+        for i, box in enumerate(self.keepout_boxes):
+            if len(box) != 6 or not np.all(np.isfinite(box)) or \
+                    not np.all(np.less(box[:3], box[3:])):
+                raise ValueError(f"servo keepout_boxes[{i}] = {box} must be [x_min, y_min, "
+                                 "z_min, x_max, y_max, z_max] in the camera frame (m), each "
+                                 "min below its max.")
+        bad = [j for j in self.controlled_joints if not 0 <= j < NUM_JOINTS]
+        if bad or not self.controlled_joints:
+            raise ValueError(f"controlled_joints {self.controlled_joints} must be a non-empty "
+                             f"subset of 0..{NUM_JOINTS - 1}.")
+
+
+def setting_keys(schema=ServoConfig, prefix: str = "") -> list[str]:
+    """Every setting's dotted key: "method", ..., "stop.below", ..., "mpc.horizon"."""
+    keys = []
+    for field in dataclasses.fields(schema):
+        if isinstance(field.default_factory, type) and \
+                dataclasses.is_dataclass(field.default_factory):
+            keys += setting_keys(field.default_factory, f"{prefix}{field.name}.")
+        else:
+            keys.append(prefix + field.name)
+    return keys
+
+
+# The flat ServoConfig's keys that moved into a sub-config (the others kept their name):
+# an old sweep folder's servo_overrides.json is read with them.
+LEGACY_KEYS = {
+    **{f"mpc_{k}": f"mpc.{k}" for k in (
+        "planner", "horizon", "step", "iterations", "samples", "noise", "temperature",
+        "seed", "terminal", "cost", "smoothness", "velocity_limit", "max_accel")},
+    "keepout_margin": "mpc.keepout_margin", "keepout_weight": "mpc.keepout_weight",
+    "stop_below": "stop.below", "max_steps": "stop.max_steps",
+    "max_rises": "stop.max_rises", "min_initial_error": "stop.min_initial_error",
+    "monitor_window": "monitor.window", "monitor_min_skill": "monitor.min_skill",
+    "monitor_min_motion": "monitor.min_motion", "monitor_above": "monitor.above",
+    "threads": "runtime.threads", "precision": "runtime.precision",
+    "runtime": "runtime.name", "calibration_data": "runtime.calibration_data",
+}
+
+
+def check_keys(keys, where: str = "--servo") -> None:
+    """Raises a ConfigError naming the valid keys (and a renamed key's new name) for any
+    of ``keys`` that is not a setting."""
+    valid = setting_keys()
+    for key in keys:
+        if key in valid:
+            continue
+        if key in LEGACY_KEYS:
+            raise ConfigError(f"{where} {key}: the servo setting is now {LEGACY_KEYS[key]} "
+                              f"(ServoConfig is nested); pass {LEGACY_KEYS[key]}=VALUE.")
+        raise ConfigError(f"{where} {key}: not a servo setting; the settings are "
+                          f"{', '.join(valid)}.")
+
+
+def canonical_overrides(overrides: dict) -> dict:
+    """Overrides with the flat config's keys renamed to their dotted keys (an old sweep
+    folder's), the others as they are."""
+    return {LEGACY_KEYS.get(k, k): v for k, v in (overrides or {}).items()}
+
+
+def nested(overrides: dict) -> dict:
+    """{"monitor.window": 0} -> {"monitor": {"window": 0}}: a YAML document's shape."""
+    document = {}
+    for key, value in overrides.items():
+        *path, name = key.split(".")
+        node = document
+        for part in path:
+            node = node.setdefault(part, {})
+        node[name] = value
+    return document
+
+
+def apply_overrides(config: ServoConfig, overrides: dict | None) -> ServoConfig:
+    """A copy of ``config`` with the dotted-key ``overrides`` set (unknown keys refused by
+    name, ``check_keys``); the sub-configs are copies too."""
+    overrides = overrides or {}
+    check_keys(overrides, "servo override")
+    config = _copy(config)
+    for key, value in overrides.items():
+        *path, name = key.split(".")
+        node = config
+        for part in path:
+            node = getattr(node, part)
+        setattr(node, name, value)
+    return config
+
+
+def _copy(config):
+    return dataclasses.replace(config, **{
+        f.name: _copy(getattr(config, f.name)) for f in dataclasses.fields(config)
+        if dataclasses.is_dataclass(getattr(config, f.name))})
