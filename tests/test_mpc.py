@@ -29,7 +29,7 @@ class PointTransition:
     horizon = 1.0
 
     def rollout(self, poses, controls, periods=1.0):
-        out = np.array(poses, float, copy=True)
+        out = np.array(np.broadcast_to(poses, (len(controls), 1, 3, 4)), float)
         out[:, 0, :, 3] += periods * DT * np.asarray(controls, float)[:, :3]
         return out
 

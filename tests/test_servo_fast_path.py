@@ -124,6 +124,7 @@ def test_numpy_rollouts_match_the_torch_transition():
 
     class TorchRollouts:  # the same transition through the torch net
         def rollout(self, poses, controls, periods):
+            poses = np.broadcast_to(poses, (len(controls), *np.shape(poses)[-3:]))
             return transition.predict_batch(poses, controls, periods)
 
     got = Rollouts(transition, range(7), periods=3).trajectories(P, U)

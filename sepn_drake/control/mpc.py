@@ -239,9 +239,10 @@ def gauss_newton_metric(J: np.ndarray, damping: float) -> np.ndarray:
 
 
 class Rollouts:
-    """The transition's batch step over the controlled joints: poses (B, K, 3, 4) and
-    controls (B, n) -> the poses ``periods`` periods later (``rollout`` of a
-    ``LearnedTransition``, in NumPy, or of a ``KinematicTransition``)."""
+    """The transition's batch step over the controlled joints: poses (B, K, 3, 4), or
+    (K, 3, 4) for the same poses under every control, and controls (B, n) -> the poses
+    ``periods`` periods later (``rollout`` of a ``LearnedTransition``, in NumPy, or of a
+    ``KinematicTransition``)."""
 
     def __init__(self, transition, joints, periods: int = 1):
         self._transition = transition
@@ -257,7 +258,7 @@ class Rollouts:
         """X (B, H, K, 3, 4): the poses after each control of the sequences U (B, H, n),
         from the same poses (K, 3, 4): one batched call per planned step."""
         B, H = U.shape[:2]
-        x = np.broadcast_to(np.asarray(poses, float), (B, *np.shape(poses)))
+        x = np.asarray(poses, float)  # every rollout's first step from the same poses
         X = np.empty((B, H, *np.shape(poses)))
         for t in range(H):
             x = X[:, t] = self.step(x, U[:, t])
@@ -274,7 +275,7 @@ def gauss_newton_plan(rollouts: Rollouts, poses, goal, config: "ServoConfig") ->
     plan = np.empty((c.mpc.horizon, n))
 
     def residuals(U):
-        return rollouts.step(np.broadcast_to(x, (len(U), *x.shape)), U) - goal
+        return rollouts.step(x, U) - goal
 
     for t in range(c.mpc.horizon):
         r0, J = finite_difference_jacobian(residuals, n, c.fd_eps)

@@ -174,8 +174,8 @@ class NumpyTransition:
         return se3.pose_to_matrix(x)
 
     def moved(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        """D(P, u) P (B, K, 3, 4) float32 for poses (B, K, 3, 4) and controls (B, 7): the
-        transition's step (as ``se3_torch.compose``)."""
+        """D(P, u) P (B, K, 3, 4) float32 for poses (B, K, 3, 4), or (K, 3, 4) for all, and
+        controls (B, 7): the transition's step (as ``se3_torch.compose``)."""
         P = np.asarray(poses, np.float32)
         D = self.deltas(self.embed_poses(P), controls)
         moved = D[..., :3] @ P
@@ -239,7 +239,8 @@ class LearnedTransition:
     def rollout(self, poses, controls, periods: float = 1.0) -> np.ndarray:
         """``predict_batch`` on the ``NumpyTransition`` (the same poses to ~1e-6): the
         planner's rollouts, dozens of sequential calls a period, each a torch call's
-        overhead (1-2 ms) in torch and a few batched matmuls here."""
+        overhead (1-2 ms) in torch and a few batched matmuls here. ``poses`` (K, 3, 4):
+        the same poses for every control, embedded once."""
         P = np.asarray(poses, np.float32)
         moved = self._numpy.moved(P, controls).astype(np.float64)
         P = P.astype(np.float64)
@@ -315,7 +316,11 @@ class KinematicTransition:
         return out
 
     def rollout(self, poses, controls, periods: float = 1.0) -> np.ndarray:
-        """``predict_batch`` (already NumPy): the planner's rollouts."""
+        """``predict_batch`` (already NumPy): the planner's rollouts; ``poses`` (K, 3, 4):
+        the same poses for every control."""
+        poses = np.asarray(poses, float)
+        if poses.ndim == 3:
+            poses = np.broadcast_to(poses, (len(controls), *poses.shape))
         return self.predict_batch(poses, controls, periods)
 
     def residuals(self, poses, goal_poses, joints):
