@@ -256,9 +256,14 @@ class Rollouts:
 
     def trajectories(self, poses, U) -> np.ndarray:
         """X (B, H, K, 3, 4): the poses after each control of the sequences U (B, H, n),
-        from the same poses (K, 3, 4): one batched call per planned step."""
+        from the same poses (K, 3, 4): one batched call per planned step (a learned
+        transition's ``trajectories``: the controls' share of the net for all at once)."""
         B, H = U.shape[:2]
         x = np.asarray(poses, float)  # every rollout's first step from the same poses
+        if hasattr(self._transition, "trajectories"):
+            full = np.zeros((B, H, NUM_JOINTS))
+            full[..., self.joints] = U
+            return self._transition.trajectories(x, full, self.periods)
         X = np.empty((B, H, *np.shape(poses)))
         for t in range(H):
             x = X[:, t] = self.step(x, U[:, t])

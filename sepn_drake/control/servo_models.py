@@ -150,7 +150,8 @@ class NumpyTransition:
     build time. A servo step's calls are some thirty ops on a handful of rows: ~5-10 us
     each in torch, ~1-2 us in numpy (a batch-7 rollout 85 us against 250). The first output
     layer is split into its pose-embedding and control columns, so that the poses' share is
-    computed once a step (``embed_poses``) for every control tried (``deltas``);
+    computed once a step (``embed_poses``) for every control tried (``deltas``), and the
+    controls' share once for every step of a batch of trajectories (``control_terms``);
     ``moved`` is the whole step for a batch of poses (the planner's rollouts)."""
 
     def __init__(self, transition: nn.Module):
@@ -167,17 +168,25 @@ class NumpyTransition:
         e = _run_layers(self.poses, P.reshape(-1, P.shape[-3] * 12))
         return e @ self._W_poses + self._b
 
-    def deltas(self, embedded: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        """(B, K, 3, 4) deltas D for (B, 7) controls from ``embed_poses``' output."""
+    def control_terms(self, controls: np.ndarray) -> np.ndarray:
+        """(N, 7) controls -> their term of the first output layer (N, width): the poses do
+        not enter it."""
         c = _run_layers(self.control, np.asarray(controls, np.float32))
-        x = _run_layers(self.out, c @ self._W_control + embedded).reshape(len(c), -1, 6)
+        return c @ self._W_control
+
+    def deltas(self, embedded: np.ndarray, controls: np.ndarray, terms=None) -> np.ndarray:
+        """(B, K, 3, 4) deltas D for (B, 7) controls (or their ``control_terms``) from
+        ``embed_poses``' output."""
+        terms = self.control_terms(controls) if terms is None else terms
+        x = _run_layers(self.out, terms + embedded).reshape(len(terms), -1, 6)
         return se3.pose_to_matrix(x)
 
-    def moved(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
+    def moved(self, poses: np.ndarray, controls: np.ndarray, terms=None) -> np.ndarray:
         """D(P, u) P (B, K, 3, 4) float32 for poses (B, K, 3, 4), or (K, 3, 4) for all, and
-        controls (B, 7): the transition's step (as ``se3_torch.compose``)."""
+        controls (B, 7) (or their ``control_terms``): the transition's step (as
+        ``se3_torch.compose``)."""
         P = np.asarray(poses, np.float32)
-        D = self.deltas(self.embed_poses(P), controls)
+        D = self.deltas(self.embed_poses(P), controls, terms)
         moved = D[..., :3] @ P
         moved[..., 3] += D[..., 3]
         return moved
@@ -241,8 +250,25 @@ class LearnedTransition:
         planner's rollouts, dozens of sequential calls a period, each a torch call's
         overhead (1-2 ms) in torch and a few batched matmuls here. ``poses`` (K, 3, 4):
         the same poses for every control, embedded once."""
+        return self._rollout(poses, controls, None, periods)
+
+    def trajectories(self, poses, controls, periods: float = 1.0) -> np.ndarray:
+        """X (B, H, K, 3, 4): the poses after each control of the sequences (B, H, 7), from
+        the same poses (K, 3, 4), each step ``rollout``'s: the controls' share of the net
+        for every step at once (it does not depend on the poses), then one pose step per
+        planned step."""
+        B, H = controls.shape[:2]
+        terms = self._numpy.control_terms(np.reshape(controls, (B * H, -1)))
+        terms = terms.reshape(B, H, -1)
+        X = np.empty((B, H, *np.shape(poses)))
+        x = poses
+        for t in range(H):
+            x = X[:, t] = self._rollout(x, None, terms[:, t], periods)
+        return X
+
+    def _rollout(self, poses, controls, terms, periods: float) -> np.ndarray:
         P = np.asarray(poses, np.float32)
-        moved = self._numpy.moved(P, controls).astype(np.float64)
+        moved = self._numpy.moved(P, controls, terms).astype(np.float64)
         P = P.astype(np.float64)
         return P + (moved - P) * (periods / self.horizon)
 
