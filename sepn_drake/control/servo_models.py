@@ -237,8 +237,8 @@ class LearnedTransition:
     @torch.no_grad()
     def predict_batch(self, poses, controls, periods: float = 1.0) -> np.ndarray:
         """``predict`` for a batch: poses (B, K, 3, 4) and controls (B, 7) -> (B, K, 3, 4),
-        float64, ``periods`` servo periods ahead, in ONE call of the transition net (the
-        planner's rollouts)."""
+        float64, ``periods`` servo periods ahead, in ONE call of the torch transition net
+        (``predict``'s, the PoseFilter's; the planner's ``rollout`` is its NumPy twin)."""
         P = torch.as_tensor(np.asarray(poses), dtype=torch.float32)
         u = torch.as_tensor(np.asarray(controls), dtype=torch.float32)
         moved = se3_torch.compose(self.net.transition(P, u), P).double().numpy()
