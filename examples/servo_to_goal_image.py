@@ -26,14 +26,13 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR, load_station_config
 from sepn_drake.control.closed_loop import (
+    compute_threads,
     goal_configuration,
     load_servo_model,
     servo_config_for,
-    torch_threads,
 )
-from sepn_drake.control.controller import PoseController
+from sepn_drake.control.controller import PoseController, PoseMPC
 from sepn_drake.control.encoder import PoseEncoder
-from sepn_drake.control.mpc import PoseMPC
 from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
 from sepn_drake.sim.station import make_station, set_arm_positions
 from sepn_drake.task_set import load_tasks
@@ -54,8 +53,8 @@ def build(station_config, model, servo_config, goal_cloud, q_goal):
     """Station, live encoder, goal image -> goal encoder, controller -> station."""
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_station(
-        station_config, render_hidden_bodies=False))  # as the servo's: the same images
-    pose_path = LearnedPoses(model.net, servo_config.precision)  # one net for both
+        station_config, render_hidden_bodies=False))  # as the servo's station
+    pose_path = LearnedPoses(model.net, servo_config.runtime.precision)  # one net for both
     encoder = builder.AddNamedSystem("encoder", PoseEncoder(pose_path))
     goal_encoder = builder.AddNamedSystem("goal_encoder", PoseEncoder(pose_path))
     goal_image = builder.AddNamedSystem(
@@ -92,7 +91,7 @@ def main(argv=None) -> dict:
     model = load_servo_model(args.model, config)
     if model.net is None or model.net.config.family != "sepn":
         parser.error(f"--model {args.model} is not an SE3-Pose-Net checkpoint")
-    servo_config = servo_config_for(model, args.method, max_steps=args.max_steps)
+    servo_config = servo_config_for(model, args.method, {"stop.max_steps": args.max_steps})
     task = load_tasks(args.tasks)[args.task]
     q_goal = goal_configuration(task, servo_config)  # w2 held for a six-joint servo
     diagram, station, controller = build(config, model, servo_config,
@@ -103,7 +102,7 @@ def main(argv=None) -> dict:
         simulator.get_mutable_context()), task.start)
     controller_context = controller.GetMyContextFromRoot(simulator.get_context())
     errors = []
-    with torch_threads(servo_config.threads):
+    with compute_threads(servo_config.runtime.threads):
         while not controller.state(controller_context).done:
             # To just before the controller's next step: the one before it has run.
             simulator.AdvanceTo((len(errors) + 1) / servo_config.rate_hz - 1e-9)
