@@ -89,8 +89,8 @@ def test_a_crashed_sweep_resumes_keeping_its_finished_runs(fake_runs, tmp_path):
     redo = fake_runs()
     sweep.main([*ARGS, "--out", str(out)])
     assert redo.calls == [("gn", "task1")]
-    # ... and other --servo overrides are refused by name, for the whole folder.
-    with pytest.raises(sweep.SweepError, match=r"another --servo overrides .*new --out"):
+    # ... and other --servo overrides are refused by name, for the whole folder: one line.
+    with pytest.raises(SystemExit, match=r"error: .*another --servo overrides .*new --out"):
         sweep.main([*ARGS, "--out", str(out), "--servo", "stop.max_steps=5"])
 
 
@@ -126,7 +126,7 @@ def test_shards_split_the_jobs_and_merge_into_one_summary(fake_runs, monkeypatch
 
     # Folders of other settings do not merge; a folder without runs is named.
     sweep.main([*ARGS, "--out", str(tmp_path / "other"), "--servo", "stop.max_steps=5"])
-    with pytest.raises(sweep.SweepError, match="cannot be merged"):
+    with pytest.raises(SystemExit, match="error: .*cannot be merged"):
         sweep.main(["--out", str(tmp_path / "x"), "--merge", str(tmp_path / "a"),
                     str(tmp_path / "other")])
     with pytest.raises(sweep.SweepError, match="holds no finished servo runs"):
@@ -172,7 +172,7 @@ def test_a_killed_sweep_resumes(tmp_path):
 def test_an_unknown_task_name_is_an_error_naming_the_known_ones(fake_runs, tmp_path):
     runs = fake_runs()
     out = tmp_path / "sweep"
-    with pytest.raises(sweep.SweepError, match=r"--task-names task99: not in .*tasks\.yaml, "
+    with pytest.raises(SystemExit, match=r"error: --task-names task99: not in .*tasks\.yaml, "
                        r"whose tasks are task0 task1 .* task10"):
         sweep.main(["--models", "oracle", "--methods", "gn", "--task-names", "task0",
                     "task99", "--out", str(out)])
