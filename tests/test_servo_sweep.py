@@ -129,7 +129,7 @@ def test_shards_split_the_jobs_and_merge_into_one_summary(fake_runs, monkeypatch
     with pytest.raises(SystemExit, match="error: .*cannot be merged"):
         sweep.main(["--out", str(tmp_path / "x"), "--merge", str(tmp_path / "a"),
                     str(tmp_path / "other")])
-    with pytest.raises(sweep.SweepError, match="holds no finished servo runs"):
+    with pytest.raises(SystemExit, match="error: .*holds no finished servo runs"):
         sweep.main(["--out", str(tmp_path / "x"), "--merge", str(tmp_path / "empty")])
 
 
