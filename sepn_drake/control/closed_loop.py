@@ -243,7 +243,8 @@ def build_servo_diagram(station_config, model: ServoModel, servo_config: ServoCo
     servo_config.validate()  # before any data is read for it
     builder = DiagramBuilder()
     # The servo reads the point cloud alone: the bodies the camera never sees stay out of
-    # the renders (the same images, a cheaper render; sim.station.hidden_fixed_bodies).
+    # the renders (the same images to float rounding, a cheaper render;
+    # sim.station.hidden_fixed_bodies).
     station = builder.AddNamedSystem("station", make_station(
         station_config, meshcat=meshcat, noise_seed=noise_seed, render_hidden_bodies=False))
     if model.checkpoint is not None:

@@ -407,9 +407,9 @@ def make_station(config: StationConfig | None = None, meshcat=None, noise_seed: 
     ``noise_seed`` (``set_noise_seeds`` changes it in a Context).
 
     ``render_hidden_bodies=False`` leaves the bodies the camera never sees
-    (``hidden_fixed_bodies``) out of the renders: the same images, a cheaper render (14 of
-    40 geometries, ~18% of a 240x320 depth render; ``docs/station.md``). The servo builds
-    its station so; recording keeps every body.
+    (``hidden_fixed_bodies``) out of the renders: the same images to float rounding, a
+    cheaper render (14 of 40 geometries, ~18% of a 240x320 depth render;
+    ``docs/station.md``). The servo builds its station so; recording keeps every body.
     """
     config = config or StationConfig()
     config.validate()
