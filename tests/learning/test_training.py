@@ -16,7 +16,7 @@ from sepn_drake.learning.models import ModelConfig, build_model
 from sepn_drake.learning.train_config import TrainConfig, load_train_config
 from sepn_drake.learning.training import IterationBatches, TrainingDiverged, compute_losses, train
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def tiny_config(kind="sepn", **kw) -> TrainConfig:

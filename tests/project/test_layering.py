@@ -5,14 +5,14 @@ learning -> control -> benchmarks; a module may import only from its own stage o
 earlier one. Every import is read with ``ast``, function-local ones included (a lazy
 import is still a dependency).
 
-Run as a script (``python tests/test_layering.py``) to print every edge that goes up.
+Run as a script (``python tests/project/test_layering.py``) to print every edge that goes up.
 """
 
 import ast
 from pathlib import Path
 
 PACKAGE = "sepn_drake"
-PACKAGE_DIR = Path(__file__).resolve().parents[1] / PACKAGE
+PACKAGE_DIR = Path(__file__).resolve().parents[2] / PACKAGE
 
 # Stage of each top-level module or subpackage of sepn_drake. visualize.py draws the
 # station's images (it reads sim's part names) for learning and control: just after sim.
