@@ -13,6 +13,7 @@ import torch
 
 from ..control.steps import finite_difference_jacobian, gauss_newton_step
 from ..learning.models import ModelConfig, build_model
+from ..learning.precision import autocast as precision_autocast
 from ..learning.train_config import TrainConfig
 from ..learning.training import compute_losses
 from ..sim import se3_torch
@@ -45,7 +46,7 @@ def _measure(precision, device, height, width, channels, steps, warmup) -> dict:
     config = TrainConfig(model=model.config, precision=precision)
 
     def autocast():
-        return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
+        return precision_autocast(device.type, precision)
 
     def step():
         with autocast():

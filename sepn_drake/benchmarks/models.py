@@ -20,6 +20,7 @@ import torch
 from ..control.runtimes import pose_encoder
 from ..learning.checkpoints import load_model
 from ..learning.models import ModelConfig, build_model
+from ..learning.precision import autocast
 from ..learning.train_config import TrainConfig, load_train_config
 from ..learning.training import compute_losses, train, training_datasets
 from ..sim.baxter_model import NUM_JOINTS
@@ -74,7 +75,7 @@ def train_step_ms(kind: str = "sepn", channels: str = "narrow", height: int = 60
     batch = _batch(batch_size, height, width, channels_last)
 
     def step():
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+        with autocast("cpu", precision):
             out = model(batch)
         loss = compute_losses(out, batch, config)["loss"]
         optimizer.zero_grad(set_to_none=True)

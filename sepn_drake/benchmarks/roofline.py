@@ -19,6 +19,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from ..control.closed_loop import compute_threads
 from ..learning.models import ModelConfig
+from ..learning.precision import autocast
 from ..learning.train_config import TrainConfig
 from ..learning.training import compute_losses
 from .models import _batch, _model
@@ -75,7 +76,7 @@ def _median_s(fn, reps: int) -> float:
 
 
 def _bf16(precision: str):
-    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+    return autocast("cpu", precision)
 
 
 def matmul_gflops(n: int = MATMUL_N, precision: str = "fp32", reps: int = 5) -> float:

@@ -42,7 +42,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..learning.precision import servo_precision
+from ..learning.precision import autocast, servo_precision
 from ..sim import se3
 
 RUNTIMES = ("eager", "compile", "onnxruntime", "openvino", "openvino_int8")
@@ -177,7 +177,7 @@ class Precision:
             net.to(memory_format=torch.channels_last)
 
     def __call__(self):
-        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16)
+        return autocast("cpu", self.name)
 
     def layout(self, points: torch.Tensor) -> torch.Tensor:
         return points.contiguous(memory_format=torch.channels_last) if self.bf16 else points
