@@ -113,10 +113,15 @@ def depth_to_xyz(depth: np.ndarray, K: Intrinsics, rays=None) -> np.ndarray:
     """(H, W) depth in metres -> (3, H, W) float32 points in the camera frame, 0 where none.
     ``rays``: ``pixel_rays(K)``, where the caller keeps them."""
     depth = np.asarray(depth, dtype=np.float32).reshape(K.height, K.width)
-    ok = valid_depth(depth)
-    z = np.where(ok, depth, 0.0).astype(np.float32)
+    # Written in place into one array: the servo converts every frame (fewer passes).
+    xyz = np.empty((3, K.height, K.width), np.float32)
+    z = xyz[2]
+    np.copyto(z, depth)
+    z[~valid_depth(depth)] = 0.0
     ux, uy = pixel_rays(K) if rays is None else rays
-    return np.stack([ux * z, uy * z, z]).astype(np.float32, copy=False)
+    np.multiply(ux, z, out=xyz[0])
+    np.multiply(uy, z, out=xyz[1])
+    return xyz
 
 
 def project(points: np.ndarray, K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
