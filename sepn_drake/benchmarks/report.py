@@ -15,6 +15,12 @@ GOALS = {
     "control_hz_sepn_wide_240x320_bf16": ">= 100 (AMX)",
     "control_hz_sepn_60x80": ">= 500",
     "control_hz_sepn_60x80_bf16": ">= 500",
+    "control_hz_mpc_sepn_60x80": ">= 30",
+    # The closed loop from a 240x320 sensor, simulation and rendering included (issue 29).
+    "loop_hz_240x320_to_60x80": ">= 60",
+    "loop_hz_240x320_to_120x160": ">= 40",
+    "servo_resize_ms_240x320_to_60x80": "<= 0.5",
+    "servo_resize_ms_240x320_to_120x160": "<= 1",
 }
 for _runtime in ("openvino", "onnxruntime", "compile", "openvino_int8"):
     GOALS[f"control_hz_sepn_wide_240x320_{_runtime}"] = ">= 30 (no bf16 units)"
@@ -44,8 +50,9 @@ def markdown(results: dict) -> str:
     rows = results.get("rows", {})
     for name, value in results["results"].items():
         row = rows.get(name, {})
-        lines.append(f"| `{name}` | {value:g} | {row.get('precision', '')} | "
-                     f"{row.get('runtime', '')} | {goal(name)} |")
+        note = results.get("notes", {}).get(name)
+        lines.append(f"| `{name}` | {value:g}{f' ({note})' if note else ''} | "
+                     f"{row.get('precision', '')} | {row.get('runtime', '')} | {goal(name)} |")
     for name, reason in results.get("skipped", {}).items():
         lines.append(f"| `{name}` | skipped: {reason} | | | {goal(name)} |")
     return "\n".join(lines + _roofline(results)) + "\n"

@@ -15,11 +15,9 @@ from ..config import DIAGRAMS_DIR, REPO_ROOT
 from ..control import loop_timing
 from ..control.runtimes import FAST_EXTRA, RUNTIMES, calibration_points, missing_packages
 from ..learning import precision as precision_policy
-from . import collect, control, models, roofline, station
+from . import collect, control, models, report, roofline, station
 
 SIM = str(DIAGRAMS_DIR / "sim.yaml")
-# The closed loop's goals from a 240x320 sensor, Hz, by model image (issue 29).
-LOOP_HZ_GOALS = {(60, 80): 60, (120, 160): 40}
 
 
 def machine_info() -> dict:
@@ -239,7 +237,7 @@ def _control_rows(quick: bool, bf16_skip: str | None, names) -> dict[str, Row]:
 def _loop_rows(quick: bool) -> dict[str, Row]:
     """The closed loop as the user sees it, per servo period (loop_timing.closed_loop_parts):
     a 240x320 sensor feeding the 60x80 and the 120x160 model, each part's ms, the loop's
-    rate (goals: 60 Hz to 60x80, 40 Hz to 120x160) with the part that bounds it, the
+    rate (its goals in ``report.GOALS``) with the part that bounds it, the
     sensor's control rate without simulation (render + resize + step) and the rate where a
     real camera delivers the image (resize + step). One measurement per resolution, shared
     by its rows; the servo's default precision ("auto")."""
@@ -252,8 +250,7 @@ def _loop_rows(quick: bool) -> dict[str, Row]:
 
     def bound(h, w):
         p = parts(h, w)
-        return (f"bounded by {p['bound']} ({p[p['bound']] / p['total']:.0%} of the period;"
-                f" goal >= {LOOP_HZ_GOALS[h, w]} Hz)")
+        return f"bounded by {p['bound']} ({p[p['bound']] / p['total']:.0%} of the period)"
 
     for h, w in ((60, 80), (120, 160)):
         res = f"240x320_to_{h}x{w}"
@@ -320,8 +317,10 @@ def main(argv=None) -> None:
                                           else 3)
         results["rows"][name] = {"precision": row.precision, "runtime": row.runtime,
                                  "seconds": round(time.perf_counter() - t, 1)}
+        target = report.goal(name)
         print(f"{name}: {value:.4g} [{row.precision}, {row.runtime}, "
-              f"{time.perf_counter() - t:.0f} s]", flush=True)
+              f"{time.perf_counter() - t:.0f} s]" + (f" (goal {target})" if target else ""),
+              flush=True)
         if row.flops is not None:
             _add_roofline(results, name, row, value, args.quick)
         if row.note is not None:
