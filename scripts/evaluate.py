@@ -1,12 +1,7 @@
 #!/usr/bin/env python
 """The prediction table and pose-space diagnostics for trained checkpoints.
 
-    python scripts/evaluate.py --checkpoints runs/sepn/best.pt ... --data data/sim \
-        [--noisy-data data/noisy] [--config diagrams/sim.yaml] --out outputs/eval
-
-Without ``--data`` only the pose resolution near the goals of ``--resolution-tasks`` (a
-development task set, never diagrams/tasks.yaml) is measured; ``--resolution-tasks ''``
-skips it.
+The command line is sepn_drake.control.evaluate.main; `python scripts/evaluate.py --help` gives its usage.
 """
 
 from sepn_drake.control.evaluate import main
