@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Records training data from the station into HDF5 shards (see docs/data-format.md).
 
-The command line is sepn_drake.data.collection.main; `python scripts/collect_data.py --help` gives its usage.
+Its command line: sepn_drake.data.collection.main (`python scripts/collect_data.py --help`).
 """
 
 import sys

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """The prediction table and pose-space diagnostics for trained checkpoints.
 
-The command line is sepn_drake.control.evaluate.main; `python scripts/evaluate.py --help` gives its usage.
+Its command line: sepn_drake.control.evaluate.main (`python scripts/evaluate.py --help`).
 """
 
 from sepn_drake.control.evaluate import main

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Servo every (model, method, task) combination and summarise.
 
-The command line is sepn_drake.control.sweep.main; `python scripts/servo_sweep.py --help` gives its usage.
+Its command line: sepn_drake.control.sweep.main (`python scripts/servo_sweep.py --help`).
 """
 
 from sepn_drake.control.sweep import main

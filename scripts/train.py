@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Trains one model on recorded frame pairs.
 
-The command line is sepn_drake.learning.training.main; `python scripts/train.py --help` gives its usage.
+Its command line: sepn_drake.learning.training.main (`python scripts/train.py --help`).
 """
 
 import sys
