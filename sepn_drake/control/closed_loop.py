@@ -43,7 +43,7 @@ from ..sim.camera import CameraGeometry
 from ..sim.station import jitter_camera, joint_limits, make_station, set_arm_positions
 from ..task_set import ServoTask
 from .controller import PointSpaceController, PoseController, PoseMPC
-from .encoder import PoseEncoder, PoseFilter, TruePoses, average_poses
+from .encoder import PoseEncoder, TruePoses
 from .mpc import box_depth
 from .runtimes import calibration_points
 from .servo_config import ServoConfig, apply_overrides
@@ -206,18 +206,7 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
         source, transition = _pose_source(builder, station, model, config)
         system = PoseMPC if config.method == "mpc" else PoseController
         controller = builder.AddNamedSystem("controller", system(transition, config))
-        poses = source.get_output_port()
-        if config.pose_filter:
-            if model.net is None:
-                raise ValueError("pose_filter fuses a learned encoder's poses with its "
-                                 "transition; the oracle's true poses need none.")
-            fuse = builder.AddNamedSystem("pose_filter", PoseFilter(
-                transition, config.rate_hz, config.pose_filter_gain))
-            builder.Connect(poses, fuse.GetInputPort("poses"))
-            builder.Connect(controller.GetOutputPort("joint_velocities"),
-                            fuse.GetInputPort("joint_velocities"))
-            poses = fuse.GetOutputPort("poses")
-        builder.Connect(poses, controller.GetInputPort("poses"))
+        builder.Connect(source.get_output_port(), controller.GetInputPort("poses"))
         return controller, controller.GetInputPort("goal_poses"), source.get_output_port()
     if config.method == "mpc":
         raise ValueError(f"servo method 'mpc' plans over an SE3-Pose-Net's transition or the "
@@ -339,27 +328,22 @@ def goal_configuration(task: ServoTask, config: ServoConfig) -> np.ndarray:
     return target_q
 
 
-# The goal scene's frames are numbered from here: their sensor noise is drawn apart from
-# the run's own frames (noise.NoisyDepthImage draws by frame number).
+# The goal scene's frame is numbered this: its sensor noise is drawn apart from the run's
+# own frames (noise.NoisyDepthImage draws by frame number).
 GOAL_FRAME_OFFSET = 1_000_000
 
 
 def _fix_goal(loop: ServoLoop, context, target_q: np.ndarray, start,
-              frames: int = 1, fps: float = 30.0) -> None:
-    """The goal: what the goal source gives with the arm at ``target_q``, averaged over
-    ``frames`` frames of the goal scene (each its own sensor noise), computed once and
-    fixed on the goal input; the arm is then put at ``start`` at time 0."""
+              fps: float = 30.0) -> None:
+    """The goal: what the goal source gives with the arm at ``target_q`` (one frame of the
+    goal scene, its own sensor noise), computed once and fixed on the goal input; the arm
+    is then put at ``start`` at time 0."""
     station_context = loop.station.GetMyMutableContextFromRoot(context)
     source_context = loop.goal_source.get_system().GetMyContextFromRoot(context)
     set_arm_positions(loop.station, station_context, target_q)
-    goals = []
-    for k in range(frames):
-        context.SetTime((GOAL_FRAME_OFFSET + k) / fps)
-        goals.append(np.array(loop.goal_source.Eval(source_context), copy=True))
+    context.SetTime(GOAL_FRAME_OFFSET / fps)
+    goal = np.array(loop.goal_source.Eval(source_context), copy=True)
     context.SetTime(0.0)
-    # Link poses (4x4, the point-space goal) are exact: no average needed.
-    noisy = frames > 1 and goals[0].shape[-2:] == (3, 4)
-    goal = average_poses(goals).astype(goals[0].dtype) if noisy else goals[0]
     set_arm_positions(loop.station, station_context, start)
     loop.goal_input.FixValue(context, goal)
 
@@ -454,8 +438,7 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
     target_q = goal_configuration(task, config)
     # The goal's encoding too runs on the servo's threads: its sums follow the thread count.
     with compute_threads(config.runtime.threads):
-        _fix_goal(loop, context, target_q, task.start, config.goal_frames,
-                  station_config.camera.fps)
+        _fix_goal(loop, context, target_q, task.start, station_config.camera.fps)
         run = ServoRun(loop, simulator, 1.0 / config.rate_hz)
         start = time.perf_counter()
         if meshcat is not None:

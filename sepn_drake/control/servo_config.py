@@ -99,11 +99,6 @@ class ServoConfig:
     controlled_joints: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2, 3, 4, 5])
     # Error = error_scale x 0.5 x mean squared residual (the original's x1000).
     error_scale: float = 1000.0
-    # SE3-Pose-Nets: a PoseFilter between encoder and controller fuses each encoded pose
-    # set with the transition's one-period prediction, weight pose_filter_gain on the
-    # encoder (encoder.PoseFilter); off by default.
-    pose_filter: bool = False
-    pose_filter_gain: float = 0.3
     # A sensitivity probe, off (0) by default: Gaussian noise of this std (m, and unitless
     # for the rotation entries) added to every pose a learned encoder returns, seeded by
     # pose_jitter_seed and the frame itself (servo_models.JitteredPoses). Sweeps with a
@@ -111,9 +106,6 @@ class ServoConfig:
     # turns on the encoder's last bits (docs/results.md).
     pose_jitter: float = 0.0
     pose_jitter_seed: int = 0
-    # The goal poses: the pose source's output averaged over this many frames of the goal
-    # scene (each with its own sensor noise; closed_loop.goal_poses).
-    goal_frames: int = 1
     # Keep-out boxes in the camera frame, [x_min, y_min, z_min, x_max, y_max, z_max] (m),
     # that no link's true origin may enter: every method's run counts the steps one was
     # inside as violations (closed_loop.run_task, which adds the task's own boxes), and
@@ -127,9 +119,6 @@ class ServoConfig:
     def validate(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"servo method {self.method!r} is not one of {METHODS}.")
-        if not 0.0 < self.pose_filter_gain <= 1.0 or self.goal_frames < 1:
-            raise ValueError(f"pose_filter_gain ({self.pose_filter_gain}) must be in (0, 1] "
-                             f"and goal_frames ({self.goal_frames}) >= 1.")
         if not self.pose_jitter >= 0.0:
             raise ValueError(f"servo pose_jitter ({self.pose_jitter}) must be >= 0.")
         self.runtime.validate()

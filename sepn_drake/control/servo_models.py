@@ -228,17 +228,12 @@ class LearnedTransition:
 
         return _TorchResidual(fn, joints, self.horizon, numpy_fn)
 
-    def predict(self, poses, command) -> np.ndarray:
-        """The poses (K, 3, 4) one servo period after ``poses`` under the joint velocities
-        ``command`` (7,): the transition's step, scaled from its horizon to one period as
-        the controller's monitor scales it."""
-        return self.predict_batch(np.asarray(poses)[None], np.asarray(command)[None])[0]
-
     @torch.no_grad()
     def predict_batch(self, poses, controls, periods: float = 1.0) -> np.ndarray:
-        """``predict`` for a batch: poses (B, K, 3, 4) and controls (B, 7) -> (B, K, 3, 4),
-        float64, ``periods`` servo periods ahead, in ONE call of the torch transition net
-        (``predict``'s, the PoseFilter's; the planner's ``rollout`` is its NumPy twin)."""
+        """Poses (B, K, 3, 4) and controls (B, 7) -> the poses (B, K, 3, 4), float64,
+        ``periods`` servo periods ahead (the transition's step scaled from its horizon, as
+        the controller's monitor scales it), in ONE call of the torch transition net: the
+        reference the planner's ``rollout``, its NumPy twin, is checked against."""
         P = torch.as_tensor(np.asarray(poses), dtype=torch.float32)
         u = torch.as_tensor(np.asarray(controls), dtype=torch.float32)
         moved = se3_torch.compose(self.net.transition(P, u), P).double().numpy()

@@ -193,6 +193,12 @@ def test_servo_overrides_by_dotted_key_and_an_old_folders_flat_keys(fake_runs, t
         sweep.parse_overrides(["max_steps=5"])
     with pytest.raises(sweep.ConfigError, match="monitor.window must be an integer"):
         sweep.parse_overrides(["monitor.window=ten"])
+    # The sensor-levers study's pose filter and multi-frame goal, removed in issue 28.
+    for removed in ("pose_filter=true", "pose_filter_gain=0.3", "goal_frames=5"):
+        key = removed.partition("=")[0]
+        with pytest.raises(sweep.ConfigError, match=rf"--servo {key}: not a servo setting; "
+                           r"the settings are method, .*monitor\.window"):
+            sweep.parse_overrides([removed])
 
     out = tmp_path / "old"
     first = fake_runs()
