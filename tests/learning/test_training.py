@@ -317,7 +317,10 @@ def test_ranks_take_slices_of_one_global_batch_and_resume_with_as_many(tmp_path)
 
 @pytest.mark.slow
 def test_ddp_two_processes_end_with_identical_weights(tmp_path):
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    # The file runs as a script under torchrun: tests/ (its helper modules) on its path.
+    helpers = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "OMP_NUM_THREADS": "1",
+           "PYTHONPATH": os.pathsep.join(filter(None, [helpers, os.environ.get("PYTHONPATH")]))}
     proc = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
          __file__, str(tmp_path)], capture_output=True, text=True, timeout=240, env=env)
