@@ -24,7 +24,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
-from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR, load_station_config
+from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, load_station_config
 from sepn_drake.control.closed_loop import (
     compute_threads,
     goal_configuration,
@@ -34,8 +34,9 @@ from sepn_drake.control.closed_loop import (
 from sepn_drake.control.controller import PoseController, PoseMPC
 from sepn_drake.control.encoder import PoseEncoder
 from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
+from sepn_drake.learning.checkpoints import CheckpointError
 from sepn_drake.sim.station import make_station, set_arm_positions
-from sepn_drake.task_set import load_tasks
+from sepn_drake.task_set import TaskError, load_tasks
 
 # The best depth-only model, chosen on development sets (studies/wrist, docs/results.md).
 DEPTH_ONLY = MODELS_DIR / "checkpoints" / "wrist" / "sepn_relative100.pt"
@@ -87,12 +88,18 @@ def main(argv=None) -> dict:
     parser.add_argument("--task", type=int, default=0, help="start and goal: this task's")
     parser.add_argument("--max-steps", type=int, default=200)
     args = parser.parse_args(argv)
-    config = load_station_config(args.config)
-    model = load_servo_model(args.model, config)
+    try:  # a bad file, model or task number: one line naming it
+        config = load_station_config(args.config)
+        model = load_servo_model(args.model, config)
+        tasks = load_tasks(args.tasks)
+    except (ConfigError, CheckpointError, TaskError, FileNotFoundError) as e:
+        parser.error(str(e))
     if model.net is None or model.net.config.family != "sepn":
         parser.error(f"--model {args.model} is not an SE3-Pose-Net checkpoint")
+    if not 0 <= args.task < len(tasks):
+        parser.error(f"--task {args.task}: {args.tasks} holds tasks 0 to {len(tasks) - 1}")
     servo_config = servo_config_for(model, args.method, {"stop.max_steps": args.max_steps})
-    task = load_tasks(args.tasks)[args.task]
+    task = tasks[args.task]
     q_goal = goal_configuration(task, servo_config)  # w2 held for a six-joint servo
     diagram, station, controller = build(config, model, servo_config,
                                          goal_point_cloud(config, q_goal), q_goal)

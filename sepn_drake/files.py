@@ -37,3 +37,14 @@ def write_atomically(path: str | Path, data) -> None:
         tmp.unlink(missing_ok=True)
         raise
     fsync_dir(path.parent)
+
+
+def check_output_file(path: str | Path) -> str:
+    """'' if a file can be written at ``path`` (its folder exists and ``path`` is no
+    folder), else why not: a command checks before its work, not after it."""
+    path = Path(path)
+    if path.is_dir():
+        return f"{path} is a folder: give a file name"
+    if not path.parent.is_dir():
+        return f"{path.parent} does not exist: make the folder first or write elsewhere"
+    return ""

@@ -12,6 +12,7 @@ import time
 import torch
 
 from ..control.steps import finite_difference_jacobian, gauss_newton_step
+from ..files import check_output_file, write_atomically
 from ..learning.models import ModelConfig, build_model
 from ..learning.precision import autocast as precision_autocast
 from ..learning.train_config import TrainConfig
@@ -111,11 +112,12 @@ def main(argv=None) -> None:
     parser.add_argument("--channels", default="wide")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args(argv)
+    if args.json and (problem := check_output_file(args.json)):
+        parser.error(f"--json {problem}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         parser.error("no CUDA device here; pass --device cpu to try the script on the CPU.")
     result = run(args.device, args.height, args.width, args.channels, args.steps,
                  max(1, args.steps // 4))
     print(json.dumps(result, indent=1))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=1)
+        write_atomically(args.json, json.dumps(result, indent=1).encode())

@@ -14,6 +14,7 @@ import torch
 from ..config import DIAGRAMS_DIR, REPO_ROOT
 from ..control import loop_timing
 from ..control.runtimes import FAST_EXTRA, RUNTIMES, calibration_points, missing_packages
+from ..files import check_output_file, write_atomically
 from ..learning import precision as precision_policy
 from . import collect, control, models, report, roofline, station
 
@@ -296,6 +297,8 @@ def main(argv=None) -> None:
     parser.add_argument("--only", nargs="*", help="run only these benchmarks")
     parser.add_argument("--data", help="recorded shards, for data_wait_fraction")
     args = parser.parse_args(argv)
+    if args.json and (problem := check_output_file(args.json)):
+        parser.error(f"--json {problem}")
     table = benchmarks(args.quick, args.data, args.only)
     names = args.only or list(table)
     unknown = set(names) - set(table)
@@ -330,8 +333,7 @@ def main(argv=None) -> None:
     _derived(results["results"])
     print(f"total: {results['seconds']:.0f} s (goal <= 600 s)")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
+        write_atomically(args.json, json.dumps(results, indent=1).encode())
 
 
 def _add_roofline(results: dict, name: str, row: Row, ms: float, quick: bool) -> None:

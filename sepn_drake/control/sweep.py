@@ -352,6 +352,10 @@ def parse_overrides(items: list[str]) -> dict:
     data = _yaml_document(nested(dict(lines)))  # the values' text as a config file has it
     check_document(yaml_load(data=data), ServoConfig, "--servo")
     typed = yaml_load_typed(schema=ServoConfig, data=data, defaults=ServoConfig())
+    try:  # a value of the right type may still be no valid setting: say so before any run
+        typed.validate()
+    except ValueError as e:
+        raise ConfigError(f"--servo {' '.join(items)}: {e}") from None
     return {key: _setting(typed, key) for key, _ in lines}
 
 

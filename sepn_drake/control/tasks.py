@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import DIAGRAMS_DIR, dump_yaml, load_station_config
+from ..config import DIAGRAMS_DIR, ConfigError, dump_yaml, load_station_config
 from ..sim.baxter_model import PART_NAMES
 from ..sim.station import (
     MIN_LINK_PIXELS,
@@ -200,7 +200,10 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=2018)
     parser.add_argument("-n", type=int, default=11)
     args = parser.parse_args(argv)
-    config = load_station_config(args.config)
+    try:
+        config = load_station_config(args.config)
+    except ConfigError as e:
+        parser.error(str(e))
     generate, what = FAMILIES[args.family]
     task_set = generate(make_station(config), config.sampling, args.n, args.seed)
     header = ("# The servoing tasks: start and goal right-arm joint positions (rad, s0..w2).\n"

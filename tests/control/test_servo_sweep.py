@@ -193,6 +193,9 @@ def test_servo_overrides_by_dotted_key_and_an_old_folders_flat_keys(fake_runs, t
         sweep.parse_overrides(["max_steps=5"])
     with pytest.raises(sweep.ConfigError, match="monitor.window must be an integer"):
         sweep.parse_overrides(["monitor.window=ten"])
+    # A value of the right type that is no valid setting: named before anything runs.
+    with pytest.raises(sweep.ConfigError, match=r"--servo mpc\.planner=foo: .*'mppi' or 'ilqr'"):
+        sweep.parse_overrides(["mpc.planner=foo"])
     # The sensor-levers study's pose filter and multi-frame goal, removed in issue 28.
     for removed in ("pose_filter=true", "pose_filter_gain=0.3", "goal_frames=5"):
         key = removed.partition("=")[0]
