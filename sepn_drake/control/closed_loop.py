@@ -142,7 +142,7 @@ def servo_config_for(model: ServoModel, method: str,
     """Top six joints for models without joint angles, all seven with (and the oracle).
     A depth-only SE3-Pose-Net servos with the model monitor off (``monitor.window`` 0): on
     the development sets the monitor stopped runs that went on to converge without it
-    (issue 27, ``docs/results.md``); ``monitor.window`` in ``overrides`` turns it back on.
+    (issue 27, ``studies/wrist/README.md``); ``monitor.window`` in ``overrides`` turns it back on.
     ``overrides``: settings by dotted key (``{"stop.max_steps": 8}``, ``servo_config``)."""
     joints = list(range(7)) if model.joint_angles else list(range(6))
     config = ServoConfig(method=method, controlled_joints=joints)

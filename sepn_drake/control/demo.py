@@ -20,7 +20,7 @@ from .sweep import model_label, plot_convergence
 
 # Trained by this project's pipeline at the CPU default (see models/checkpoints/README.md):
 # the SE3-Pose-Net with joint angles, the shipped model that servos every task
-# (docs/results.md); sepn_cpu_60x80.pt is the depth-only one.
+# (docs/results.md); wrist/sepn_relative100.pt is the best depth-only one.
 SHIPPED_MODEL = MODELS_DIR / "checkpoints" / "sepn_ja_cpu_60x80.pt"
 
 

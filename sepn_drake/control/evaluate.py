@@ -1,4 +1,4 @@
-"""The evaluate command (``scripts/evaluate.py``): the prediction table and pose-space
+r"""The evaluate command (``scripts/evaluate.py``): the prediction table and pose-space
 diagnostics for trained checkpoints. It sits in control because one of its measures is
 the servo's own: the pose resolution of the encoder near a development set's goals
 (``encoder_resolution``); the rest is ``learning.evaluation``.

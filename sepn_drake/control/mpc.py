@@ -234,7 +234,7 @@ class PlanCost:
 
 def gauss_newton_metric(J: np.ndarray, damping: float) -> np.ndarray:
     """M (n, m) = (J J^T + damping I)^-1 J: minus Gauss-Newton's step for a residual r is
-    M r (``controller.gauss_newton_step``), the joint motion that cancels r."""
+    M r (``steps.gauss_newton_step``), the joint motion that cancels r."""
     return np.linalg.solve(J @ J.T + damping * np.eye(len(J)), J)
 
 

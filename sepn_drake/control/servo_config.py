@@ -34,9 +34,9 @@ class StopConfig:
     """When the servo stops: the error below ``below`` x the initial error (converged),
     after ``max_steps``, or when the error rose ``max_rises`` times in a row. 1e-5 helps
     the noise-trained depth-only models on a 33-task development set but doubles the clean
-    iterations and never fires under sensor noise (docs/results.md). An initial error below
-    ``min_initial_error`` means the model cannot tell start and goal apart (a collapsed
-    pose space): the servo fails instead of "converging" at step 0."""
+    iterations and never fires under sensor noise (studies/depth_only_ablation). An
+    initial error below ``min_initial_error`` means the model cannot tell start and goal
+    apart (a collapsed pose space): the servo fails instead of "converging" at step 0."""
 
     below: float = 1e-4
     max_steps: int = 200
@@ -103,7 +103,7 @@ class ServoConfig:
     # for the rotation entries) added to every pose a learned encoder returns, seeded by
     # pose_jitter_seed and the frame itself (servo_models.JitteredPoses). Sweeps with a
     # few seeds at ~1e-6 (fp32 rounding) tell a servo outcome that holds from one that
-    # turns on the encoder's last bits (docs/results.md).
+    # turns on the encoder's last bits (studies/jitter_rule).
     pose_jitter: float = 0.0
     pose_jitter_seed: int = 0
     # Keep-out boxes in the camera frame, [x_min, y_min, z_min, x_max, y_max, z_max] (m),

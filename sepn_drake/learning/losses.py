@@ -79,7 +79,7 @@ def centroid_grounding_loss(poses: torch.Tensor, masks: torch.Tensor,
     mask-weighted centroid c_k of its points, mean over parts and pairs of |t_k - c_k|^2.
 
     The paper's Discussion suggests grounding the pose space; this keeps it from collapsing
-    to constants (docs/results.md). Pixels without depth are ignored; parts covering less
+    to constants (studies/cpu_recipe). Pixels without depth are ignored; parts covering less
     than one pixel of mask are left out (their centroid is undefined).
     """
     weights = masks.float() * has_depth(points)[:, None]  # (B, K, H, W)

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..sim.station import joint_limits, make_station, set_arm_positions
 
-CONTROLLED_JOINTS = 6  # w2 is practically invisible in depth (docs/results.md)
+CONTROLLED_JOINTS = 6  # w2 is practically invisible in depth (studies/sensor_levers)
 
 
 def render_near_goals(station_config, goals, samples: int = 32, max_deg: float = 1.0,

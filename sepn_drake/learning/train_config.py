@@ -23,7 +23,7 @@ class TrainConfig:
     # "adamw": weight decay decoupled from Adam's step; "adam": weight decay added to the
     # gradient (L2), as PyTorch's Adam does. Under "adam" a layer whose loss gradient is
     # far below weight_decay * w shrinks by ~learning_rate per step whatever its size (the
-    # baselines' weakly driven control paths: docs/results.md).
+    # baselines' weakly driven control paths: studies/table1).
     optimizer: str = "adamw"
     # The learning rate is multiplied by lr_decay at each of these iterations.
     lr_milestones: list[int] = dataclasses.field(default_factory=lambda: [75000])

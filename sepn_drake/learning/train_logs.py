@@ -16,7 +16,7 @@ LOSS_FIELDS = ["loss", "loss_3d", "loss_pose", "loss_ground", "loss_link", "loss
 def gradient_groups(model) -> dict[str, list]:
     """The model's parameters by part (encoder, decoders, heads, and each embedding of the
     vector inputs), for the training log's gradient norms: a part whose norm falls to ~0
-    has stopped learning (docs/results.md: the baselines' control paths)."""
+    has stopped learning (studies/table1: the baselines' control paths)."""
     groups: dict[str, list] = {}
     for name, p in model.named_parameters():
         parts = name.split(".")

@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """One convergence figure (the paper's Fig. 5 analog) from one or more servo sweeps.
 
-    python studies/table1/convergence_figure.py outputs/sweep_a outputs/sweep_b --out docs/fig5.png
+    python studies/table1/convergence_figure.py outputs/sweep_a outputs/sweep_b \\
+        --out docs/figures/fig5_sensor.png
 
 Each sweep folder is what ``scripts/servo_sweep.py`` wrote (summary.csv and runs/). Every
 curve is the mean absolute error of the top six joints (s0..w1, the joints every model
