@@ -11,6 +11,7 @@ import time
 
 import torch
 
+from ..config import NUM_JOINTS
 from ..control.steps import finite_difference_jacobian, gauss_newton_step
 from ..files import check_output_file, write_atomically
 from ..learning.models import ModelConfig, build_model
@@ -18,7 +19,6 @@ from ..learning.precision import autocast as precision_autocast
 from ..learning.train_config import TrainConfig
 from ..learning.training import compute_losses
 from ..sim import se3_torch
-from ..sim.baxter_model import NUM_JOINTS
 from .models import _batch
 
 

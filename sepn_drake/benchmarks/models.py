@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..config import NUM_JOINTS
 from ..control.runtimes import pose_encoder
 from ..learning.checkpoints import load_model
 from ..learning.models import ModelConfig, build_model
 from ..learning.precision import autocast
 from ..learning.train_config import TrainConfig, load_train_config
 from ..learning.training import compute_losses, train, training_datasets
-from ..sim.baxter_model import NUM_JOINTS
 from .control import _observations
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from ..sim.baxter_model import NUM_JOINTS
+from ..config import NUM_JOINTS
 from .servo_config import ServoConfig
 from .servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
 from .servo_models import point_cloud_problem

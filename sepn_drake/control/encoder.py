@@ -5,7 +5,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from ..sim.baxter_model import NUM_JOINTS
+from ..config import NUM_JOINTS
 from .servo_models import point_cloud_problem
 
 

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..sim.baxter_model import NUM_JOINTS
+from ..config import NUM_JOINTS
 from .steps import finite_difference_jacobian, gauss_newton_step
 
 if TYPE_CHECKING:  # servo_config holds an MPCConfig: a runtime import would be circular

@@ -17,9 +17,8 @@ import dataclasses
 
 import numpy as np
 
-from ..config import ConfigError
+from ..config import NUM_JOINTS, ConfigError
 from ..learning.precision import check_precision
-from ..sim.baxter_model import NUM_JOINTS
 from .monitor import MonitorConfig
 from .mpc import MPCConfig
 from .runtimes import RUNTIMES

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from ..sim.baxter_model import NUM_JOINTS
+from ..config import NUM_JOINTS
 from . import monitor
 from .mpc import PlanCost, Rollouts, gauss_newton_metric, gauss_newton_plan, ilqr, mppi
 from .servo_config import ServoConfig

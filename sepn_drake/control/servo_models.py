@@ -22,8 +22,8 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS
 from ..sim import se3, se3_torch
-from ..sim.baxter_model import NUM_JOINTS, RIGHT_ARM_JOINTS
 from ..sim.ground_truth import flow_from_link_poses
 from ..sim.station import arm_instance, arm_link_bodies
 from .runtimes import Precision, pose_encoder

@@ -37,10 +37,16 @@ from pydrake.common.yaml import yaml_load, yaml_load_typed
 from pydrake.geometry import StartMeshcat
 from tqdm import tqdm
 
-from ..config import DIAGRAMS_DIR, ConfigError, check_document, dump_yaml, load_station_config
+from ..config import (
+    DIAGRAMS_DIR,
+    NUM_JOINTS,
+    ConfigError,
+    check_document,
+    dump_yaml,
+    load_station_config,
+)
 from ..data.collection import parse_shard_spec
 from ..files import write_atomically
-from ..sim.baxter_model import NUM_JOINTS
 from ..task_set import TaskError, load_tasks
 
 

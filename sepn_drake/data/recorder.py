@@ -17,9 +17,8 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
-from ..config import StationConfig
+from ..config import NUM_JOINTS, StationConfig
 from ..files import fsync_dir
-from ..sim.baxter_model import NUM_JOINTS
 from ..sim.camera import CameraGeometry
 from ..sim.ground_truth import NUM_PARTS
 from ..sim.noise import noisy_depth

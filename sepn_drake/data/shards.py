@@ -17,8 +17,8 @@ import numpy as np
 import yaml
 
 from .. import __version__
-from ..config import StationConfig, dump_yaml
-from ..sim.baxter_model import NUM_JOINTS, PART_NAMES, RIGHT_ARM_JOINTS
+from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS, StationConfig, dump_yaml
+from ..sim.baxter_model import PART_NAMES
 from ..sim.ground_truth import NUM_PARTS
 
 FORMAT_VERSION = 2  # 2: model-resolution points and part moments from a sensor-resolution render

@@ -27,10 +27,11 @@ import torch
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import spearmanr
 
+from ..config import NUM_JOINTS
 from ..data.dataset import FramePairDataset, batches, collate
 from ..data.sampling import sample_configurations
 from ..sim import se3, se3_torch
-from ..sim.baxter_model import NUM_JOINTS, PART_NAMES
+from ..sim.baxter_model import PART_NAMES
 from ..sim.ground_truth import NUM_PARTS
 from ..sim.station import joint_limits, make_station, set_arm_positions
 from ..visualize import part_image_rgb

@@ -24,8 +24,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..config import NUM_JOINTS
 from ..sim import se3_torch
-from ..sim.baxter_model import NUM_JOINTS
 from .precision import full_precision
 
 KINDS = ("sepn", "sepn_ja", "se3net", "se3net_ja", "flow", "flow_ja")

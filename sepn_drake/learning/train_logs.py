@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from ..sim.baxter_model import NUM_JOINTS
+from ..config import NUM_JOINTS
 from .pose_resolution import CONTROLLED_JOINTS
 
 LOSS_FIELDS = ["loss", "loss_3d", "loss_pose", "loss_ground", "loss_link", "loss_diff",

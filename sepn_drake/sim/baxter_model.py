@@ -34,9 +34,8 @@ from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from tqdm import tqdm
 
-# The model's settings and the arm's joints belong to the base layer (config.py); NUM_JOINTS
-# is re-exported for the stages that read it with the model's other names.
-from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS, BaxterModelConfig  # noqa: F401
+# The model's settings and the arm's joints belong to the base layer (config.py).
+from ..config import RIGHT_ARM_JOINTS, BaxterModelConfig
 
 # Bump when the conversion below changes what it writes.
 MODEL_FORMAT_VERSION = 5

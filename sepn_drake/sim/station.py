@@ -57,8 +57,8 @@ from pydrake.systems.primitives import (
 )
 from pydrake.systems.sensors import ImageLabel16I, RgbdSensor
 
-from ..config import StationConfig, dump_yaml
-from .baxter_model import NUM_JOINTS, PART_NAMES, RIGHT_ARM_JOINTS, baxter_urdf
+from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS, StationConfig, dump_yaml
+from .baxter_model import PART_NAMES, baxter_urdf
 from .camera import RENDERER, CameraGeometry, drake_camera_config, look_at
 from .ground_truth import part_ids_from_labels
 from .noise import NoisyCommandChannel, NoisyDepthImage, jittered_camera_pose

@@ -9,13 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sepn_drake.sim.baxter_model import (
-    RIGHT_ARM_JOINTS,
-    BaxterModelConfig,
-    ModelBuildError,
-    baxter_urdf,
-    example_robot_data_baxter,
-)
+from sepn_drake.config import RIGHT_ARM_JOINTS, BaxterModelConfig
+from sepn_drake.sim.baxter_model import ModelBuildError, baxter_urdf, example_robot_data_baxter
 
 
 def _copy_description(tmp_path):
