@@ -23,7 +23,7 @@ import torch
 import torch.nn as nn
 
 from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS
-from ..sim import se3, se3_torch
+from ..sim import se3
 from ..sim.ground_truth import flow_from_link_poses
 from ..sim.station import arm_instance, arm_link_bodies
 from .runtimes import Precision, pose_encoder
@@ -228,21 +228,11 @@ class LearnedTransition:
 
         return _TorchResidual(fn, joints, self.horizon, numpy_fn)
 
-    @torch.no_grad()
-    def predict_batch(self, poses, controls, periods: float = 1.0) -> np.ndarray:
-        """Poses (B, K, 3, 4) and controls (B, 7) -> the poses (B, K, 3, 4), float64,
-        ``periods`` servo periods ahead (the transition's step scaled from its horizon, as
-        the controller's monitor scales it), in ONE call of the torch transition net: the
-        reference the planner's ``rollout``, its NumPy twin, is checked against."""
-        P = torch.as_tensor(np.asarray(poses), dtype=torch.float32)
-        u = torch.as_tensor(np.asarray(controls), dtype=torch.float32)
-        moved = se3_torch.compose(self.net.transition(P, u), P).double().numpy()
-        P = P.double().numpy()
-        return P + (moved - P) * (periods / self.horizon)
-
     def rollout(self, poses, controls, periods: float = 1.0) -> np.ndarray:
-        """``predict_batch`` on the ``NumpyTransition`` (the same poses to ~1e-6): the
-        planner's rollouts, dozens of sequential calls a period, each a torch call's
+        """The poses ``periods`` servo periods ahead (the transition's step scaled from its
+        horizon) for each of the controls (B, 7), on the ``NumpyTransition`` (the torch
+        net's poses to ~1e-6, ``tests/control/test_servo_fast_path.py``): the planner's
+        rollouts, dozens of sequential calls a period, each a torch call's
         overhead (1-2 ms) in torch and a few batched matmuls here. ``poses`` (K, 3, 4):
         the same poses for every control, embedded once."""
         return self._rollout(poses, controls, None, periods)

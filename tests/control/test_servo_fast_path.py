@@ -109,10 +109,21 @@ def test_servo_residual_calls_and_gradient_agree():
     np.testing.assert_allclose(r(np.zeros((1, 6)))[0], r0, atol=1e-6)
 
 
+@torch.no_grad()
+def torch_predict(net, horizon, poses, controls, periods):
+    """Poses (B, K, 3, 4) and controls (B, 7) -> the poses ``periods`` servo periods ahead,
+    float64, in one call of the torch transition net: the reference for the NumPy one."""
+    P = torch.tensor(np.asarray(poses), dtype=torch.float32)
+    u = torch.tensor(np.asarray(controls), dtype=torch.float32)
+    moved = se3_torch.compose(net.transition(P, u), P).double().numpy()
+    P = P.double().numpy()
+    return P + (moved - P) * (periods / horizon)
+
+
 def test_numpy_rollouts_match_the_torch_transition():
     """PoseMPC's rollouts on the NumPy transition: every pose of 64 trajectories over the
     default horizon, each step 3 periods (the default move blocking), within 1e-5 of the
-    same rollouts through the torch net (``predict_batch``), on the shipped +JA weights."""
+    same rollouts through the torch net (``torch_predict``), on the shipped +JA weights."""
     from sepn_drake.control.mpc import Rollouts
 
     net, _ = load_model(CHECKPOINTS / "sepn_ja_cpu_60x80.pt")
@@ -125,12 +136,12 @@ def test_numpy_rollouts_match_the_torch_transition():
     class TorchRollouts:  # the same transition through the torch net
         def rollout(self, poses, controls, periods):
             poses = np.broadcast_to(poses, (len(controls), *np.shape(poses)[-3:]))
-            return transition.predict_batch(poses, controls, periods)
+            return torch_predict(net, transition.horizon, poses, controls, periods)
 
     got = Rollouts(transition, range(7), periods=3).trajectories(P, U)
     expected = Rollouts(TorchRollouts(), range(7), periods=3).trajectories(P, U)
     assert got.shape == (64, 8, *P.shape) and got.dtype == np.float64
     assert np.abs(got[:, -1] - P).max() > 0.01  # the rollouts move the poses
     np.testing.assert_allclose(got, expected, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(step(P[None], U[:1, 0]), transition.predict_batch(
-        P[None], U[:1, 0], 3), atol=1e-6, rtol=0)
+    np.testing.assert_allclose(step(P[None], U[:1, 0]), torch_predict(
+        net, transition.horizon, P[None], U[:1, 0], 3), atol=1e-6, rtol=0)
