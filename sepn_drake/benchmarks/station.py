@@ -7,10 +7,10 @@ from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
 from ..data.sampling import sample_configurations
-from ..sim.camera import CameraGeometry, depth_to_xyz, pixel_rays
+from ..sim.camera import depth_to_xyz, pixel_rays
 from ..sim.ground_truth import visibility_mask
 from ..sim.resize import average_points, flow_from_part_moments
-from ..sim.station import joint_limits, make_station, set_arm_positions
+from ..sim.station import camera_geometry, joint_limits, make_station, set_arm_positions
 
 
 def _config(config_path, height, width, sensor=None):
@@ -63,7 +63,7 @@ def station_fps(config_path, height: int, width: int, frames: int = 100,
     context = simulator.get_mutable_context()
     set_arm_positions(station, context, config.arm.initial_positions)
     command = station.GetInputPort("baxter.velocity_command")
-    K = CameraGeometry.from_config(config.camera).model
+    K = camera_geometry(station).model
     dt = 1.0 / config.camera.fps
     ports = [station.GetOutputPort(n) for n in ("camera.point_cloud_image", "camera.part_image",
                                                 "baxter.link_poses_in_camera",
@@ -104,7 +104,7 @@ def servo_resize_ms(config_path, height: int, width: int, sensor=(240, 320),
     context = station.CreateDefaultContext()
     set_arm_positions(station, context, config.arm.initial_positions)
     depth = station.GetOutputPort("sensor.depth_image").Eval(context).data[:, :, 0].copy()
-    geometry = CameraGeometry.from_config(config.camera)
+    geometry = camera_geometry(station)
     K, factor = geometry.sensor, geometry.factor
     rays = pixel_rays(K)
     times = []

@@ -11,9 +11,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from ..config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, dump_yaml, load_station_config
-from ..sim.camera import CameraGeometry
 from ..sim.ground_truth import flow_from_link_poses, visibility_mask
-from ..sim.station import make_station, set_arm_positions
+from ..sim.station import camera_geometry, make_station, set_arm_positions
 from ..task_set import TaskError, load_tasks
 from ..visualize import save_diagram_drawing, save_frame_figure
 from .sweep import model_label, plot_convergence
@@ -79,7 +78,7 @@ def run_station_demo(config_path, out_dir, duration: float = 2.0, meshcat_replay
     simulator.AdvanceTo(t_first + 2 * dt)
     second = _snapshot(station, station_context)
     simulator.AdvanceTo(max(duration, t_first + 2 * dt))
-    K = CameraGeometry.from_config(config.camera).model
+    K = camera_geometry(station).model
     first["flow"] = flow_from_link_poses(first["points"], first["parts"], first["poses"],
                                          second["poses"])
     visible = visibility_mask(first["points"], first["parts"], first["flow"],

@@ -19,11 +19,11 @@ from pydrake.systems.analysis import Simulator
 
 from ..config import NUM_JOINTS, StationConfig
 from ..files import fsync_dir
-from ..sim.camera import CameraGeometry
 from ..sim.ground_truth import NUM_PARTS
 from ..sim.noise import noisy_depth
 from ..sim.resize import area_resize
 from ..sim.station import (
+    camera_geometry,
     command_in_frame,
     jitter_camera,
     make_station,
@@ -62,7 +62,7 @@ class Recorder:
         self.camera = self.station.GetSubsystemByName("camera")
         self.camera_context = self.camera.GetMyMutableContextFromRoot(self.context)
         self.X_WC = np.asarray(self.camera.GetX_PB(self.camera_context).GetAsMatrix4())
-        self.geometry = CameraGeometry.from_config(config.camera)
+        self.geometry = camera_geometry(self.station)
         self.intrinsics, self.sensor_intrinsics = self.geometry.model, self.geometry.sensor
         self.dt = 1.0 / config.camera.fps
         self.motions = MotionGenerator(config, self.plant, self.plant.GetVelocityUpperLimits(),

@@ -154,6 +154,7 @@ class AreaResize(LeafSystem):
 
     def __init__(self, geometry: CameraGeometry):
         super().__init__()
+        self.geometry = geometry  # the station's camera geometry (station.camera_geometry)
         sensor, model = geometry.sensor, geometry.model
         self._sensor, self._factor = sensor, geometry.factor
         h, w = model.height, model.width

@@ -436,6 +436,12 @@ def station_plant(station):
     return station.GetSubsystemByName("plant")
 
 
+def camera_geometry(station) -> CameraGeometry:
+    """The sensor's and the model image's intrinsics the station was built with (made
+    once, in ``make_station``, and held by its resize)."""
+    return station.GetSubsystemByName("resize").geometry
+
+
 def arm_instance(plant):
     return plant.GetJointByName(RIGHT_ARM_JOINTS[0]).model_instance()
 
