@@ -327,10 +327,10 @@ def _verify_main(out: str) -> int:
         shards = list_shards(out)
         bad = verify(out)
     except ShardError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"collect_data.py: error: {e}", file=sys.stderr)
         return 2
     if not shards:
-        print(f"error: no shards (shard-*.h5) in {out}.", file=sys.stderr)
+        print(f"collect_data.py: error: no shards (shard-*.h5) in {out}.", file=sys.stderr)
         return 1
     for path, problem in bad.items():
         print(f"BAD {path}: {problem}")
@@ -360,8 +360,9 @@ def main(argv=None) -> int:
     blocked = _file_in_the_way(args.out)
     if blocked is not None:
         where = "" if blocked == Path(args.out) else f": {blocked}"
-        print(f"error: --out {args.out}{where} is a file, not a directory: pass the directory "
-              "for the shards (one that does not exist is made).", file=sys.stderr)
+        print(f"collect_data.py: error: --out {args.out}{where} is a file, not a directory: "
+              "pass the directory for the shards (one that does not exist is made).",
+              file=sys.stderr)
         return 2
     single_threaded_rendering()
     _CTRL_C.hit = False
@@ -374,10 +375,10 @@ def main(argv=None) -> int:
         result = collect(config, args.out, args.frames, workers=args.workers, shard=shard,
                          show_progress=not args.no_progress)
     except ViewError as e:
-        print(f"error: {args.config}: {e}", file=sys.stderr)
+        print(f"collect_data.py: error: {args.config}: {e}", file=sys.stderr)
         return 2
     except (ShardError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"collect_data.py: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted: finished shards are kept; rerun the same command to resume.",

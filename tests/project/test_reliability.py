@@ -340,8 +340,8 @@ def test_collect_script_names_an_out_that_is_a_file(tmp_path, below):
     proc = run_script("collect_data.py", "--out", out, "--frames", "10", "--no-progress")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines() == [
-        f"error: --out {out}{f': {path}' if below else ''} is a file, not a directory: pass "
-        "the directory for the shards (one that does not exist is made)."]
+        f"collect_data.py: error: --out {out}{f': {path}' if below else ''} is a file, not a "
+        "directory: pass the directory for the shards (one that does not exist is made)."]
     assert path.read_text() == "not a folder"
 
 
