@@ -311,11 +311,17 @@ def failure_counts(records) -> dict:
     return counts
 
 
+def blind_joints(records) -> list[str]:
+    """The joints the records' blind failures name ("blind (w0)" -> "w0"), sorted."""
+    return sorted({r["failure"][7:-1] for r in records
+                   if r.get("failure", "").startswith("blind")})
+
+
 def _failure_counts(records) -> str:
     if any("failure" not in r for r in records):  # runs recorded before the classes
         return "n/a"
     c = failure_counts(records)
-    blind = sorted({r["failure"][7:-1] for r in records if r["failure"].startswith("blind")})
+    blind = blind_joints(records)
     text = f"{c['near miss']} / {c['blind']}{' (' + ', '.join(blind) + ')' if blind else ''}" \
         f" / {c['stopped early']}"
     return text + (f" (+{c['keep-out']} keep-out)" if c["keep-out"] else "")

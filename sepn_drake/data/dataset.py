@@ -206,9 +206,7 @@ class FramePairDataset(Dataset):
         state["_groups"] = {}
         return state
 
-    def _file(self, s: int):
-        if self._pid != os.getpid():  # forked (DataLoader worker): never share HDF5 handles
-            self._files, self._groups, self._pid = {}, {}, os.getpid()
+    def _file(self, s: int):  # after __getitem__'s fork check: handles of this process
         f = self._files.get(s)
         if f is None:
             try:

@@ -201,6 +201,15 @@ def relative_link_loss(poses: torch.Tensor, link_poses: torch.Tensor) -> torch.T
     return d.square().sum((-1, -2)).mean()
 
 
+def relative_link_distances(poses: torch.Tensor, link_poses: torch.Tensor) -> torch.Tensor:
+    """Per frame and joint of ``RELATIVE_LINKS``, the angle (degrees, (B, J)) between pose
+    channel k's rotation relative to channel k-1 and link k's relative to link k-1: what
+    ``relative_link_loss`` penalises, as an error to read."""
+    P, T = link_channels(poses, link_poses)
+    return torch.rad2deg(se3_torch.rotation_angle_between(relative_rotations(P[..., :3]),
+                                                          relative_rotations(T[..., :3])))
+
+
 def link_metric_loss(poses: torch.Tensor, link_poses: torch.Tensor,
                      share: float = 0.5) -> torch.Tensor:
     """Beyond the paper (privileged link poses): a pose space that cannot fold a joint.

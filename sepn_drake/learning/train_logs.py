@@ -81,11 +81,13 @@ class TrainLogs:
         self.val = CsvLog(out_dir / "val_log.csv", val_fields, keep)
         self.board = tensorboard_writer(out_dir)
 
-    def train_row(self, row: dict, terms: dict, grads: dict) -> None:
+    def train_row(self, row: dict, grads: dict) -> None:
+        """A training row (its loss terms already floats) to the CSV and TensorBoard."""
         self.train.write(row)
         if self.board:
-            for k, v in terms.items():
-                self.board.add_scalar(f"train/{k}", v.item(), row["iteration"])
+            for k in LOSS_FIELDS:
+                if k in row:
+                    self.board.add_scalar(f"train/{k}", row[k], row["iteration"])
             for k, v in grads.items():
                 self.board.add_scalar(f"gradients/{k.removeprefix('grad_')}", v,
                                       row["iteration"])

@@ -149,7 +149,7 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
                        "data_wait_fraction": round(waited / max(now - t_log, 1e-9), 4),
                        **{k: v.item() for k, v in terms.items()}, **grads}
                 t_log, waited = now, 0.0
-                logs.train_row(row, terms, grads)
+                logs.train_row(row, grads)
                 bar.set_postfix(loss=f"{row['loss']:.4g}")
             if done % config.val_every == 0 or done == config.iterations:
                 _validate(run, val_loader, logs, done)

@@ -24,34 +24,37 @@ import torch
 from sepn_drake.data.dataset import FramePairDataset, batches
 from sepn_drake.learning import losses
 from sepn_drake.learning.checkpoints import load_model
-from sepn_drake.sim import se3_torch
 from sepn_drake.sim.baxter_model import PART_NAMES
 
 LINKS = PART_NAMES  # link k is the one joint k turns
 
 
+def sample(dataset, pairs: int) -> list[dict]:
+    """The frames every checkpoint is measured on, read once: ``pairs`` spread evenly over
+    the recording, in batches of 32, with what the measure reads."""
+    indices = np.unique(np.linspace(0, len(dataset) - 1, pairs).astype(int))
+    return [{k: b[k] for k in ("points", "joint_angles", "poses")}
+            for b in batches(dataset, indices, 32)]
+
+
 @torch.no_grad()
-def link_errors(path: str, dataset, pairs: int) -> dict:
+def link_errors(path: str, dataset, frames: list[dict]) -> dict:
     model, checkpoint = load_model(path, resolution=dataset.resolution,
                                    intrinsics=dataset.intrinsics)
     model.eval()
-    indices = np.unique(np.linspace(0, len(dataset) - 1, pairs).astype(int))
     rotation, translation, relative = [], [], []
-    for batch in batches(dataset, indices, 32):
+    for batch in frames:
         q = batch["joint_angles"] if model.config.joint_angles else None
         poses = model.poses(batch["points"], q).float()
         r, t = losses.link_pose_distances(poses, batch["poses"])
-        P, T = losses.link_channels(poses, batch["poses"])
-        rel = se3_torch.rotation_angle_between(losses.relative_rotations(P[..., :3]),
-                                               losses.relative_rotations(T[..., :3]))
         rotation.append(r)
         translation.append(t)
-        relative.append(torch.rad2deg(rel))
+        relative.append(losses.relative_link_distances(poses, batch["poses"]))
     rot = torch.cat(rotation).mean(0).tolist()
     rel = torch.cat(relative).mean(0).tolist()
     upper = max(rot[:4])
     return {"checkpoint": path, "iteration": checkpoint.get("iteration"),
-            "frames": len(indices),
+            "frames": sum(len(b["points"]) for b in frames),
             "link_rotation_deg": dict(zip(LINKS, rot, strict=True)),
             "link_translation_cm": dict(zip(LINKS, torch.cat(translation).mean(0).tolist(),
                                             strict=True)),
@@ -84,9 +87,10 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     dataset = FramePairDataset(args.data, split=None)
+    frames = sample(dataset, args.pairs)
     rows = []
     for path in args.checkpoints:
-        rows.append(link_errors(path, dataset, args.pairs))
+        rows.append(link_errors(path, dataset, frames))
         print(markdown(rows[-1:]).splitlines()[-1], flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

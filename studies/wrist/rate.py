@@ -38,8 +38,7 @@ def rate(records_by_variant: dict) -> dict:
             "per_sweep": dict(zip(records_by_variant, counts, strict=True)),
             "original_mean": float(np.mean(original)),
             "failures": sweep.failure_counts(every),
-            "blind_joints": sorted({r["failure"][7:-1] for r in every
-                                    if r.get("failure", "").startswith("blind")}),
+            "blind_joints": sweep.blind_joints(every),
             "mean_final_error_deg": float(np.mean([r["final_mean_error_deg"] for r in every]))}
 
 
