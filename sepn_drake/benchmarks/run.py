@@ -214,7 +214,6 @@ def _control_rows(quick: bool, bf16_skip: str | None, names) -> dict[str, Row]:
                     # PoseMPC's step (its rollouts on the NumPy transition), interleaved
                     # with Gauss-Newton's (control_hz_sepn_60x80).
                     rows["control_hz_mpc_sepn_60x80"] = ("60x80", "sepn", "narrow", "mpc")
-                if precision == "fp32":
                     # The flow net servos in fp32 only: its controls enter before the bf16
                     # decoder, and the finite-difference Jacobian drowns in bf16 rounding
                     # (servo_models.PointSpaceModel).

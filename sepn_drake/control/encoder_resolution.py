@@ -16,7 +16,7 @@ from .servo_models import LearnedPoses
 
 
 def resolution_rows(checkpoints: list[str], station_config, tasks_path,
-                    precision: str = "auto", samples: int = 32) -> list[dict]:
+                    samples: int = 32) -> list[dict]:
     """Pose resolution near the goals of the tasks in ``tasks_path`` (``pose_resolution``)
     for each SE3-Pose-Net checkpoint made for the station's camera, as the servo encodes
     (``LearnedPoses``), and for the true link poses; the renders are shared. Every
@@ -33,7 +33,7 @@ def resolution_rows(checkpoints: list[str], station_config, tasks_path,
                   ") gives another image: pass its --config", flush=True)
             continue
         check_checkpoint(checkpoint, (K.height, K.width), K, where=str(path))  # same camera
-        encoders[path] = (checkpoint["model_config"]["kind"], LearnedPoses(model, precision))
+        encoders[path] = (checkpoint["model_config"]["kind"], LearnedPoses(model))
     goals = [t.goal for t in load_tasks(tasks_path)]
     renders = render_near_goals(station_config, goals, samples)
     rows = [{"model": "true link poses", "checkpoint": "-", "tasks": str(tasks_path),

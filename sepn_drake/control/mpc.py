@@ -173,7 +173,7 @@ class PlanCost:
         reference = np.mean(np.square(residual if metric is None else metric @ residual))
         # Keep-out is checked at every period between the planned steps too (mpc.step > 1),
         # from ``start`` (the current poses): a link must not jump a box.
-        self.start = None if start is None else np.asarray(start, float)[:, :3, 3]
+        self.start = np.asarray(start, float)[:, :3, 3]
         self.substeps = c.mpc.step
         self.goal = np.asarray(goal, float)
         self.reference = max(float(reference), 1e-300)
@@ -194,7 +194,7 @@ class PlanCost:
         cost = tracking @ self.weights + self.smoothness * np.square(steps).sum((1, 2))
         if len(self.boxes):
             origins = X[..., :3, 3]
-            if self.substeps > 1 and self.start is not None:
+            if self.substeps > 1:
                 before = np.concatenate([np.broadcast_to(self.start, origins[:, :1].shape),
                                          origins[:, :-1]], 1)
                 f = np.arange(1, self.substeps + 1)[:, None, None, None, None] / self.substeps

@@ -296,12 +296,6 @@ class KinematicTransition:
         self._K2 = self._K @ self._K
         self._p_BM = X_BM[:, :3, 3]
 
-    def predict(self, poses: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        """(B, 7, 3, 4) link poses after one period of each of the (B, 7) controls."""
-        controls = np.asarray(controls, float)
-        return self.predict_batch(np.broadcast_to(poses, (len(controls), *np.shape(poses))),
-                                  controls)
-
     def predict_batch(self, poses: np.ndarray, controls: np.ndarray,
                       periods: float = 1.0) -> np.ndarray:
         """(B, 7, 3, 4) link poses ``periods`` periods after each of the (B, 7, 3, 4) poses
@@ -327,8 +321,8 @@ class KinematicTransition:
         return out
 
     def rollout(self, poses, controls, periods: float = 1.0) -> np.ndarray:
-        """``predict_batch`` (already NumPy): the planner's rollouts; ``poses`` (K, 3, 4):
-        the same poses for every control."""
+        """``predict_batch`` (already NumPy): the residuals' and the planner's rollouts;
+        ``poses`` (K, 3, 4): the same poses for every control."""
         poses = np.asarray(poses, float)
         if poses.ndim == 3:
             poses = np.broadcast_to(poses, (len(controls), *poses.shape))
@@ -339,7 +333,7 @@ class KinematicTransition:
             U = np.asarray(U, float)
             controls = np.zeros((len(U), NUM_JOINTS))
             controls[:, joints] = U
-            predicted = self.predict(np.asarray(poses, float), controls)
+            predicted = self.rollout(poses, controls)
             return (predicted - goal_poses).reshape(len(U), -1)
 
         return r

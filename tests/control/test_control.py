@@ -321,7 +321,7 @@ def test_kinematic_transition_is_the_plants_kinematics(station, sim_config):
     set_arm_positions(station, context, q)
     poses = link_poses.Eval(context)[:, :3, :].copy()
     controls = np.random.default_rng(0).uniform(-1, 1, (3, 7))
-    predicted = transition.predict(poses, controls)
+    predicted = transition.rollout(poses, controls)
     for u, prediction in zip(controls, predicted, strict=True):
         set_arm_positions(station, context, q + u / 30)
         np.testing.assert_allclose(prediction, link_poses.Eval(context)[:, :3, :], atol=1e-12)

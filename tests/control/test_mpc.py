@@ -202,8 +202,8 @@ def test_rollouts_are_the_kinematic_transitions_steps(station):
     U = np.random.default_rng(0).uniform(-1, 1, (3, 4, 7))
     X = Rollouts(transition, range(7)).trajectories(P, U)
     x = P
-    for t in range(4):  # one rollout, step by step, through the single-pose predict
-        x = transition.predict(x, U[1, t][None])[0]
+    for t in range(4):  # one rollout, step by step, one pose set at a time
+        x = transition.rollout(x, U[1, t][None])[0]
     np.testing.assert_allclose(X[1, -1], x, atol=1e-12)
 
 
