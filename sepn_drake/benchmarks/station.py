@@ -7,9 +7,8 @@ from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
 from ..data.sampling import sample_configurations
-from ..sim.camera import depth_to_xyz, pixel_rays
 from ..sim.ground_truth import visibility_mask
-from ..sim.resize import average_points, flow_from_part_moments
+from ..sim.resize import flow_from_part_moments
 from ..sim.station import camera_geometry, joint_limits, make_station, set_arm_positions
 
 
@@ -97,19 +96,16 @@ def servo_camera_fps(config_path, height: int, width: int, frames: int = 100,
 def servo_resize_ms(config_path, height: int, width: int, sensor=(240, 320),
                     repeats: int = 200) -> float:
     """Milliseconds of the servo's resize alone (a rendered sensor depth image -> the
-    model's point cloud: ``depth_to_xyz`` with kept rays and ``average_points``), the
-    median of ``repeats``."""
+    model's point cloud: the station's ``AreaResize.points``), the median of ``repeats``."""
     config = _config(config_path, height, width, sensor)
     station = make_station(config)
     context = station.CreateDefaultContext()
     set_arm_positions(station, context, config.arm.initial_positions)
     depth = station.GetOutputPort("sensor.depth_image").Eval(context).data[:, :, 0].copy()
-    geometry = camera_geometry(station)
-    K, factor = geometry.sensor, geometry.factor
-    rays = pixel_rays(K)
+    resize = station.GetSubsystemByName("resize")
     times = []
     for _ in range(repeats + 5):
         start = time.perf_counter()
-        average_points(depth_to_xyz(depth, K, rays), factor)
+        resize.points(depth)
         times.append(time.perf_counter() - start)
     return float(np.median(times[5:]) * 1e3)

@@ -21,6 +21,8 @@ rendered, one-hot moments.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
@@ -53,15 +55,25 @@ def average_points(xyz: np.ndarray, factor: int) -> np.ndarray:
     return (_block_sums(xyz, factor, np.float64) * inv).astype(np.float32)
 
 
-def area_resize(depth: np.ndarray, parts: np.ndarray, sensor: Intrinsics, factor: int) -> dict:
+@functools.lru_cache(maxsize=8)
+def _block_index(H: int, W: int, factor: int) -> np.ndarray:
+    """(H * W,) the model pixel (block) each sensor pixel falls in: made once per size."""
+    rows, cols = np.divmod(np.arange(H * W), W)
+    block = (rows // factor) * (W // factor) + cols // factor
+    block.flags.writeable = False
+    return block
+
+
+def area_resize(depth: np.ndarray, parts: np.ndarray, sensor: Intrinsics, factor: int,
+                rays=None) -> dict:
     """Sensor depth (H, W, metres; 0 or inf = none) and part ids (H, W) -> the model's
-    ``points``, ``parts``, ``part_share`` and ``part_moments`` (module docstring)."""
+    ``points``, ``parts``, ``part_share`` and ``part_moments`` (module docstring).
+    ``rays``: ``pixel_rays(sensor)``, where the caller keeps them."""
     H, W = sensor.height, sensor.width
     h, w = H // factor, W // factor
-    xyz = depth_to_xyz(depth, sensor).reshape(3, -1)  # float32, 0 where no depth
+    xyz = depth_to_xyz(depth, sensor, rays).reshape(3, -1)  # float32, 0 where no depth
     valid = xyz[2] > 0
-    rows, cols = np.divmod(np.arange(H * W), W)
-    block = (rows // factor) * w + cols // factor
+    block = _block_index(H, W, factor)
     # One bin per (block, part) over the valid pixels: counts and point sums in one pass.
     key = (block * (NUM_PARTS + 1) + np.asarray(parts, np.int64).ravel())[valid]
     bins = h * w * (NUM_PARTS + 1)
@@ -180,13 +192,17 @@ class AreaResize(LeafSystem):
         self.DeclareAbstractOutputPort(
             "depth_image", lambda: AbstractValue.Make(ImageDepth32F(w, h)), self._calc_depth)
 
+    def points(self, depth: np.ndarray) -> np.ndarray:
+        """The servo's point cloud (3, h, w) of a sensor depth image (H, W)."""
+        return average_points(depth_to_xyz(depth, self._sensor, self._rays), self._factor)
+
     def _calc(self, context, output):
         output.set_value(area_resize(self._depth.Eval(context).data[:, :, 0],
-                                     self._parts.Eval(context), self._sensor, self._factor))
+                                     self._parts.Eval(context), self._sensor, self._factor,
+                                     self._rays))
 
     def _calc_points(self, context, output):
-        xyz = depth_to_xyz(self._depth.Eval(context).data[:, :, 0], self._sensor, self._rays)
-        output.set_value(average_points(xyz, self._factor))
+        output.set_value(self.points(self._depth.Eval(context).data[:, :, 0]))
 
     def _calc_depth(self, context, output):
         output.get_mutable_value().mutable_data[:, :, 0] = self._points.Eval(context)[2]
