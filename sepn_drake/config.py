@@ -241,9 +241,6 @@ class StationConfig:
     noise: NoiseConfig = dataclasses.field(default_factory=NoiseConfig)
 
     def validate(self) -> None:
-        c = self.camera
-        if c.sensor_width or c.sensor_height:  # 0 = the model's size, one ray a pixel
-            sensor_factor(c.sensor_width, c.sensor_height, c.width, c.height)
         n_q = NUM_JOINTS
         for name, value, n in (("arm.kp", self.arm.kp, n_q), ("arm.kd", self.arm.kd, n_q),
                                ("arm.initial_positions", self.arm.initial_positions, n_q),
@@ -275,13 +272,8 @@ class StationConfig:
             raise ValueError("noise.command_latency_frames must be >= 0.")
         if self.camera.width <= 0 or self.camera.height <= 0:
             raise ValueError("camera.width and camera.height must be positive.")
-        sw, sh = sensor_size(self.camera)
-        f = sw // self.camera.width
-        if f < 1 or sw != f * self.camera.width or sh != f * self.camera.height:
-            raise ValueError(
-                f"camera.sensor_width x camera.sensor_height ({sw}x{sh}) must be the model's "
-                f"camera.width x camera.height ({self.camera.width}x{self.camera.height}) "
-                "times one integer, e.g. 320x240 for 80x60 (or 0 for the model's size).")
+        # A sensor size of 0 is the model's (factor 1, one ray a pixel).
+        sensor_factor(*sensor_size(self.camera), self.camera.width, self.camera.height)
         if self.arm.time_step <= 0 or self.arm.command_period <= 0:
             raise ValueError("arm.time_step and arm.command_period must be positive.")
 

@@ -9,7 +9,7 @@ sets.
 import dataclasses
 from pathlib import Path
 
-from .config import DIAGRAMS_DIR, load_yaml
+from .config import DIAGRAMS_DIR, NUM_JOINTS, load_yaml
 
 
 @dataclasses.dataclass
@@ -41,8 +41,9 @@ def load_tasks(path: str | Path = DIAGRAMS_DIR / "tasks.yaml") -> list[ServoTask
     for i, task in enumerate(task_set.tasks):
         task.name = task.name or f"task{i}"
         for key in ("start", "goal"):
-            if len(getattr(task, key)) != 7:
-                raise TaskError(f"{path}: {task.name}.{key} must have 7 joint positions.")
+            if len(getattr(task, key)) != NUM_JOINTS:
+                raise TaskError(f"{path}: {task.name}.{key} must have {NUM_JOINTS} joint "
+                                "positions.")
         for j, box in enumerate(task.keepout):
             if len(box) != 6 or not all(lo < hi for lo, hi in zip(box[:3], box[3:])):
                 raise TaskError(f"{path}: {task.name}.keepout[{j}] = {box} must be [x_min, "

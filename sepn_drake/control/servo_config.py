@@ -13,6 +13,7 @@ a setting by its dotted key, ``monitor.window`` or ``u_max`` (``setting_keys``,
 the command line with their new name.
 """
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -200,7 +201,7 @@ def apply_overrides(config: ServoConfig, overrides: dict | None) -> ServoConfig:
     name, ``check_keys``); the sub-configs are copies too."""
     overrides = overrides or {}
     check_keys(overrides, "servo override")
-    config = _copy(config)
+    config = copy.deepcopy(config)
     for key, value in overrides.items():
         *path, name = key.split(".")
         node = config
@@ -209,8 +210,3 @@ def apply_overrides(config: ServoConfig, overrides: dict | None) -> ServoConfig:
         setattr(node, name, value)
     return config
 
-
-def _copy(config):
-    return dataclasses.replace(config, **{
-        f.name: _copy(getattr(config, f.name)) for f in dataclasses.fields(config)
-        if dataclasses.is_dataclass(getattr(config, f.name))})

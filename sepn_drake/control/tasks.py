@@ -6,11 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import DIAGRAMS_DIR, ConfigError, dump_yaml, load_station_config
+from ..config import DIAGRAMS_DIR, RIGHT_ARM_JOINTS, ConfigError, dump_yaml, load_station_config
 from ..sim.baxter_model import PART_NAMES
 from ..sim.station import (
     MIN_LINK_PIXELS,
-    RIGHT_ARM_JOINTS,
     joint_limits,
     link_pixel_counts,
     make_station,
