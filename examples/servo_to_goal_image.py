@@ -29,6 +29,7 @@ from sepn_drake.control.closed_loop import (
     compute_threads,
     goal_configuration,
     load_servo_model,
+    make_servo_station,
     servo_config_for,
 )
 from sepn_drake.control.controller import PoseController, PoseMPC
@@ -53,8 +54,7 @@ def goal_point_cloud(station_config, q_goal) -> np.ndarray:
 def build(station_config, model, servo_config, goal_cloud, q_goal):
     """Station, live encoder, goal image -> goal encoder, controller -> station."""
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", make_station(
-        station_config, render_hidden_bodies=False))  # as the servo's station
+    station = builder.AddNamedSystem("station", make_servo_station(station_config))
     pose_path = LearnedPoses(model.net, servo_config.runtime.precision)  # one net for both
     encoder = builder.AddNamedSystem("encoder", PoseEncoder(pose_path))
     goal_encoder = builder.AddNamedSystem("goal_encoder", PoseEncoder(pose_path))

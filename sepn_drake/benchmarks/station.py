@@ -6,6 +6,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
+from ..control.closed_loop import make_servo_station
 from ..data.sampling import sample_configurations
 from ..sim.ground_truth import visibility_mask
 from ..sim.resize import flow_from_part_moments
@@ -32,10 +33,11 @@ def render_fps(config_path, height: int, width: int, frames: int = 100, seed: in
     return _ports_fps(_config(config_path, height, width, sensor), names, frames, seed)
 
 
-def _ports_fps(config, names, frames: int, seed: int, render_hidden_bodies=True) -> float:
-    """Frames per second of evaluating the station's ports ``names`` at random
-    configurations (no dynamics), 5 warm-up frames left out."""
-    station = make_station(config, render_hidden_bodies=render_hidden_bodies)
+def _ports_fps(config, names, frames: int, seed: int, build=make_station) -> float:
+    """Frames per second of evaluating the ports ``names`` of the station ``build`` makes
+    (``make_station``, or the servo's) at random configurations (no dynamics), 5 warm-up
+    frames left out."""
+    station = build(config)
     context = station.CreateDefaultContext()
     lower, upper = joint_limits(station)
     qs = sample_configurations(config.sampling, lower, upper, frames + 5,
@@ -90,7 +92,7 @@ def servo_camera_fps(config_path, height: int, width: int, frames: int = 100,
     alone, the bound it is measured against."""
     name = "sensor.depth_image" if bare else "camera.point_cloud_image"
     return _ports_fps(_config(config_path, height, width, sensor), [name], frames, seed,
-                      render_hidden_bodies=False)  # the servo's station
+                      build=make_servo_station)
 
 
 def servo_resize_ms(config_path, height: int, width: int, sensor=(240, 320),

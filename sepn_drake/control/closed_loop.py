@@ -225,17 +225,22 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
             out("baxter.link_poses_in_camera"))
 
 
+def make_servo_station(station_config, meshcat=None, noise_seed: int = 0):
+    """The station as a servo builds it. The servo reads the point cloud alone, so the
+    bodies the camera never sees stay out of the renders (the same images to float
+    rounding, a cheaper render; sim.station.hidden_fixed_bodies)."""
+    return make_station(station_config, meshcat=meshcat, noise_seed=noise_seed,
+                        render_hidden_bodies=False)
+
+
 def build_servo_diagram(station_config, model: ServoModel, servo_config: ServoConfig,
                         meshcat=None, noise_seed: int = 0) -> ServoLoop:
     """Station (noisy when ``station_config.noise.enabled``) + the model's pose source and
     controller, in one Diagram (see the module docstring)."""
     servo_config.validate()  # before any data is read for it
     builder = DiagramBuilder()
-    # The servo reads the point cloud alone: the bodies the camera never sees stay out of
-    # the renders (the same images to float rounding, a cheaper render;
-    # sim.station.hidden_fixed_bodies).
-    station = builder.AddNamedSystem("station", make_station(
-        station_config, meshcat=meshcat, noise_seed=noise_seed, render_hidden_bodies=False))
+    station = builder.AddNamedSystem("station", make_servo_station(
+        station_config, meshcat=meshcat, noise_seed=noise_seed))
     if model.checkpoint is not None:
         _check_camera_placement(model, station)
     controller, goal, goal_source = _controller(builder, station, model, servo_config)

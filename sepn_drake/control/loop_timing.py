@@ -12,8 +12,8 @@ from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
 from ..learning.models import ModelConfig, build_model
-from ..sim.station import make_station, set_arm_positions
-from .closed_loop import compute_threads, observe
+from ..sim.station import set_arm_positions
+from .closed_loop import compute_threads, make_servo_station, observe
 from .servo_config import ServoConfig
 from .servo_logic import ServoLogic, ServoState
 from .servo_models import LearnedPoses, LearnedTransition
@@ -38,7 +38,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
     config = load_station_config(config_path)
     config.camera.height, config.camera.width = height, width
     config.camera.sensor_height, config.camera.sensor_width = sensor or (0, 0)
-    station = make_station(config, render_hidden_bodies=False)  # as the servo builds it
+    station = make_servo_station(config)
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
     set_arm_positions(station, context, np.add(config.arm.initial_positions, 0.3))
