@@ -7,6 +7,7 @@ translation 0.01 u_{k+3} m along x; its image position shifts with the joint ang
 Background (a wall at 2 m) is static; a corner has no depth.
 """
 
+import copy
 from pathlib import Path
 
 import torch
@@ -127,3 +128,17 @@ def write_shard(out_dir, index: int, config, trajectories: int = 2, frames: int 
             writer.add_trajectory(j, {"data": data, "attrs": {
                 "camera_pose": X_WC, "start_positions": q[0], "motions": json.dumps([])}})
     return path
+
+
+def tiny_config(base, frames=12, trajectories=2, seed=5, sensor=False):
+    """A small collection. Without ``sensor`` it renders one ray a model pixel and stores
+    no noisy copy: the collection's mechanics (resume, locks, faults) do not depend on
+    the sensor, and it is 3x quicker."""
+    config = copy.deepcopy(base)
+    config.recording.trajectory_frames = frames
+    config.recording.trajectories_per_shard = trajectories
+    config.recording.seed = seed
+    if not sensor:
+        config.camera.sensor_width = config.camera.sensor_height = 0
+        config.recording.noisy_copy = False
+    return config

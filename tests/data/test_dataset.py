@@ -1,11 +1,11 @@
 """FramePairDataset: item keys, ground truth equal to the station's, splits, DataLoader."""
 
-import copy
 
 import h5py
 import numpy as np
 import pytest
 import torch
+from synthetic_data import tiny_config
 
 from sepn_drake.data.collection import collect
 from sepn_drake.data.dataset import SPLITS, FramePairDataset, trajectory_split
@@ -23,10 +23,7 @@ KEYS = {"points": ((3, 60, 80), torch.float32), "next_points": ((3, 60, 80), tor
 
 @pytest.fixture(scope="module")
 def data_dir(sim_config, tmp_path_factory):
-    config = copy.deepcopy(sim_config)
-    config.recording.trajectory_frames = 6
-    config.recording.trajectories_per_shard = 4
-    config.recording.seed = 11
+    config = tiny_config(sim_config, frames=6, trajectories=4, seed=11, sensor=True)
     out = tmp_path_factory.mktemp("pairs")
     collect(config, out, 48, show_progress=False)  # 2 shards, 8 trajectories
     return out

@@ -1,12 +1,12 @@
 """The frame cache: the shards' values bit for bit, without inflating them; stale caches
 refused; a failed build leaves nothing under the final name."""
 
-import copy
 import os
 
 import numpy as np
 import pytest
 import torch
+from synthetic_data import tiny_config
 
 from sepn_drake.config import NoiseConfig
 from sepn_drake.data import frame_cache
@@ -18,11 +18,8 @@ from sepn_drake.sim.resize import dense_part_moments, sparse_part_moments
 
 @pytest.fixture(scope="module")
 def data_dir(sim_config, tmp_path_factory):
-    config = copy.deepcopy(sim_config)
-    config.recording.trajectory_frames = 6
-    config.recording.trajectories_per_shard = 2
-    config.recording.seed = 13
-    config.recording.noisy_copy = True
+    config = tiny_config(sim_config, frames=6, trajectories=2, seed=13, sensor=True)
+    config.recording.noisy_copy = True  # (sim.yaml's own): the cache holds the noisy arrays
     out = tmp_path_factory.mktemp("cache")
     collect(config, out, 24, show_progress=False)  # 2 shards, 4 trajectories
     return out

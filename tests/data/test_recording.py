@@ -14,6 +14,7 @@ import h5py
 import numpy as np
 import pytest
 from scripts_in_process import run_script
+from synthetic_data import tiny_config
 
 from sepn_drake.config import REPO_ROOT, dump_yaml
 from sepn_drake.data.collection import collect, parse_shard_spec
@@ -30,20 +31,6 @@ from sepn_drake.data.shards import (
 )
 
 SCRIPT = REPO_ROOT / "scripts" / "collect_data.py"
-
-
-def tiny_config(base, frames=12, trajectories=2, seed=5, sensor=False):
-    """A small collection. Without ``sensor`` it renders one ray a model pixel and stores
-    no noisy copy: the collection's mechanics (resume, locks, faults) do not depend on
-    the sensor, and it is 3x quicker."""
-    config = copy.deepcopy(base)
-    config.recording.trajectory_frames = frames
-    config.recording.trajectories_per_shard = trajectories
-    config.recording.seed = seed
-    if not sensor:
-        config.camera.sensor_width = config.camera.sensor_height = 0
-        config.recording.noisy_copy = False
-    return config
 
 
 @pytest.fixture(scope="module")

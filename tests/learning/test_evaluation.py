@@ -1,10 +1,10 @@
 """Evaluation: matched IoU, and the whole evaluate() on a tiny real collection."""
 
-import copy
 import json
 
 import numpy as np
 import pytest
+from synthetic_data import tiny_config
 
 from sepn_drake.data.collection import collect
 from sepn_drake.learning.evaluation import evaluate, matched_iou
@@ -31,14 +31,9 @@ def test_evaluate_writes_the_table_and_diagnostics(sim_config, tmp_path):
     from sepn_drake.learning.train_config import TrainConfig
     from sepn_drake.learning.training import train
 
-    config = copy.deepcopy(sim_config)
-    config.recording.trajectory_frames = 24
-    config.recording.trajectories_per_shard = 8
-    config.recording.seed = 3
-    # One ray a pixel and no noisy copy: the sensor path is tested in test_data_*; here the
+    # One ray a pixel and no noisy copy: the sensor path is tested in tests/data; here the
     # evaluation is, on a collection made quickly.
-    config.camera.sensor_width = config.camera.sensor_height = 0
-    config.recording.noisy_copy = False
+    config = tiny_config(sim_config, frames=24, trajectories=8, seed=3)
     data = tmp_path / "data"
     collect(config, data, 192, show_progress=False)
     train_config = TrainConfig(model=ModelConfig(kind="sepn", height=60, width=80),

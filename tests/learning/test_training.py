@@ -10,13 +10,12 @@ import torch
 from scripts_in_process import run_script
 from synthetic_data import SyntheticPairs
 
+from sepn_drake.config import REPO_ROOT as REPO
 from sepn_drake.data.dataset import collate
 from sepn_drake.learning.checkpoints import CheckpointMismatch, load_checkpoint, load_model
 from sepn_drake.learning.models import ModelConfig, build_model
 from sepn_drake.learning.train_config import TrainConfig, load_train_config
 from sepn_drake.learning.training import IterationBatches, TrainingDiverged, compute_losses, train
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def tiny_config(kind="sepn", **kw) -> TrainConfig:

@@ -3,11 +3,11 @@ and the repository paths it quotes (in backticks or in a command), so a page can
 at a config, script or checkpoint that moved or was removed."""
 
 import re
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from sepn_drake.config import REPO_ROOT as REPO
+
 PAGES = sorted([REPO / "README.md", *REPO.glob("docs/*.md"), *REPO.glob("studies/**/*.md"),
                 REPO / "models" / "checkpoints" / "README.md"])
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
