@@ -233,7 +233,7 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
     summary = {k: {"success": v["success"], "runs": v["runs"],
                    "mean_iterations": float(np.mean(v["iterations"])),
                    "violating_runs": v["violating_runs"],
-                   "mean_compute_ms": _mean_compute_ms(v["records"]),
+                   "mean_compute_ms": mean_compute_ms(v["records"]),
                    "success_original": sum(r.get("success_original", False)
                                            for r in v["records"]),
                    "failures": failure_counts(v["records"])}
@@ -296,7 +296,7 @@ def summary_markdown(results: list[dict]) -> str:
             f"{np.mean([r['iterations'] for r in rs]):.1f} | "
             f"{np.mean([r['final_mean_error_deg'] for r in rs]):.1f} | {joints} | "
             f"{sum(r.get('keepout_violations', 0) > 0 for r in rs)} | "
-            f"{_format_ms(_mean_compute_ms(rs))} |")
+            f"{_format_ms(mean_compute_ms(rs))} |")
     return "\n".join(lines) + "\n"
 
 
@@ -333,7 +333,7 @@ def _count_original(records) -> str:
     return f"{sum(r['success_original'] for r in records)}/{len(records)}"
 
 
-def _mean_compute_ms(records) -> float:
+def mean_compute_ms(records) -> float:
     """The runs' mean step compute time; NaN where no record has one (records made before
     it was kept)."""
     ms = [r["compute_ms_mean"] for r in records

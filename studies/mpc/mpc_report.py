@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sepn_drake.control.sweep import run_records
+from sepn_drake.control.sweep import mean_compute_ms, run_records
 from sepn_drake.learning.precision import cpu_info
 
 SOURCES = {"oracle": "oracle (true poses)", "ja": "SE3-Pose-Net +JA",
@@ -31,14 +31,13 @@ CONTROL_HZ = 30.0
 
 
 def _stats(records: list[dict]) -> dict:
-    ms = [r["compute_ms_mean"] for r in records if np.isfinite(r.get("compute_ms_mean", np.nan))]
     return {"runs": len(records), "success": sum(r["success"] for r in records),
             "reached_goal": sum(r.get("reached_goal", r["success"]) for r in records),
             "mean_iterations": float(np.mean([r["iterations"] for r in records])),
             "final_mean_error_deg": float(np.mean([r["final_mean_error_deg"] for r in records])),
             "violating_runs": sum(r.get("keepout_violations", 0) > 0 for r in records),
             "violation_steps": int(sum(r.get("keepout_violations", 0) for r in records)),
-            "compute_ms_mean": float(np.mean(ms)) if ms else float("nan"),
+            "compute_ms_mean": mean_compute_ms(records),
             "compute_ms_max": float(max(r.get("compute_ms_max", np.nan) for r in records))}
 
 
