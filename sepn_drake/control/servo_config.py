@@ -196,6 +196,13 @@ def nested(overrides: dict) -> dict:
     return document
 
 
+def setting(config, key: str):
+    """The value of the dotted-key setting ``key`` ("monitor.window") of a config."""
+    for part in key.split("."):
+        config = getattr(config, part)
+    return config
+
+
 def apply_overrides(config: ServoConfig, overrides: dict | None) -> ServoConfig:
     """A copy of ``config`` with the dotted-key ``overrides`` set (unknown keys refused by
     name, ``check_keys``); the sub-configs are copies too."""
@@ -203,10 +210,7 @@ def apply_overrides(config: ServoConfig, overrides: dict | None) -> ServoConfig:
     check_keys(overrides, "servo override")
     config = copy.deepcopy(config)
     for key, value in overrides.items():
-        *path, name = key.split(".")
-        node = config
-        for part in path:
-            node = getattr(node, part)
-        setattr(node, name, value)
+        parent, _, name = key.rpartition(".")
+        setattr(setting(config, parent) if parent else config, name, value)
     return config
 

@@ -350,7 +350,8 @@ def parse_overrides(items: list[str]) -> dict:
     ServoConfig settings by dotted key (``servo_config.setting_keys``), each value read as
     YAML and checked as a config file's would be (a ConfigError names the bad key, and
     the valid ones for a key that is not a setting)."""
-    from .servo_config import ServoConfig, check_keys, nested  # torch: as in _run_one
+    # Imported here, as in _run_one: the servo config imports torch.
+    from .servo_config import ServoConfig, check_keys, nested, setting
 
     lines = []
     for item in items or []:
@@ -368,19 +369,13 @@ def parse_overrides(items: list[str]) -> dict:
         typed.validate()
     except ValueError as e:
         raise ConfigError(f"--servo {' '.join(items)}: {e}") from None
-    return {key: _setting(typed, key) for key, _ in lines}
+    return {key: setting(typed, key) for key, _ in lines}
 
 
 def _yaml_document(tree: dict, indent: str = "") -> str:
     """{"monitor": {"window": "10"}} -> "monitor:\n  window: 10\n" (values as written)."""
     return "".join(f"{indent}{k}:\n{_yaml_document(v, indent + '  ')}" if isinstance(v, dict)
                    else f"{indent}{k}: {v}\n" for k, v in tree.items())
-
-
-def _setting(config, key: str):
-    for part in key.split("."):
-        config = getattr(config, part)
-    return config
 
 
 def _task_settings(task) -> dict:
