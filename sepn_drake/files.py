@@ -21,11 +21,13 @@ def temporary_path(path: Path) -> Path:
     return path.with_name(path.name + ".tmp")
 
 
-def write_atomically(path: str | Path, data) -> None:
-    """Writes the bytes ``data`` to ``path``: to ``path``.tmp with plain file I/O (a full
-    disk is an ordinary ``OSError``), fsynced, then renamed over ``path``. On any error the
-    temporary file is removed and ``path`` keeps what it held."""
+def write_atomically(path: str | Path, data: bytes | str) -> None:
+    """Writes ``data`` (bytes, or text as UTF-8) to ``path``: to ``path``.tmp with plain
+    file I/O (a full disk is an ordinary ``OSError``), fsynced, then renamed over ``path``.
+    On any error the temporary file is removed and ``path`` keeps what it held."""
     path = Path(path)
+    if isinstance(data, str):
+        data = data.encode()
     tmp = temporary_path(path)
     try:
         with open(tmp, "wb") as fh:

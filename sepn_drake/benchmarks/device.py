@@ -120,4 +120,4 @@ def main(argv=None) -> None:
                  max(1, args.steps // 4))
     print(json.dumps(result, indent=1))
     if args.json:
-        write_atomically(args.json, json.dumps(result, indent=1).encode())
+        write_atomically(args.json, json.dumps(result, indent=1))

@@ -332,7 +332,7 @@ def main(argv=None) -> None:
     _derived(results["results"])
     print(f"total: {results['seconds']:.0f} s (goal <= 600 s)")
     if args.json:
-        write_atomically(args.json, json.dumps(results, indent=1).encode())
+        write_atomically(args.json, json.dumps(results, indent=1))
 
 
 def _add_roofline(results: dict, name: str, row: Row, ms: float, quick: bool) -> None:

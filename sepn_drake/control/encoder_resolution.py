@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..files import write_atomically
 from ..learning.checkpoints import check_checkpoint, load_model
 from ..learning.pose_resolution import pose_resolution, render_near_goals, true_pose_resolution
 from ..sim.camera import CameraGeometry
@@ -64,6 +65,6 @@ def write_resolution(checkpoints: list[str], station_config, tasks_path, out_dir
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows = resolution_rows(checkpoints, station_config, tasks_path)
-    (out / "pose_resolution.json").write_text(json.dumps(rows, indent=1))
-    (out / "pose_resolution.md").write_text(resolution_markdown(rows))
+    write_atomically(out / "pose_resolution.json", json.dumps(rows, indent=1))
+    write_atomically(out / "pose_resolution.md", resolution_markdown(rows))
     return rows

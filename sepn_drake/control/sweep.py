@@ -104,10 +104,6 @@ def load_results(folder: Path) -> list[dict]:
     return results
 
 
-def _write_text(path: Path, text: str) -> None:
-    write_atomically(path, text.encode())
-
-
 def _errors_csv(result: dict) -> str:
     buffer = io.StringIO(newline="")
     writer = csv.writer(buffer)
@@ -131,13 +127,13 @@ def _run_one(job: dict) -> dict:
     result["model"] = job["label"]
     out = Path(job["out"])
     name = run_name(job["label"], job["method"], task.name)
-    _write_text(out / "runs" / f"{name}.csv", _errors_csv(result))
+    write_atomically(out / "runs" / f"{name}.csv", _errors_csv(result))
     if meshcat is not None:
         (out / "replays").mkdir(exist_ok=True)
-        _write_text(out / "replays" / f"{name}.html", meshcat.StaticHtml())
+        write_atomically(out / "replays" / f"{name}.html", meshcat.StaticHtml())
     # Last: the record marks the run finished (a kill -9 before it: the run is redone).
     record = {**result, "settings": job["settings"]}
-    _write_text(out / "runs" / f"{name}.json", json.dumps(record))
+    write_atomically(out / "runs" / f"{name}.json", json.dumps(record))
     return json.loads(json.dumps(record))  # as a kept run reads back (tuples as lists)
 
 
@@ -211,14 +207,14 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
     for r in results:
         writer.writerow({**r, "final_joint_error_deg": " ".join(
             f"{e:.3f}" for e in r["final_joint_error_deg"])})
-    _write_text(out / "summary.csv", buffer.getvalue())
+    write_atomically(out / "summary.csv", buffer.getvalue())
     figure = out / f"convergence.{os.getpid()}.tmp.png"  # shards may share the folder
     try:
         plot_convergence(results, figure)
         os.replace(figure, out / "convergence.png")
     finally:
         figure.unlink(missing_ok=True)
-    _write_text(out / "summary.md", summary_markdown(results))
+    write_atomically(out / "summary.md", summary_markdown(results))
     totals = {}
     for r in results:
         key = f"{r['model']} {r['method']}"
@@ -239,7 +235,7 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
                    "failures": failure_counts(v["records"])}
                for k, v in totals.items()}
     summary["wall_s"] = wall_s
-    _write_text(out / "summary.json", json.dumps(summary, indent=1))
+    write_atomically(out / "summary.json", json.dumps(summary, indent=1))
     return results
 
 
@@ -405,8 +401,8 @@ def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
     config_text = dump_yaml(config)
     overrides = servo_overrides or {}
     _check_settings(out, config_text, overrides, "run it")
-    _write_text(out / "config.yaml", config_text)
-    _write_text(out / "servo_overrides.json", json.dumps(overrides))
+    write_atomically(out / "config.yaml", config_text)
+    write_atomically(out / "servo_overrides.json", json.dumps(overrides))
     if task_names:
         tasks = [t for t in tasks if t.name in set(task_names)]
     digests = {m: _file_digest(m) for m in models}
@@ -466,8 +462,8 @@ def merge_sweeps(folders, out_dir) -> list[dict]:
                     write_atomically(dst, src.read_bytes())
     config_text, overrides = first
     if config_text is not None:
-        _write_text(out / "config.yaml", config_text)
-    _write_text(out / "servo_overrides.json", json.dumps(overrides or {}))
+        write_atomically(out / "config.yaml", config_text)
+    write_atomically(out / "servo_overrides.json", json.dumps(overrides or {}))
     return write_summary(out, time.perf_counter() - start)
 
 

@@ -30,6 +30,7 @@ from scipy.stats import spearmanr
 from ..config import NUM_JOINTS
 from ..data.dataset import FramePairDataset, batches, collate
 from ..data.sampling import sample_configurations
+from ..files import write_atomically
 from ..sim import se3, se3_torch
 from ..sim.baxter_model import PART_NAMES
 from ..sim.ground_truth import NUM_PARTS
@@ -415,16 +416,17 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
             mask_figure(loaded, dataset, out / "masks.png")
         if name == "clean":
             floor = segmentation_floor(dataset, pairs=pairs // 2)
-            (out / "segmentation_floor.json").write_text(json.dumps(floor, indent=1))
+            write_atomically(out / "segmentation_floor.json", json.dumps(floor, indent=1))
             zero = next(r["zero_flow_error"] for r in rows if r["test_set"] == name)
-            (out / "segmentation_floor.md").write_text(segmentation_floor_markdown(floor, zero))
-    (out / "evaluation.json").write_text(json.dumps(rows, indent=1))
+            write_atomically(out / "segmentation_floor.md",
+                             segmentation_floor_markdown(floor, zero))
+    write_atomically(out / "evaluation.json", json.dumps(rows, indent=1))
     with open(out / "prediction_table.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=TABLE_FIELDS, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
-    (out / "prediction_table.md").write_text(prediction_table_markdown(rows))
-    (out / "table_one.md").write_text(table_one_markdown(rows))
+    write_atomically(out / "prediction_table.md", prediction_table_markdown(rows))
+    write_atomically(out / "table_one.md", table_one_markdown(rows))
     return rows
 
 

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from sepn_drake.data.dataset import FramePairDataset, batches
+from sepn_drake.files import write_atomically
 from sepn_drake.learning import losses
 from sepn_drake.learning.checkpoints import load_model
 from sepn_drake.sim.baxter_model import PART_NAMES
@@ -94,8 +95,8 @@ def main(argv=None) -> None:
         print(markdown(rows[-1:]).splitlines()[-1], flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"data": args.data, "rows": rows}, indent=1))
-    out.with_suffix(".md").write_text(markdown(rows))
+    write_atomically(out, json.dumps({"data": args.data, "rows": rows}, indent=1))
+    write_atomically(out.with_suffix(".md"), markdown(rows))
     print(markdown(rows))
 
 

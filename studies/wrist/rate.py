@@ -22,6 +22,7 @@ import numpy as np
 
 from sepn_drake.config import DIAGRAMS_DIR
 from sepn_drake.control import sweep
+from sepn_drake.files import write_atomically
 
 VARIANTS = {f"{p}{'' if s is None else f'_j{s}'}": {"runtime.precision": p, **(
     {} if s is None else {"pose_jitter": 1e-6, "pose_jitter_seed": s})}
@@ -88,9 +89,9 @@ def main(argv=None) -> None:
             rows.append(row)
             print(markdown([row]).splitlines()[-1], flush=True)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "rate.json").write_text(json.dumps({"model": args.model, "servo": args.servo,
+    write_atomically(out / "rate.json", json.dumps({"model": args.model, "servo": args.servo,
                                                "rows": rows}, indent=1))
-    (out / "rate.md").write_text(f"model: {args.model}; servo overrides: {args.servo}\n\n"
+    write_atomically(out / "rate.md", f"model: {args.model}; servo overrides: {args.servo}\n\n"
                                  + markdown(rows))
     print(markdown(rows))
 
