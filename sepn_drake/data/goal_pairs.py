@@ -108,16 +108,22 @@ def chunk_path(out_dir: Path, index: int) -> Path:
 
 
 def collect(config_path: str, out_dir: str, goals: int, per_goal: int, seed: int,
-            chunk: int = 25) -> list[Path]:
-    """Renders ``goals`` goals in chunks of ``chunk`` into ``out_dir`` (resumes)."""
+            chunk: int = 25, reverse: bool = False) -> list[Path]:
+    """Renders ``goals`` goals in chunks of ``chunk`` into ``out_dir`` (resumes). A chunk
+    is the same bytes whoever renders it, so a second process rendering ``reverse``
+    shares the work."""
     config = load_station_config(config_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     n_chunks = -(-goals // chunk)
     todo = [i for i in range(n_chunks) if not chunk_path(out, i).exists()]
+    if reverse:
+        todo.reverse()
     if todo:
         station = make_station(config, render_hidden_bodies=False)
         for i in tqdm(todo, desc=f"goal pairs -> {out}", unit="chunk"):
+            if chunk_path(out, i).exists():  # another process rendered it meanwhile
+                continue
             n = min(chunk, goals - i * chunk)
             arrays = render_chunk(station, config, seed, i, n, per_goal)
             arrays["seed"] = np.array([seed, i])
@@ -148,9 +154,12 @@ def main(argv=None) -> int:
     parser.add_argument("--per-goal", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--chunk", type=int, default=25, help="goals a chunk file")
+    parser.add_argument("--reverse", action="store_true",
+                        help="render the chunks last first (a second process on one folder)")
     args = parser.parse_args(argv)
     try:
-        collect(args.config, args.out, args.goals, args.per_goal, args.seed, args.chunk)
+        collect(args.config, args.out, args.goals, args.per_goal, args.seed, args.chunk,
+                args.reverse)
     except (ConfigError, FileNotFoundError) as e:
         print(f"goal_pairs: {e}", file=sys.stderr)
         return 2
