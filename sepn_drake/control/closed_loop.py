@@ -38,6 +38,7 @@ from ..learning.checkpoints import (
     load_checkpoint,
     model_from_checkpoint,
 )
+from ..learning.goal_relative import load_goal_relative
 from ..sim.baxter_model import PART_NAMES
 from ..sim.camera import CameraGeometry
 from ..sim.station import jitter_camera, joint_limits, make_station, set_arm_positions
@@ -48,6 +49,7 @@ from .mpc import box_depth
 from .runtimes import calibration_points
 from .servo_config import ServoConfig, apply_overrides
 from .servo_models import (
+    GoalRelativeGoal,
     JitteredPoses,
     KinematicTransition,
     LearnedPoses,
@@ -173,6 +175,9 @@ class ServoLoop:
     goal_source: object  # the output port whose value at the goal is the goal
     goal_input: object  # the diagram's exported goal input
     joint_log: object  # VectorLogSink: the joint positions each controller step read
+    # The output the controller compares with its goal_poses (the pose source's poses);
+    # None for the point-space controllers.
+    pose_output: object = None
 
 
 def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
@@ -191,7 +196,12 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
     poses = LearnedPoses(model.net, runtime.precision, runtime.name, calibration)
     if config.pose_jitter > 0:
         poses = JitteredPoses(poses, config.pose_jitter, config.pose_jitter_seed)
-    source = builder.AddNamedSystem("encoder", PoseEncoder(poses))
+    goal_relative = None
+    if config.goal_relative.checkpoint:
+        estimator, _ = load_goal_relative(config.goal_relative.checkpoint)
+        goal_relative = GoalRelativeGoal(estimator, config.goal_relative.near_deg,
+                                         config.goal_relative.far_deg)
+    source = builder.AddNamedSystem("encoder", PoseEncoder(poses, goal_relative))
     builder.Connect(out("camera.point_cloud_image"), source.GetInputPort("point_cloud"))
     if model.joint_angles:
         builder.Connect(out("baxter.position_measured"), source.GetInputPort("joint_angles"))
@@ -200,14 +210,21 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
 
 def _controller(builder, station, model: ServoModel, config: ServoConfig):
     """The model's controller (and pose source) wired to the station; returns it, its goal
-    input and the output port whose value at the goal is the goal."""
+    input, the output port whose value at the goal is the goal (the goal image's point
+    cloud where the goal-relative estimator reads it) and the poses the controller reads."""
     out = station.GetOutputPort
     if model.net is None or model.net.config.family == "sepn":
         source, transition = _pose_source(builder, station, model, config)
         system = PoseMPC if config.method == "mpc" else PoseController
         controller = builder.AddNamedSystem("controller", system(transition, config))
-        builder.Connect(source.get_output_port(), controller.GetInputPort("poses"))
-        return controller, controller.GetInputPort("goal_poses"), source.get_output_port()
+        poses = source.GetOutputPort("poses")
+        builder.Connect(poses, controller.GetInputPort("poses"))
+        if source.HasInputPort("goal_point_cloud"):  # the goal is an image: the estimator's
+            builder.Connect(source.GetOutputPort("goal_poses"),
+                            controller.GetInputPort("goal_poses"))
+            return (controller, source.GetInputPort("goal_point_cloud"),
+                    out("camera.point_cloud_image"), poses)
+        return controller, controller.GetInputPort("goal_poses"), poses, poses
     if config.method == "mpc":
         raise ValueError(f"servo method 'mpc' plans over an SE3-Pose-Net's transition or the "
                          f"oracle's; {model.name} is a point-space "
@@ -222,7 +239,7 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
     if model.joint_angles:
         builder.Connect(out("baxter.position_measured"), controller.GetInputPort("joint_angles"))
     return (controller, controller.GetInputPort("goal_link_poses"),
-            out("baxter.link_poses_in_camera"))
+            out("baxter.link_poses_in_camera"), None)
 
 
 def make_servo_station(station_config, meshcat=None, noise_seed: int = 0):
@@ -243,7 +260,8 @@ def build_servo_diagram(station_config, model: ServoModel, servo_config: ServoCo
         station_config, meshcat=meshcat, noise_seed=noise_seed))
     if model.checkpoint is not None:
         _check_camera_placement(model, station)
-    controller, goal, goal_source = _controller(builder, station, model, servo_config)
+    controller, goal, goal_source, pose_output = _controller(builder, station, model,
+                                                             servo_config)
     builder.Connect(controller.GetOutputPort("joint_velocities"),
                     station.GetInputPort("baxter.velocity_command"))
     builder.ExportInput(goal, f"servo.{goal.get_name()}")
@@ -256,7 +274,7 @@ def build_servo_diagram(station_config, model: ServoModel, servo_config: ServoCo
     diagram = builder.Build()
     diagram.set_name("servo_loop")
     return ServoLoop(diagram, station, controller, goal_source,
-                     diagram.GetInputPort(f"servo.{goal.get_name()}"), joint_log)
+                     diagram.GetInputPort(f"servo.{goal.get_name()}"), joint_log, pose_output)
 
 
 def observe(station, station_context) -> dict:
@@ -474,19 +492,23 @@ def _probe_pose_errors(loop: ServoLoop, context, target_q, config: ServoConfig) 
     if not isinstance(loop.controller, PoseController):
         return {"pose_error_stop": float("nan"), "pose_error_probe": float("nan")}
     station = loop.station
-    source_context = loop.goal_source.get_system().GetMyContextFromRoot(context)
-    goal = np.asarray(loop.controller.GetInputPort("goal_poses").Eval(
-        loop.controller.GetMyContextFromRoot(context)))
-    stop = error_of(np.asarray(loop.goal_source.Eval(source_context)) - goal,
-                    config.error_scale)
+    goal_port = loop.controller.GetInputPort("goal_poses")
+
+    def pose_error(root_context):
+        # The controller's own measure: its poses against the goal it steers to (which
+        # the goal-relative estimator forms from the current image too).
+        poses = loop.pose_output.Eval(
+            loop.pose_output.get_system().GetMyContextFromRoot(root_context))
+        goal = goal_port.Eval(loop.controller.GetMyContextFromRoot(root_context))
+        return error_of(np.asarray(poses) - np.asarray(goal), config.error_scale)
+
+    stop = pose_error(context)
     probe_context = context.Clone()
     station_context = station.GetMyMutableContextFromRoot(probe_context)
-    probe_source = loop.goal_source.get_system().GetMyContextFromRoot(probe_context)
     errors = []
     for sign in (1.0, -1.0):
         q = np.asarray(target_q, float).copy()
         q[config.controlled_joints] += sign * np.radians(BLIND_PROBE_DEG)
         set_arm_positions(station, station_context, np.clip(q, *joint_limits(station)))
-        errors.append(error_of(np.asarray(loop.goal_source.Eval(probe_source)) - goal,
-                               config.error_scale))
+        errors.append(pose_error(probe_context))
     return {"pose_error_stop": float(stop), "pose_error_probe": float(np.mean(errors))}

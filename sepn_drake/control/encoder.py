@@ -17,11 +17,18 @@ class PoseEncoder(LeafSystem):
     poses in the camera frame). A point cloud with NaN, infinity or no depth gives NaN
     poses, which the controller stops on. The output is cached: the net runs once per new
     point cloud, when a controller's update reads it.
+
+    With ``goal_relative`` (a ``GoalRelativeGoal``) it also reads the goal image, input
+    ``goal_point_cloud`` ((3, H, W)), and gives the goal to steer to, output ``goal_poses``
+    ((K, 3, 4): the encoder's poses of the goal image far from it, the current poses moved
+    by the estimated difference near it) and ``goal_relative_share`` (1: the estimate's
+    weight); wire ``goal_poses`` to the controller's input of that name.
     """
 
-    def __init__(self, pose_path):
+    def __init__(self, pose_path, goal_relative=None):
         super().__init__()
         self._pose_path = pose_path
+        self._goal_relative = goal_relative
         h, w = pose_path.image_shape
         self._cloud = self.DeclareAbstractInputPort(
             "point_cloud", AbstractValue.Make(np.zeros((3, h, w), np.float32)))
@@ -31,8 +38,34 @@ class PoseEncoder(LeafSystem):
             self._q = self.DeclareVectorInputPort("joint_angles", NUM_JOINTS)
             inputs.add(self.input_port_ticket(self._q.get_index()))
         self._blank = np.full((pose_path.num_poses, 3, 4), np.nan, np.float32)
-        self.DeclareAbstractOutputPort("poses", lambda: AbstractValue.Make(self._blank),
-                                       self._calc, prerequisites_of_calc=inputs)
+        self._poses = self.DeclareAbstractOutputPort(
+            "poses", lambda: AbstractValue.Make(self._blank), self._calc,
+            prerequisites_of_calc=inputs)
+        if goal_relative is not None:
+            self._goal_cloud = self.DeclareAbstractInputPort(
+                "goal_point_cloud", AbstractValue.Make(np.zeros((3, h, w), np.float32)))
+            goal_inputs = {self.input_port_ticket(self._goal_cloud.get_index())}
+            if self._q is not None:  # a +JA net reads the current joint angles for both
+                goal_inputs.add(self.input_port_ticket(self._q.get_index()))
+            # The goal image's own poses, cached until the goal image changes.
+            self._goal_image_poses = self.DeclareAbstractOutputPort(
+                "goal_image_poses", lambda: AbstractValue.Make(self._blank),
+                self._calc_goal_image, prerequisites_of_calc=goal_inputs)
+            goal_inputs = goal_inputs | inputs | {self._goal_image_poses.cache_entry().ticket()}
+            # goal_estimate: (goal poses, share), computed once per new pair of clouds;
+            # goal_poses and goal_relative_share read it.
+            self._estimate = self.DeclareAbstractOutputPort(
+                "goal_estimate", lambda: AbstractValue.Make((self._blank, 0.0)),
+                self._calc_goal, prerequisites_of_calc=goal_inputs)
+            ticket = {self._estimate.cache_entry().ticket()}
+            self.DeclareAbstractOutputPort(
+                "goal_poses", lambda: AbstractValue.Make(self._blank),
+                lambda context, out: out.set_value(self._estimate.Eval(context)[0]),
+                prerequisites_of_calc=ticket)
+            self.DeclareVectorOutputPort(
+                "goal_relative_share", 1,
+                lambda context, out: out.SetFromVector([self._estimate.Eval(context)[1]]),
+                prerequisites_of_calc=ticket)
 
     def _calc(self, context, output):
         points = self._cloud.Eval(context)
@@ -41,6 +74,22 @@ class PoseEncoder(LeafSystem):
             return
         q = None if self._q is None else self._q.Eval(context)
         output.set_value(self._pose_path(points, q))
+
+    def _calc_goal(self, context, output):
+        points, goal_points = self._cloud.Eval(context), self._goal_cloud.Eval(context)
+        if point_cloud_problem(points) or point_cloud_problem(goal_points):
+            output.set_value((self._blank, 0.0))
+            return
+        output.set_value(self._goal_relative(points, goal_points, self._poses.Eval(context),
+                                             self._goal_image_poses.Eval(context)))
+
+    def _calc_goal_image(self, context, output):
+        goal_points = self._goal_cloud.Eval(context)
+        if point_cloud_problem(goal_points):
+            output.set_value(self._blank)
+            return
+        q = None if self._q is None else self._q.Eval(context)
+        output.set_value(self._pose_path(goal_points, q))
 
 
 class TruePoses(LeafSystem):

@@ -5,6 +5,7 @@
 - ``monitor``: the model monitor (``monitor.MonitorConfig``);
 - ``runtime``: where and in what precision a learned model runs (``RuntimeConfig``);
 - ``mpc``: PoseMPC's planner (``mpc.MPCConfig``);
+- ``goal_relative``: the goal-relative estimator near the goal (``GoalRelativeConfig``);
 
 and the step's own constants at the top. Overrides (a sweep's ``--servo KEY=VALUE``) name
 a setting by its dotted key, ``monitor.window`` or ``u_max`` (``setting_keys``,
@@ -79,6 +80,25 @@ class RuntimeConfig:
 
 
 @dataclasses.dataclass
+class GoalRelativeConfig:
+    """The goal-relative estimator (``learning.goal_relative``; ``servo_models.
+    GoalRelativeGoal``): a checkpoint reads the current and the goal depth together, and
+    near the goal the servo steers to the current poses moved by its estimated difference
+    instead of the goal image's own poses. '' is off (the goal image's poses throughout).
+    The estimate counts fully while its joint offsets are all within ``near_deg``, not at
+    all beyond ``far_deg``, and blends in between."""
+
+    checkpoint: str = ""
+    near_deg: float = 2.0
+    far_deg: float = 4.0
+
+    def validate(self) -> None:
+        if not 0.0 <= self.near_deg < self.far_deg:
+            raise ValueError(f"servo goal_relative.near_deg ({self.near_deg}) must be >= 0 and "
+                             f"below goal_relative.far_deg ({self.far_deg}).")
+
+
+@dataclasses.dataclass
 class ServoConfig:
     """Constants of the controller (the original's, with thresholds made relative)."""
 
@@ -115,6 +135,7 @@ class ServoConfig:
     monitor: MonitorConfig = dataclasses.field(default_factory=MonitorConfig)
     runtime: RuntimeConfig = dataclasses.field(default_factory=RuntimeConfig)
     mpc: MPCConfig = dataclasses.field(default_factory=MPCConfig)
+    goal_relative: GoalRelativeConfig = dataclasses.field(default_factory=GoalRelativeConfig)
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -124,6 +145,7 @@ class ServoConfig:
         self.runtime.validate()
         self.monitor.validate()
         self.mpc.validate()  # for every method: a sweep's overrides are shared
+        self.goal_relative.validate()
         for i, box in enumerate(self.keepout_boxes):
             if len(box) != 6 or not np.all(np.isfinite(box)) or \
                     not np.all(np.less(box[:3], box[3:])):

@@ -125,6 +125,58 @@ class JitteredPoses:
         return (P + self.scale * noise).astype(P.dtype)
 
 
+class GoalRelativeGoal:
+    """The goal a servo steers to, from a goal-relative estimator
+    (``learning.goal_relative``) that reads the current and the goal depth together.
+
+    ``__call__(points, goal_points, poses, goal_poses)`` -> (goal (K, 3, 4), share):
+    near the goal (the estimator's joint offsets all within ``near_deg``) the goal is the
+    current poses moved by the estimated difference of each link (w2's link with w1's, as
+    the servo holds w2); beyond ``far_deg`` it is ``goal_poses``, the encoder's poses of the
+    goal image; in between a blend. ``share`` is the estimate's weight (0..1). The
+    estimator runs in fp32 eager: one small net a step."""
+
+    def __init__(self, net, near_deg: float = 2.0, far_deg: float = 4.0):
+        self.net = net.eval()
+        self.near_deg, self.far_deg = float(near_deg), float(far_deg)
+        self.image_shape = (net.config.height, net.config.width)
+
+    @torch.inference_mode()
+    def estimate(self, points, goal_points) -> tuple:
+        """dp (6, 3) m, dR (6, 3, 3), dq (6,) degrees: goal minus current, per link s0..w1."""
+        z = torch.as_tensor(np.asarray(points)[2])[None].float()
+        zg = torch.as_tensor(np.asarray(goal_points)[2])[None].float()
+        out = self.net(z, zg)[0].double().numpy()
+        links = out[:36].reshape(6, 6)
+        dR = se3.axis_angle_to_rotation(np.radians(links[:, 3:]))
+        return links[:, :3] / 100.0, dR, out[36:]
+
+    def share(self, dq_deg: np.ndarray) -> float:
+        far = float(np.abs(dq_deg).max())
+        if far <= self.near_deg:
+            return 1.0
+        return float(np.clip((self.far_deg - far) / (self.far_deg - self.near_deg), 0, 1))
+
+    def __call__(self, points, goal_points, poses, goal_poses) -> tuple:
+        dp, dR, dq = self.estimate(points, goal_points)
+        share = self.share(dq)
+        if share == 0.0:
+            return np.asarray(goal_poses, np.float32), 0.0
+        P = np.asarray(poses, np.float64)
+        moved = P.copy()
+        links = min(6, len(P))
+        moved[:links, :, :3] = dR[:links] @ P[:links, :, :3]
+        moved[:links, :, 3] = P[:links, :, 3] + dp[:links]
+        # Links past w1 (w2's) move rigidly with w1: T' = dT_w1 T, with dT_w1 taking the
+        # current w1 pose to its estimated goal pose.
+        for k in range(links, len(P)):
+            moved[k, :, :3] = dR[links - 1] @ P[k, :, :3]
+            moved[k, :, 3] = moved[links - 1, :, 3] + dR[links - 1] @ (
+                P[k, :, 3] - P[links - 1, :, 3])
+        goal = share * moved + (1.0 - share) * np.asarray(goal_poses, np.float64)
+        return goal.astype(np.float32), share
+
+
 def _numpy_layers(sequential: nn.Sequential) -> list:
     """An ``mlp``'s layers as numpy float32: ("linear", W^T, b) and ("prelu", slope)."""
     layers = []
