@@ -36,6 +36,11 @@ def main(argv=None) -> None:
     parser.add_argument("--resolution-tasks", default=str(DIAGRAMS_DIR / "tasks_dev_seed8.yaml"),
                         help="development task set whose goals the pose resolution is "
                         "measured at ('' = skip)")
+    parser.add_argument("--goal-relative", nargs="*", default=[],
+                        help="goal-relative estimator checkpoints to measure beside the "
+                        "encoders (python -m sepn_drake.learning.goal_relative)")
+    parser.add_argument("--readout-samples", type=int, default=120,
+                        help="renders a goal for the read-out and the slopes")
     args = parser.parse_args(argv)
     test_sets = {"clean": args.data} if args.data else {}
     if args.noisy_data:
@@ -48,7 +53,8 @@ def main(argv=None) -> None:
     try:
         station_config = load_station_config(args.config)
         if args.resolution_tasks:
-            write_resolution(args.checkpoints, station_config, args.resolution_tasks, args.out)
+            write_resolution(args.checkpoints, station_config, args.resolution_tasks, args.out,
+                             args.goal_relative, args.readout_samples)
         if test_sets:
             evaluate(args.checkpoints, test_sets, station_config, args.out, args.pairs)
     except (CheckpointError, ConfigError, ShardError, TaskError) as e:  # name file and fix

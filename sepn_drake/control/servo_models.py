@@ -142,14 +142,19 @@ class GoalRelativeGoal:
         self.image_shape = (net.config.height, net.config.width)
 
     @torch.inference_mode()
-    def estimate(self, points, goal_points) -> tuple:
-        """dp (6, 3) m, dR (6, 3, 3), dq (6,) degrees: goal minus current, per link s0..w1."""
+    def difference(self, points, goal_points) -> tuple:
+        """Goal minus current, per link s0..w1: positions dp (6, 3) m and rotation vectors
+        (6, 3) rad (camera frame), and the joint offsets dq (6,) degrees."""
         z = torch.as_tensor(np.asarray(points)[2])[None].float()
         zg = torch.as_tensor(np.asarray(goal_points)[2])[None].float()
         out = self.net(z, zg)[0].double().numpy()
         links = out[:36].reshape(6, 6)
-        dR = se3.axis_angle_to_rotation(np.radians(links[:, 3:]))
-        return links[:, :3] / 100.0, dR, out[36:]
+        return links[:, :3] / 100.0, np.radians(links[:, 3:]), out[36:]
+
+    def estimate(self, points, goal_points) -> tuple:
+        """``difference`` with the rotations as matrices: dp (6, 3), dR (6, 3, 3), dq (6,)."""
+        dp, rotvec, dq = self.difference(points, goal_points)
+        return dp, se3.axis_angle_to_rotation(rotvec), dq
 
     def share(self, dq_deg: np.ndarray) -> float:
         far = float(np.abs(dq_deg).max())

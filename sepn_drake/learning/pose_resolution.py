@@ -97,3 +97,51 @@ def true_pose_resolution(renders: dict) -> dict:
     """The same measure on the true link poses: the reference."""
     poses = renders["true_poses"].reshape(*renders["true_poses"].shape[:2], -1)
     return resolution_of_poses(renders["dq"], poses)
+
+
+RIDGES = tuple(10.0 ** k for k in range(-3, 4))
+
+
+def local_readout(dq: np.ndarray, features: np.ndarray, ridges=RIDGES) -> dict:
+    """How precisely a per-goal linear read-out of ``features`` (G, N + 1, F) (index 0 at
+    the goal; pixels or poses) gives the joints' moves ``dq`` (G, N, j): at each goal a
+    ridge regression from the features' change (centred, one global scale) to dq, fit on
+    one half of the moves and tested on the other, the best of ``ridges`` per joint (the
+    method of ``../shared/notes/local-readout.md``). ``rms_deg`` and ``worst_rms_deg``:
+    per joint, the median and the worst over the goals."""
+    per_goal = []
+    for d, f in zip(dq, features):
+        x = (f[1:] - f[0]).astype(np.float64).reshape(len(d), -1)
+        half = len(d) // 2
+        fit, test = slice(0, half), slice(half, None)
+        mean_x, mean_d = x[fit].mean(axis=0), d[fit].mean(axis=0)
+        xf, xt = x[fit] - mean_x, x[test] - mean_x
+        scale = np.sqrt((xf ** 2).mean()) or 1.0
+        xf, xt = xf / scale, xt / scale
+        # The dual form: the fit half has far fewer moves than pixels.
+        gram = xf @ xf.T
+        best = np.full(d.shape[1], np.inf)
+        for ridge in ridges:
+            alpha = np.linalg.solve(gram + ridge * np.eye(len(xf)), d[fit] - mean_d)
+            error = xt @ (xf.T @ alpha) + mean_d - d[test]
+            best = np.minimum(best, np.sqrt((error ** 2).mean(axis=0)))
+        per_goal.append(np.degrees(best))
+    per_goal = np.array(per_goal)
+    return {"rms_deg": np.median(per_goal, axis=0).round(3).tolist(),
+            "worst_rms_deg": per_goal.max(axis=0).round(3).tolist()}
+
+
+def slope_over_residual(dq: np.ndarray, poses: np.ndarray) -> list[float]:
+    """Each joint's slope over the local residual, the median over goals: fit dP ~ dq J + b
+    at each goal (poses (G, N + 1, m), index 0 at the goal); the norm of joint j's row of J
+    (the pose change a one-degree move of j makes) over the RMS norm of the fit's residual
+    (what random moves of every joint leave unexplained). Below ~1 a joint's slope lies
+    under the map's bumps and a Gauss-Newton step cannot follow it."""
+    ratios = []
+    for d, p in zip(dq, poses):
+        dp = (p[1:] - p[0]).astype(np.float64).reshape(len(d), -1)
+        X = np.hstack([np.degrees(d), np.ones((len(d), 1))])
+        coef, *_ = np.linalg.lstsq(X, dp, rcond=None)
+        residual = np.sqrt(((dp - X @ coef) ** 2).sum(axis=1).mean())
+        ratios.append(np.linalg.norm(coef[:-1], axis=1) / max(residual, 1e-300))
+    return np.median(np.array(ratios), axis=0).round(3).tolist()

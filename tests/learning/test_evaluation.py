@@ -103,9 +103,17 @@ def test_pose_resolution_rows_rank_checkpoints_on_a_development_set(sim_config, 
     from sepn_drake.control import encoder_resolution
 
     rows = encoder_resolution.resolution_rows(
-        [str(MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt")], sim_config, tasks, samples=16)
-    assert [r["model"] for r in rows] == ["true link poses", "sepn"]
-    assert rows[0]["worst_rms_deg"] < 0.05 and len(rows[1]["rms_deg"]) == 6
-    assert rows[1]["worst_rms_deg"] > rows[0]["worst_rms_deg"]
+        [str(MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt")], sim_config, tasks, samples=16,
+        readout_samples=24)
+    assert [r["model"] for r in rows] == ["true link poses", "60x80 depth pixels (read-out only)",
+                                          "sepn"]
+    true, pixels, sepn = rows
+    assert true["worst_rms_deg"] < 0.05 and len(sepn["rms_deg"]) == 6
+    assert sepn["worst_rms_deg"] > true["worst_rms_deg"]
+    # The true poses are linear at a degree: every joint's slope stands far above the fit's
+    # residual; a learned encoder's is bumpier.
+    assert min(true["slope_over_residual"]) > 5
+    assert min(true["slope_over_residual"]) > min(sepn["slope_over_residual"])
+    assert len(pixels["readout_rms_deg"]["rms_deg"]) == 6
     table = encoder_resolution.resolution_markdown(rows).splitlines()
-    assert table[2].startswith("| true link poses | `-` | - |") and "| sepn | `sepn_cpu" in table[3]
+    assert table[2].startswith("| true link poses | `-` | - |") and "| sepn | `sepn_cpu" in table[4]
