@@ -133,9 +133,18 @@ def collect(config_path: str, out_dir: str, goals: int, per_goal: int, seed: int
     return [chunk_path(out, i) for i in range(n_chunks)]
 
 
-def load_pairs(out_dir: str | Path) -> dict:
-    """Every chunk of a collection, concatenated over goals."""
+def load_pairs(out_dir: str | Path, chunks: int | None = None) -> dict:
+    """The first ``chunks`` chunks of a collection (every one: None), concatenated over
+    goals; a collection with fewer is an error, so a run reads the same pairs every time."""
     paths = sorted(Path(out_dir).glob("pairs_*.npz"))
+    if chunks is not None:
+        missing = [chunk_path(out_dir, i) for i in range(chunks)
+                   if not chunk_path(out_dir, i).exists()]
+        if missing:
+            raise FileNotFoundError(f"goal pairs: {out_dir} lacks {len(missing)} of its first "
+                                    f"{chunks} chunks ({missing[0].name}, ...): rerun its "
+                                    "collection to finish it")
+        paths = [chunk_path(out_dir, i) for i in range(chunks)]
     if not paths:
         raise FileNotFoundError(f"goal pairs: no pairs_*.npz in {out_dir}; collect them with "
                                 "python -m sepn_drake.data.goal_pairs")

@@ -118,6 +118,8 @@ class TrainSettings:
     far_weight: float = 0.3
     seed: int = 0
     threads: int = 2
+    chunks: int = 0  # the first this many chunks of each training folder (0: every one)
+    dev_chunks: int = 0
 
 
 class PairSampler:
@@ -190,8 +192,9 @@ def train(train_dirs: list[str], dev_dirs: list[str], out: str, settings: TrainS
     torch.set_num_threads(settings.threads)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    sampler = PairSampler([load_pairs(d) for d in train_dirs])
-    devs = {Path(d).name: PairSampler([load_pairs(d)]) for d in dev_dirs}
+    sampler = PairSampler([load_pairs(d, settings.chunks or None) for d in train_dirs])
+    devs = {Path(d).name: PairSampler([load_pairs(d, settings.dev_chunks or None)])
+            for d in dev_dirs}
     net = GoalRelativeNet(config)
     optimizer = torch.optim.AdamW(net.parameters(), lr=settings.lr,
                                   weight_decay=settings.weight_decay)
