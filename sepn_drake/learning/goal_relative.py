@@ -120,6 +120,7 @@ class TrainSettings:
     threads: int = 2
     chunks: int = 0  # the first this many chunks of each training folder (0: every one)
     dev_chunks: int = 0
+    log_every: int = 500  # dev errors logged and last.pt written
 
 
 class PairSampler:
@@ -202,30 +203,48 @@ def train(train_dirs: list[str], dev_dirs: list[str], out: str, settings: TrainS
     schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda i: min(1.0, (i + 1) / warm)
                                                  * 0.5 * (1 + math.cos(math.pi * i /
                                                                        settings.iterations)))
+    meta = {
+        "format": CHECKPOINT_FORMAT, "model_config": {"kind": KIND, **dataclasses.asdict(config)},
+        "resolution": [config.height, config.width], "intrinsics": {},
+        "train_settings": dataclasses.asdict(settings),
+        "data": {"train": list(train_dirs), "dev": list(dev_dirs), "goals": len(sampler)},
+        "privileged_labels": PRIVILEGED, "torch_version": str(torch.__version__)}
     generator = torch.Generator().manual_seed(settings.seed)
-    log = []
+    log, start, last = [], 1, out / "last.pt"
+    if last.exists():  # a cut-off run resumes exactly where its last.pt left it
+        state = load_checkpoint(last, trusted=True)
+        if state.get("train_settings") != dataclasses.asdict(settings):
+            raise CheckpointError(f"{last} was written by a run with other settings; give "
+                                  "another --out or delete it to start again")
+        net.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        schedule.load_state_dict(state["scheduler"])
+        generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        log, start = state["log"], state["iteration"] + 1
+        print(f"goal_relative: resuming {out} at iteration {start}", flush=True)
     started = time.perf_counter()
-    for it in range(1, settings.iterations + 1):
+    for it in range(start, settings.iterations + 1):
         z, zg, t = sampler.sample(settings.batch, settings.goal_share, generator)
         loss = loss_of(net(z, zg), t, settings)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
         schedule.step()
-        if it % 500 == 0 or it == settings.iterations:
-            row = {"iteration": it, "loss": float(loss), "s": round(time.perf_counter() - started)}
+        if it % settings.log_every == 0 or it == settings.iterations:
+            row = {"iteration": it, "loss": float(loss.detach()),
+                   "s": round(time.perf_counter() - started)}
             for name, dev in devs.items():
                 row[name] = near_errors(net, dev)
             log.append(row)
             print(json.dumps(row), flush=True)
-    checkpoint = {
-        "format": CHECKPOINT_FORMAT, "model_config": {"kind": KIND, **dataclasses.asdict(config)},
-        "model": net.state_dict(), "resolution": [config.height, config.width],
-        "intrinsics": {}, "train_settings": dataclasses.asdict(settings),
-        "data": {"train": list(train_dirs), "dev": list(dev_dirs), "goals": len(sampler)},
-        "privileged_labels": PRIVILEGED, "torch_version": str(torch.__version__),
-        "log": log,
-    }
+            save_checkpoint(last, {
+                **meta, "model": net.state_dict(),
+                "optimizer": optimizer.state_dict(), "scheduler": schedule.state_dict(),
+                "generator": generator.get_state(), "torch_rng": torch.get_rng_state(),
+                "iteration": it, "log": log})
+    checkpoint = {**meta, "model": net.state_dict(), "iteration": settings.iterations,
+                  "log": log}
     path = out / "goal_relative.pt"
     save_checkpoint(path, checkpoint)
     return path
