@@ -1,5 +1,5 @@
 # A 33-task development set (seed 8) for servo choices; never the 11 tasks of tasks.yaml.
-# Made by `python -m sepn_drake.control.tasks` (seed below); every joint differs by
+# Made by `python -m sepn_drake.experiments.tasks` (seed below); every joint differs by
 # 20-40 degrees, both ends inside the data distribution and in view.
 seed: 8
 mean_error_deg: 29.16

@@ -1,5 +1,5 @@
 # The servoing tasks: start and goal right-arm joint positions (rad, s0..w2).
-# Made by `python -m sepn_drake.control.tasks --family keepout` (seed below); keep-out tasks: standard
+# Made by `python -m sepn_drake.experiments.tasks --family keepout` (seed below); keep-out tasks: standard
 # tasks, each with a cube (8 cm, camera frame) on the oracle Gauss-Newton path
 # of its furthest-travelling link, half way: no link origin may enter it.
 seed: 8

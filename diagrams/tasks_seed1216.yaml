@@ -1,5 +1,5 @@
 # 11 tasks of the generator with seed 1216, made in the session of issue 17 for reporting only (never for a choice).
-# Made by `python -m sepn_drake.control.tasks` (seed below); every joint differs by
+# Made by `python -m sepn_drake.experiments.tasks` (seed below); every joint differs by
 # 20-40 degrees, both ends inside the data distribution and in view.
 seed: 1216
 mean_error_deg: 30.0

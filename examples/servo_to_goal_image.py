@@ -25,16 +25,16 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, load_station_config
-from sepn_drake.control.closed_loop import (
+from sepn_drake.control.controller import PoseController, PoseMPC
+from sepn_drake.control.encoder import PoseEncoder
+from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
+from sepn_drake.experiments.closed_loop import (
     compute_threads,
     goal_configuration,
     load_servo_model,
     make_servo_station,
     servo_config_for,
 )
-from sepn_drake.control.controller import PoseController, PoseMPC
-from sepn_drake.control.encoder import PoseEncoder
-from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
 from sepn_drake.learning.checkpoints import CheckpointError
 from sepn_drake.sim.station import make_station, set_arm_positions
 from sepn_drake.task_set import TaskError, load_tasks

@@ -6,7 +6,7 @@
     python scripts/build_and_sim.py --station-only   # scripted motion, frames and flow
 """
 
-from sepn_drake.control.demo import main
+from sepn_drake.experiments.demo import main
 
 if __name__ == "__main__":
     main()

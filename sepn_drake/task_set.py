@@ -2,7 +2,7 @@
 configurations and keep-out boxes, loaded and checked by ``load_tasks``.
 
 The file format alone, below every stage: training and evaluation read the goals of a
-development set from it; ``control.tasks`` checks tasks against a station and makes new
+development set from it; ``experiments.tasks`` checks tasks against a station and makes new
 sets.
 """
 

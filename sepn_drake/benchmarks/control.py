@@ -13,10 +13,10 @@ import numpy as np
 import torch
 
 from ..config import load_station_config
-from ..control.closed_loop import compute_threads, observe
 from ..control.servo_config import ServoConfig
 from ..control.servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
 from ..control.servo_models import LearnedPoses, LearnedTransition, PointSpaceModel
+from ..experiments.closed_loop import compute_threads, observe
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import make_station, set_arm_positions
 

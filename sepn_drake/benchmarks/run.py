@@ -12,8 +12,8 @@ from collections.abc import Callable
 import torch
 
 from ..config import DIAGRAMS_DIR, REPO_ROOT
-from ..control import loop_timing
 from ..control.runtimes import FAST_EXTRA, RUNTIMES, calibration_points, missing_packages
+from ..experiments import loop_timing
 from ..files import check_output_file, write_atomically
 from ..learning import precision as precision_policy
 from . import collect, control, models, report, roofline, station

@@ -6,8 +6,8 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
-from ..control.closed_loop import make_servo_station
 from ..data.sampling import sample_configurations
+from ..experiments.closed_loop import make_servo_station
 from ..sim.ground_truth import visibility_mask
 from ..sim.resize import flow_from_part_moments
 from ..sim.station import camera_geometry, joint_limits, make_station, set_arm_positions

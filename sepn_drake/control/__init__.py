@@ -1,1 +1,2 @@
-"""Control: Algorithm 1 as a Drake system, servo models, tasks, closed-loop runs, sweeps."""
+"""Control: Algorithm 1 as Drake systems (the pose encoder and controllers), its step, the
+MPC planners, the servo's models, runtimes and settings."""

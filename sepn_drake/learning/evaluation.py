@@ -397,7 +397,7 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
     """Runs every measure for every checkpoint on every test set; writes CSV, markdown,
     JSON and the mask figure to ``out_dir``. The joint sensitivity renders 14 images for
     each of ``sensitivity_configurations`` configurations. (The pose resolution near a
-    development set's goals, as the servo encodes: ``control.encoder_resolution``.)"""
+    development set's goals, as the servo encodes: ``experiments.encoder_resolution``.)"""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows, loaded = [], {}

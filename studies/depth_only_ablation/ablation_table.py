@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sepn_drake.control.sweep import model_label
+from sepn_drake.experiments.sweep import model_label
 from sepn_drake.learning.checkpoints import load_checkpoint
 
 SWEEPS = (("tasks", "sim"), ("tasks", "noisy"), ("tasks_seed2026", "sim"),

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from sepn_drake.config import DIAGRAMS_DIR, load_station_config
-from sepn_drake.control.closed_loop import run_task
+from sepn_drake.experiments.closed_loop import run_task
 from sepn_drake.sim.baxter_model import PART_NAMES
 from sepn_drake.task_set import load_tasks
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sepn_drake.control.sweep import mean_compute_ms, run_records
+from sepn_drake.experiments.sweep import mean_compute_ms, run_records
 from sepn_drake.learning.precision import cpu_info
 
 SOURCES = {"oracle": "oracle (true poses)", "ja": "SE3-Pose-Net +JA",

@@ -16,14 +16,14 @@ import time
 import numpy as np
 
 from sepn_drake.config import DIAGRAMS_DIR, load_station_config
-from sepn_drake.control.closed_loop import (
+from sepn_drake.control.servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
+from sepn_drake.control.servo_models import KinematicTransition, LearnedTransition
+from sepn_drake.experiments.closed_loop import (
     build_servo_diagram,
     compute_threads,
     load_servo_model,
     servo_config_for,
 )
-from sepn_drake.control.servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
-from sepn_drake.control.servo_models import KinematicTransition, LearnedTransition
 from sepn_drake.sim.station import set_arm_positions, station_plant
 from sepn_drake.task_set import load_tasks
 

@@ -14,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from sepn_drake.control.sweep import load_results, plot_convergence
+from sepn_drake.experiments.sweep import load_results, plot_convergence
 
 TOP_SIX = list(range(6))
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from sepn_drake.config import DIAGRAMS_DIR
-from sepn_drake.control import sweep
+from sepn_drake.experiments import sweep
 from sepn_drake.files import write_atomically
 
 VARIANTS = {f"{p}{'' if s is None else f'_j{s}'}": {"runtime.precision": p, **(

@@ -10,7 +10,6 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 
 from sepn_drake.config import MODELS_DIR
-from sepn_drake.control.closed_loop import observe
 from sepn_drake.control.controller import PoseController
 from sepn_drake.control.encoder import PoseEncoder
 from sepn_drake.control.servo_config import ServoConfig, StopConfig
@@ -28,6 +27,7 @@ from sepn_drake.control.steps import (
     finite_difference_jacobian,
     gauss_newton_step,
 )
+from sepn_drake.experiments.closed_loop import observe
 from sepn_drake.learning.checkpoints import load_model
 from sepn_drake.learning.models import ModelConfig, build_model
 from sepn_drake.sim.station import set_arm_positions

@@ -100,7 +100,7 @@ def test_pose_resolution_rows_rank_checkpoints_on_a_development_set(sim_config, 
     tasks = tmp_path / "dev.yaml"
     tasks.write_text("tasks:\n- start: [0.75, -0.3, 0.0, 1.3, 0.0, 0.5, 0.0]\n"
                      "  goal: [0.8, -0.25, 0.1, 1.2, 0.1, 0.4, 0.0]\n")
-    from sepn_drake.control import encoder_resolution
+    from sepn_drake.experiments import encoder_resolution
 
     rows = encoder_resolution.resolution_rows(
         [str(MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt")], sim_config, tasks, samples=16)

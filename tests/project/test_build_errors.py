@@ -3,7 +3,7 @@
 import pytest
 
 from sepn_drake.config import ConfigError, load_station_config
-from sepn_drake.control import demo
+from sepn_drake.experiments import demo
 from sepn_drake.task_set import TaskError, load_tasks
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sepn_drake.config import REPO_ROOT
-from sepn_drake.control.closed_loop import run_task
+from sepn_drake.experiments.closed_loop import run_task
 from sepn_drake.task_set import load_tasks
 
 

@@ -1,9 +1,10 @@
 """No import in sepn_drake runs back up the stages.
 
 The stages, in order: config.py / files.py / task_set.py (the base) -> sim -> data ->
-learning -> control -> benchmarks; a module may import only from its own stage or an
-earlier one. Every import is read with ``ast``, function-local ones included (a lazy
-import is still a dependency).
+learning -> control (the servo a user wires into a diagram) -> experiments (the runs that
+drive it) -> benchmarks; a module may import only from its own stage or an earlier one.
+Every import is read with ``ast``, function-local ones included (a lazy import is still
+a dependency).
 
 Run as a script (``python tests/project/test_layering.py``) to print every edge that goes up.
 """
@@ -23,7 +24,8 @@ STAGES = {
     "data": 2,
     "learning": 3,
     "control": 4,
-    "benchmarks": 5,
+    "experiments": 5,
+    "benchmarks": 6,
 }
 
 def module_name(path: Path) -> str:
@@ -94,11 +96,11 @@ def test_the_checker_sees_relative_and_function_local_imports():
     source = ("from ..config import StationConfig\n"
               "from . import camera\n"
               "def late():\n"
-              "    from ..control.tasks import load_tasks\n"
+              "    from ..experiments.tasks import load_tasks\n"
               "    import sepn_drake.data.shards\n")
     found = imports_in(source, "sepn_drake.sim.example", is_package=False)
-    assert [stage_of(t) for _, t in found] == ["config", "sim", "sim", "control", "data"]
-    assert (4, "sepn_drake.control.tasks") in found
+    assert [stage_of(t) for _, t in found] == ["config", "sim", "sim", "experiments", "data"]
+    assert (4, "sepn_drake.experiments.tasks") in found
     # The real tree: station.py's relative imports land in the package.
     resolved = {t for _, t in imported_modules(PACKAGE_DIR / "sim" / "station.py")}
     assert {"sepn_drake.config", "sepn_drake.sim.baxter_model"} <= resolved
@@ -107,8 +109,8 @@ def test_the_checker_sees_relative_and_function_local_imports():
 def test_no_import_goes_up_the_stages():
     bad = upward_edges()
     assert not bad, ("imports that go up the stage order config/files -> sim -> data -> "
-                     "learning -> control -> benchmarks (move the shared name down a stage):\n"
-                     + "\n".join(bad))
+                     "learning -> control -> experiments -> benchmarks (move the shared name "
+                     "down a stage):\n" + "\n".join(bad))
 
 
 if __name__ == "__main__":

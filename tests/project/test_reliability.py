@@ -16,11 +16,11 @@ from scripts_in_process import run_script
 from synthetic_data import SyntheticPairs, write_shard
 
 from sepn_drake.config import REPO_ROOT, ConfigError, StationConfig, dump_yaml, load_yaml
-from sepn_drake.control.closed_loop import load_servo_model
-from sepn_drake.control.tasks import check_task
 from sepn_drake.data.collection import ShardLocks, ViewError, collect
 from sepn_drake.data.dataset import FramePairDataset
 from sepn_drake.data.shards import ShardError, shard_name, verify
+from sepn_drake.experiments.closed_loop import load_servo_model
+from sepn_drake.experiments.tasks import check_task
 from sepn_drake.learning.checkpoints import (
     CHECKPOINT_FORMAT,
     CheckpointError,

@@ -1,5 +1,5 @@
 # The servoing tasks: start and goal right-arm joint positions (rad, s0..w2).
-# Made by `python -m sepn_drake.control.tasks --family far` (seed below); far tasks: on every joint
+# Made by `python -m sepn_drake.experiments.tasks --family far` (seed below); far tasks: on every joint
 # start and goal on opposite sides of the data box's centre, 35-90% of the way to its edge, in view.
 seed: 21
 mean_error_deg: 42.79

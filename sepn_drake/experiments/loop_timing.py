@@ -11,12 +11,12 @@ import torch
 from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
+from ..control.servo_config import ServoConfig
+from ..control.servo_logic import ServoLogic, ServoState
+from ..control.servo_models import LearnedPoses, LearnedTransition
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import set_arm_positions
 from .closed_loop import compute_threads, make_servo_station, observe
-from .servo_config import ServoConfig
-from .servo_logic import ServoLogic, ServoState
-from .servo_models import LearnedPoses, LearnedTransition
 
 LOOP_PARTS = ("simulate", "render", "resize", "encoder", "controller")
 

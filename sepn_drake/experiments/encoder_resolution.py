@@ -8,12 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.servo_models import LearnedPoses
 from ..files import write_atomically
 from ..learning.checkpoints import check_checkpoint, load_model
 from ..learning.pose_resolution import pose_resolution, render_near_goals, true_pose_resolution
 from ..sim.camera import CameraGeometry
 from ..task_set import load_tasks
-from .servo_models import LearnedPoses
 
 
 def resolution_rows(checkpoints: list[str], station_config, tasks_path,

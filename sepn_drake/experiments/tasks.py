@@ -116,9 +116,9 @@ def gauss_newton_path(station, task: ServoTask, rate_hz: float = 30.0) -> np.nda
     servo's path from ``task.start`` to ``task.goal`` (all seven joints, the default
     ServoConfig), each step's velocity integrated over one period within the joint
     limits, as the station's integrator does."""
-    from .servo_config import ServoConfig  # torch: see sweep.py
-    from .servo_logic import ServoLogic, ServoState
-    from .servo_models import KinematicTransition
+    from ..control.servo_config import ServoConfig  # torch: see sweep.py
+    from ..control.servo_logic import ServoLogic, ServoState
+    from ..control.servo_models import KinematicTransition
 
     config = ServoConfig(method="gn", controlled_joints=list(range(7)), rate_hz=rate_hz)
     logic = ServoLogic(config)
@@ -149,7 +149,7 @@ def generate_keepout_tasks(station, sampling_config, n: int = 11, seed: int = 21
     the link that travels furthest (of e1..w2) is half way: start and goal lie on
     opposite sides of a region Gauss-Newton crosses. A task whose start or goal has a link
     origin within ``clearance`` of its cube is replaced by the next."""
-    from .mpc import box_depth
+    from ..control.mpc import box_depth
 
     candidates = _keepout_candidates(station, sampling_config, seed)
     tasks = []
@@ -206,7 +206,7 @@ def main(argv=None) -> None:
     generate, what = FAMILIES[args.family]
     task_set = generate(make_station(config), config.sampling, args.n, args.seed)
     header = ("# The servoing tasks: start and goal right-arm joint positions (rad, s0..w2).\n"
-              f"# Made by `python -m sepn_drake.control.tasks --family {args.family}` (seed "
+              f"# Made by `python -m sepn_drake.experiments.tasks --family {args.family}` (seed "
               f"below); {what}\n")
     Path(args.out).write_text(header + dump_yaml(task_set))
     print(f"wrote {args.out}: {len(task_set.tasks)} tasks, mean initial error "

@@ -1,5 +1,5 @@
 r"""The evaluate command (``scripts/evaluate.py``): the prediction table and pose-space
-diagnostics for trained checkpoints. It sits in control because one of its measures is
+diagnostics for trained checkpoints. It sits in experiments because one of its measures is
 the servo's own: the pose resolution of the encoder near a development set's goals
 (``encoder_resolution``); the rest is ``learning.evaluation``.
 

@@ -31,6 +31,19 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 from threadpoolctl import threadpool_limits
 
+from ..control.controller import PointSpaceController, PoseController, PoseMPC
+from ..control.encoder import PoseEncoder, TruePoses
+from ..control.mpc import box_depth
+from ..control.runtimes import calibration_points
+from ..control.servo_config import ServoConfig, apply_overrides
+from ..control.servo_models import (
+    JitteredPoses,
+    KinematicTransition,
+    LearnedPoses,
+    LearnedTransition,
+    PointSpaceModel,
+)
+from ..control.steps import error_of
 from ..learning.checkpoints import (
     CheckpointError,
     CheckpointMismatch,
@@ -42,19 +55,6 @@ from ..sim.baxter_model import PART_NAMES
 from ..sim.camera import CameraGeometry
 from ..sim.station import jitter_camera, joint_limits, make_station, set_arm_positions
 from ..task_set import ServoTask
-from .controller import PointSpaceController, PoseController, PoseMPC
-from .encoder import PoseEncoder, TruePoses
-from .mpc import box_depth
-from .runtimes import calibration_points
-from .servo_config import ServoConfig, apply_overrides
-from .servo_models import (
-    JitteredPoses,
-    KinematicTransition,
-    LearnedPoses,
-    LearnedTransition,
-    PointSpaceModel,
-)
-from .steps import error_of
 from .tasks import check_task
 
 SUCCESS_DEG = 1.5  # every controlled joint within this of the goal (the original's rule)

@@ -170,7 +170,7 @@ def _sweep_settings(folder: Path) -> tuple[str | None, dict | None]:
     """A folder's station config (the text of its config.yaml) and --servo overrides (by
     dotted key: a folder written before ServoConfig was nested has the flat keys, read
     as their new names)."""
-    from .servo_config import canonical_overrides  # torch: as in _run_one
+    from ..control.servo_config import canonical_overrides  # torch: as in _run_one
 
     folder = Path(folder)
     config = folder / "config.yaml"
@@ -347,7 +347,7 @@ def parse_overrides(items: list[str]) -> dict:
     YAML and checked as a config file's would be (a ConfigError names the bad key, and
     the valid ones for a key that is not a setting)."""
     # Imported here, as in _run_one: the servo config imports torch.
-    from .servo_config import ServoConfig, check_keys, nested, setting
+    from ..control.servo_config import ServoConfig, check_keys, nested, setting
 
     lines = []
     for item in items or []:
@@ -505,7 +505,7 @@ def _main(argv) -> None:
     if args.merge:
         results = merge_sweeps(args.merge, args.out)
     else:
-        from .servo_config import METHODS  # torch: as in _run_one
+        from ..control.servo_config import METHODS  # torch: as in _run_one
 
         try:
             overrides = parse_overrides(args.servo)

@@ -7,7 +7,7 @@ import pytest
 from synthetic_data import SyntheticPairs
 
 from sepn_drake.config import MODELS_DIR
-from sepn_drake.control.closed_loop import run_task
+from sepn_drake.experiments.closed_loop import run_task
 from sepn_drake.learning.checkpoints import CheckpointMismatch
 from sepn_drake.learning.models import ModelConfig
 from sepn_drake.learning.train_config import TrainConfig
@@ -72,7 +72,7 @@ def test_shipped_checkpoint_servos_toward_the_goal(sim_config):
 
 def test_controlled_joints_follow_what_the_checkpoint_holds(checkpoints, sim_config):
     """All seven joints for a +JA model, top six without, whatever the file is called."""
-    from sepn_drake.control.closed_loop import load_servo_model, servo_config_for
+    from sepn_drake.experiments.closed_loop import load_servo_model, servo_config_for
 
     def joints(name):
         return servo_config_for(load_servo_model(name, sim_config), "gn").controlled_joints
@@ -164,8 +164,8 @@ def test_servo_result_does_not_depend_on_the_callers_torch_threads(sim_config):
 def test_period_parts_time_a_shipped_joint_angle_model(sim_config):
     """The main job's per-part report, on the shipped +JA net (it reads joint angles)."""
     from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR
-    from sepn_drake.control.closed_loop import load_servo_model
-    from sepn_drake.control.loop_timing import LOOP_PARTS, closed_loop_parts
+    from sepn_drake.experiments.closed_loop import load_servo_model
+    from sepn_drake.experiments.loop_timing import LOOP_PARTS, closed_loop_parts
 
     net = load_servo_model(str(MODELS_DIR / "checkpoints" / "sepn_ja_cpu_60x80.pt"),
                            sim_config).net

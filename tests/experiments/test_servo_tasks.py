@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from sepn_drake.control.closed_loop import run_task
-from sepn_drake.control.tasks import check_task
+from sepn_drake.experiments.closed_loop import run_task
+from sepn_drake.experiments.tasks import check_task
 from sepn_drake.sim.station import make_station
 from sepn_drake.task_set import ServoTask, TaskError, load_tasks
 
@@ -48,7 +48,7 @@ def test_oracle_servo_solves_task0(sim_config, method):
 def test_servo_diagram_wires_a_pose_source_and_controller_to_the_integrator(
         sim_config, model, source, controller_inputs):
     from sepn_drake.config import MODELS_DIR
-    from sepn_drake.control.closed_loop import (
+    from sepn_drake.experiments.closed_loop import (
         build_servo_diagram,
         load_servo_model,
         servo_config_for,
@@ -83,7 +83,7 @@ def test_tasks_load_from_any_file(tmp_path):
 
 
 def test_sweep_labels_tell_same_named_checkpoints_apart():
-    from sepn_drake.control.sweep import model_labels
+    from sepn_drake.experiments.sweep import model_labels
 
     assert model_labels(["oracle", "models/sepn.pt"]) == ["oracle", "sepn"]
     assert model_labels(["runs/a/best.pt", "runs/b/best.pt", "oracle"]) == \

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from sepn_drake.config import REPO_ROOT
-from sepn_drake.control import closed_loop, sweep
+from sepn_drake.experiments import closed_loop, sweep
 
 JOBS = {(method, task) for method in ("gn", "backprop") for task in ("task0", "task1")}
 ARGS = ["--models", "oracle", "--methods", "gn,backprop", "--task-names", "task0", "task1"]

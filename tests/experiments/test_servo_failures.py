@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR
-from sepn_drake.control import sweep
-from sepn_drake.control.closed_loop import failure_class, run_task, success_original
+from sepn_drake.experiments import sweep
+from sepn_drake.experiments.closed_loop import failure_class, run_task, success_original
 from sepn_drake.task_set import load_tasks
 
 SIX = list(range(6))
@@ -66,8 +66,8 @@ def test_a_real_run_records_the_pose_errors_behind_its_class(sim_config):
 
 
 def test_depth_only_pose_nets_servo_with_the_monitor_off(sim_config):
-    from sepn_drake.control.closed_loop import load_servo_model, servo_config_for
     from sepn_drake.control.servo_config import ServoConfig
+    from sepn_drake.experiments.closed_loop import load_servo_model, servo_config_for
 
     checkpoints = MODELS_DIR / "checkpoints" / "table1_sensor"
     depth = load_servo_model(str(checkpoints / "sepn.pt"), sim_config)

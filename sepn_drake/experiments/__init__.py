@@ -1,0 +1,1 @@
+"""Experiments: the runs that drive the servo: closed-loop runs, sweeps, tasks, the main job."""
