@@ -13,7 +13,7 @@ commands the plan's first control; the rest warm-starts the next period's plan.
   batched transition call per planned step;
 - ``ilqr``: iterative LQR, linearisations by finite differences through the transition (one
   batched call for every step of the horizon), the line search's rollouts batched;
-- ``MPCConfig``: the planner's settings (``ServoConfig.mpc``).
+- the planner's settings: ``ServoConfig.mpc`` (``servo_config.MPCConfig``).
 
 No Drake and no servo state in here: ``servo_logic.MPCLogic`` (``ServoLogic`` with the
 planner for its command) and ``controller.PoseMPC`` (the LeafSystem) use these.
@@ -23,16 +23,11 @@ Controls are limited to ``u_max`` per joint (``mpc.velocity_limit: joint``) or i
 period to the next (``mpc.max_accel``): every plan the planners roll out is feasible.
 """
 
-import dataclasses
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from ..config import NUM_JOINTS
+from .servo_config import ServoConfig
 from .steps import finite_difference_jacobian, gauss_newton_step
-
-if TYPE_CHECKING:  # servo_config holds an MPCConfig: a runtime import would be circular
-    from .servo_config import ServoConfig
 
 # MPPI's noise is correlated from step to step (an AR(1) process with this coefficient), so
 # that its rollouts are smooth motions rather than jitter that the smoothness cost rejects.
@@ -44,70 +39,6 @@ LINE_SEARCH = (1.0, 0.5, 0.25, 0.1, 0.0)
 # feedback gains that blow the line search's rollouts up (measured: every step fraction
 # costlier than the plan; 1e-3 and above keep them stable).
 REGULARISATION = 1e-3
-
-
-@dataclasses.dataclass
-class MPCConfig:
-    """PoseMPC (method "mpc"): every period it plans ``horizon`` controls, each held
-    ``step`` periods (move blocking: horizon x step periods ahead in ``horizon``
-    transition calls per rollout), over the transition with ``planner`` "mppi"
-    (sampling) or "ilqr", ``iterations`` planner iterations (warm-started from last
-    period's plan), and commands the plan's first control."""
-
-    planner: str = "mppi"
-    horizon: int = 8
-    step: int = 3
-    iterations: int = 2
-    # MPPI: ``samples`` rollouts per iteration, with noise of std noise x u_max (x the
-    # Gauss-Newton speed where that is less: near the goal) and temperature
-    # temperature x (median - best rollout cost); ``seed`` seeds each period's noise.
-    samples: int = 64
-    noise: float = 0.5
-    temperature: float = 0.1
-    seed: int = 0
-    # The plan's cost: the pose error at each planned step over the current one (weight 1,
-    # the last step 1 + terminal), plus smoothness x ||u_t - u_{t-1}||^2 / u_max^2.
-    terminal: float = 1.0
-    # The pose error measured "joint": through Gauss-Newton's metric (each joint's error
-    # counts alike), "pose": the plain mean square of the residual, or "auto": pose until
-    # the error is below decay_below x the initial error, joint from there (the metric is
-    # a linearisation: far from the goal it misled the wrist roll the wrong way round).
-    cost: str = "auto"
-    smoothness: float = 0.05
-    # "joint": every joint's speed within u_max (the joints' velocity limit); "norm": the
-    # command's norm within u_max, as Gauss-Newton's.
-    velocity_limit: str = "joint"
-    # Smooth controls: no joint's command changes by more than max_accel / rate_hz from
-    # one period to the next (rad/s^2; 10: full speed from rest in 3 periods).
-    max_accel: float = 10.0
-    # A pose's origin within keepout_margin of a keep-out box (ServoConfig.keepout_boxes)
-    # costs keepout_weight x (depth / margin)^2.
-    keepout_margin: float = 0.03
-    keepout_weight: float = 1000.0
-
-    def validate(self) -> None:
-        """Checked for every method: a sweep's overrides are shared."""
-        if self.planner not in ("mppi", "ilqr"):
-            raise ValueError(f"servo mpc.planner {self.planner!r} is not 'mppi' or 'ilqr'.")
-        if self.cost not in ("joint", "pose", "auto"):
-            raise ValueError(f"servo mpc.cost {self.cost!r} is not 'joint', 'pose' or "
-                             "'auto'.")
-        if self.velocity_limit not in ("joint", "norm"):
-            raise ValueError(f"servo mpc.velocity_limit {self.velocity_limit!r} is not "
-                             "'joint' or 'norm'.")
-        for name in ("horizon", "step", "iterations", "samples"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"servo mpc.{name} ({getattr(self, name)}) must be >= 1.")
-        if self.planner == "mppi" and self.samples < 4:
-            raise ValueError(f"servo mpc.samples ({self.samples}) must be >= 4: MPPI keeps "
-                             "three of its rollouts for the last plan, Gauss-Newton and "
-                             "standing still.")
-        for name in ("noise", "temperature", "max_accel", "keepout_margin"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"servo mpc.{name} ({getattr(self, name)}) must be > 0.")
-        for name in ("terminal", "smoothness", "keepout_weight"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"servo mpc.{name} ({getattr(self, name)}) must be >= 0.")
 
 
 def limit_controls(U: np.ndarray, u_max: float, mode: str) -> np.ndarray:
@@ -128,7 +59,7 @@ def project_controls(U: np.ndarray, u_max: float, mode: str) -> np.ndarray:
     return limit_controls(U, u_max, mode)
 
 
-def feasible_plans(U: np.ndarray, previous, config: "ServoConfig", first: int = 0) -> np.ndarray:
+def feasible_plans(U: np.ndarray, previous, config: ServoConfig, first: int = 0) -> np.ndarray:
     """Control sequences (B, H, n) made feasible step by step: each control within
     mpc.max_accel / rate_hz of the one before (the first of ``previous``, the last
     command) on every joint, then within the velocity limit (projected). Both sets are
@@ -166,7 +97,7 @@ class PlanCost:
     Gauss-Newton's step; None: the plain mean square (the wrist roll, which moves the
     poses least, then comes last: measured, it ended 1.5-2 degrees off on far tasks)."""
 
-    def __init__(self, config: "ServoConfig", goal, previous, start, metric=None):
+    def __init__(self, config: ServoConfig, goal, previous, start, metric=None):
         c = config
         self.metric = metric
         residual = (np.asarray(start, float) - goal).reshape(-1)
@@ -270,7 +201,7 @@ class Rollouts:
         return X
 
 
-def gauss_newton_plan(rollouts: Rollouts, poses, goal, config: "ServoConfig") -> np.ndarray:
+def gauss_newton_plan(rollouts: Rollouts, poses, goal, config: ServoConfig) -> np.ndarray:
     """(H, n): Gauss-Newton's controls over the horizon, as the servo would command them
     (each from a finite-difference Jacobian, ONE batched call per step) but scaled to the
     planner's velocity limit: the plan a planner starts from and has to beat."""
@@ -291,7 +222,7 @@ def gauss_newton_plan(rollouts: Rollouts, poses, goal, config: "ServoConfig") ->
     return plan
 
 
-def mppi(rollouts: Rollouts, poses, cost: PlanCost, plan, seeds, config: "ServoConfig",
+def mppi(rollouts: Rollouts, poses, cost: PlanCost, plan, seeds, config: ServoConfig,
          sigma: float, rng) -> np.ndarray:
     """MPPI: ``mpc.iterations`` times, ``mpc.samples`` noisy copies of ``plan`` (H, n),
     rolled out in batch and averaged with weights exp(-cost / temperature); ``seeds``
@@ -339,7 +270,7 @@ def _linearise(rollouts: Rollouts, X0: np.ndarray, U: np.ndarray, eps: float) ->
     return np.swapaxes(J[:, :nx], 1, 2), np.swapaxes(J[:, nx:], 1, 2)
 
 
-def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: "ServoConfig") -> np.ndarray:
+def ilqr(rollouts: Rollouts, poses, cost: PlanCost, plan, config: ServoConfig) -> np.ndarray:
     """iLQR from ``plan`` (H, n), ``mpc.iterations`` times: finite-difference
     linearisations, a backward Riccati pass on the state [poses, last control] (the
     smoothness term couples consecutive controls), a batched line search."""

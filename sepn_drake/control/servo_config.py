@@ -4,7 +4,7 @@
 - ``stop``: the stop rules (``StopConfig``);
 - ``monitor``: the model monitor (``monitor.MonitorConfig``);
 - ``runtime``: where and in what precision a learned model runs (``RuntimeConfig``);
-- ``mpc``: PoseMPC's planner (``mpc.MPCConfig``);
+- ``mpc``: PoseMPC's planner (``MPCConfig``; the planners: ``mpc``);
 
 and the step's own constants at the top. Overrides (a sweep's ``--servo KEY=VALUE``) name
 a setting by its dotted key, ``monitor.window`` or ``u_max`` (``setting_keys``,
@@ -21,7 +21,6 @@ import numpy as np
 from ..config import NUM_JOINTS, ConfigError
 from ..learning.precision import check_precision
 from .monitor import MonitorConfig
-from .mpc import MPCConfig
 from .runtimes import RUNTIMES
 
 # Algorithm 1's two steps, Gauss-Newton and the gradient of the error, and the
@@ -76,6 +75,70 @@ class RuntimeConfig:
                              "runtime.calibration_data=data/sim).")
         if self.threads < 1:
             raise ValueError(f"servo runtime.threads ({self.threads}) must be >= 1.")
+
+
+@dataclasses.dataclass
+class MPCConfig:
+    """PoseMPC (method "mpc"): every period it plans ``horizon`` controls, each held
+    ``step`` periods (move blocking: horizon x step periods ahead in ``horizon``
+    transition calls per rollout), over the transition with ``planner`` "mppi"
+    (sampling) or "ilqr", ``iterations`` planner iterations (warm-started from last
+    period's plan), and commands the plan's first control."""
+
+    planner: str = "mppi"
+    horizon: int = 8
+    step: int = 3
+    iterations: int = 2
+    # MPPI: ``samples`` rollouts per iteration, with noise of std noise x u_max (x the
+    # Gauss-Newton speed where that is less: near the goal) and temperature
+    # temperature x (median - best rollout cost); ``seed`` seeds each period's noise.
+    samples: int = 64
+    noise: float = 0.5
+    temperature: float = 0.1
+    seed: int = 0
+    # The plan's cost: the pose error at each planned step over the current one (weight 1,
+    # the last step 1 + terminal), plus smoothness x ||u_t - u_{t-1}||^2 / u_max^2.
+    terminal: float = 1.0
+    # The pose error measured "joint": through Gauss-Newton's metric (each joint's error
+    # counts alike), "pose": the plain mean square of the residual, or "auto": pose until
+    # the error is below decay_below x the initial error, joint from there (the metric is
+    # a linearisation: far from the goal it misled the wrist roll the wrong way round).
+    cost: str = "auto"
+    smoothness: float = 0.05
+    # "joint": every joint's speed within u_max (the joints' velocity limit); "norm": the
+    # command's norm within u_max, as Gauss-Newton's.
+    velocity_limit: str = "joint"
+    # Smooth controls: no joint's command changes by more than max_accel / rate_hz from
+    # one period to the next (rad/s^2; 10: full speed from rest in 3 periods).
+    max_accel: float = 10.0
+    # A pose's origin within keepout_margin of a keep-out box (ServoConfig.keepout_boxes)
+    # costs keepout_weight x (depth / margin)^2.
+    keepout_margin: float = 0.03
+    keepout_weight: float = 1000.0
+
+    def validate(self) -> None:
+        """Checked for every method: a sweep's overrides are shared."""
+        if self.planner not in ("mppi", "ilqr"):
+            raise ValueError(f"servo mpc.planner {self.planner!r} is not 'mppi' or 'ilqr'.")
+        if self.cost not in ("joint", "pose", "auto"):
+            raise ValueError(f"servo mpc.cost {self.cost!r} is not 'joint', 'pose' or "
+                             "'auto'.")
+        if self.velocity_limit not in ("joint", "norm"):
+            raise ValueError(f"servo mpc.velocity_limit {self.velocity_limit!r} is not "
+                             "'joint' or 'norm'.")
+        for name in ("horizon", "step", "iterations", "samples"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"servo mpc.{name} ({getattr(self, name)}) must be >= 1.")
+        if self.planner == "mppi" and self.samples < 4:
+            raise ValueError(f"servo mpc.samples ({self.samples}) must be >= 4: MPPI keeps "
+                             "three of its rollouts for the last plan, Gauss-Newton and "
+                             "standing still.")
+        for name in ("noise", "temperature", "max_accel", "keepout_margin"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"servo mpc.{name} ({getattr(self, name)}) must be > 0.")
+        for name in ("terminal", "smoothness", "keepout_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"servo mpc.{name} ({getattr(self, name)}) must be >= 0.")
 
 
 @dataclasses.dataclass

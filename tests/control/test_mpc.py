@@ -10,8 +10,8 @@ from pydrake.systems.primitives import ConstantValueSource
 
 from sepn_drake.control.controller import PoseMPC
 from sepn_drake.control.monitor import MonitorConfig
-from sepn_drake.control.mpc import MPCConfig, PlanCost, Rollouts, box_depth, limit_controls
-from sepn_drake.control.servo_config import ServoConfig
+from sepn_drake.control.mpc import PlanCost, Rollouts, box_depth, limit_controls
+from sepn_drake.control.servo_config import MPCConfig, ServoConfig
 from sepn_drake.control.servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
 from sepn_drake.task_set import load_tasks
 
