@@ -2,9 +2,9 @@
 
 The stages, in order: config.py / files.py / task_set.py (the base) -> sim -> data ->
 learning -> control (the servo a user wires into a diagram) -> experiments (the runs that
-drive it) -> benchmarks; a module may import only from its own stage or an earlier one.
-Every import is read with ``ast``, function-local ones included (a lazy import is still
-a dependency).
+drive it) -> benchmarks; a module may import only from its own stage or an earlier one,
+and no module imports itself around a circle. Every import is read with ``ast``,
+function-local and ``TYPE_CHECKING`` ones included (a lazy import is still a dependency).
 
 Run as a script (``python tests/project/test_layering.py``) to print every edge that goes up.
 """
@@ -111,6 +111,61 @@ def test_no_import_goes_up_the_stages():
     assert not bad, ("imports that go up the stage order config/files -> sim -> data -> "
                      "learning -> control -> experiments -> benchmarks (move the shared name "
                      "down a stage):\n" + "\n".join(bad))
+
+
+def test_the_servo_never_imports_the_runs():
+    """control (the servo) imports nothing of experiments (the runs that drive it), not
+    even in a function: a helper both need lives in control or below."""
+    bad = [f"{path.relative_to(PACKAGE_DIR.parent)}:{line}: imports {target}"
+           for path in sorted((PACKAGE_DIR / "control").rglob("*.py"))
+           for line, target in imported_modules(path)
+           if stage_of(target) == "experiments"]
+    assert not bad, "the servo (control) imports the runs (experiments):\n" + "\n".join(bad)
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Each sepn_drake module -> the sepn_drake modules it imports (every import)."""
+    graph = {}
+    for path in sorted(PACKAGE_DIR.rglob("*.py")):
+        name = module_name(path)
+        graph[name] = {t for _, t in imported_modules(path)
+                       if stage_of(t) is not None and is_module(t) and t != name}
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The modules that import each other, directly or around a circle: every strongly
+    connected group of more than one module (Tarjan's algorithm)."""
+    index, low, stack, found = {}, {}, [], []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while not group or group[-1] != v:
+                group.append(stack.pop())
+            if len(group) > 1:
+                found.append(sorted(group))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_modules_import_each_other():
+    assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    found = circles(import_graph())
+    assert not found, ("modules that import each other (TYPE_CHECKING and function-local "
+                       "imports count; move the shared name to its own home):\n"
+                       + "\n".join(" <-> ".join(group) for group in found))
 
 
 if __name__ == "__main__":
