@@ -1,9 +1,10 @@
 """No import in sepn_drake runs back up the stages.
 
 The stages, in order: config.py / files.py / task_set.py (the base) -> sim -> data ->
-learning -> control -> benchmarks; a module may import only from its own stage or an
-earlier one. Every import is read with ``ast``, function-local ones included (a lazy
-import is still a dependency).
+learning -> control (the servo a user wires into a diagram) -> experiments (the runs that
+drive it) -> benchmarks; a module may import only from its own stage or an earlier one,
+and no module imports itself around a circle. Every import is read with ``ast``,
+function-local and ``TYPE_CHECKING`` ones included (a lazy import is still a dependency).
 
 Run as a script (``python tests/project/test_layering.py``) to print every edge that goes up.
 """
@@ -23,7 +24,8 @@ STAGES = {
     "data": 2,
     "learning": 3,
     "control": 4,
-    "benchmarks": 5,
+    "experiments": 5,
+    "benchmarks": 6,
 }
 
 def module_name(path: Path) -> str:
@@ -94,11 +96,11 @@ def test_the_checker_sees_relative_and_function_local_imports():
     source = ("from ..config import StationConfig\n"
               "from . import camera\n"
               "def late():\n"
-              "    from ..control.tasks import load_tasks\n"
+              "    from ..experiments.tasks import load_tasks\n"
               "    import sepn_drake.data.shards\n")
     found = imports_in(source, "sepn_drake.sim.example", is_package=False)
-    assert [stage_of(t) for _, t in found] == ["config", "sim", "sim", "control", "data"]
-    assert (4, "sepn_drake.control.tasks") in found
+    assert [stage_of(t) for _, t in found] == ["config", "sim", "sim", "experiments", "data"]
+    assert (4, "sepn_drake.experiments.tasks") in found
     # The real tree: station.py's relative imports land in the package.
     resolved = {t for _, t in imported_modules(PACKAGE_DIR / "sim" / "station.py")}
     assert {"sepn_drake.config", "sepn_drake.sim.baxter_model"} <= resolved
@@ -107,8 +109,63 @@ def test_the_checker_sees_relative_and_function_local_imports():
 def test_no_import_goes_up_the_stages():
     bad = upward_edges()
     assert not bad, ("imports that go up the stage order config/files -> sim -> data -> "
-                     "learning -> control -> benchmarks (move the shared name down a stage):\n"
-                     + "\n".join(bad))
+                     "learning -> control -> experiments -> benchmarks (move the shared name "
+                     "down a stage):\n" + "\n".join(bad))
+
+
+def test_the_servo_never_imports_the_runs():
+    """control (the servo) imports nothing of experiments (the runs that drive it), not
+    even in a function: a helper both need lives in control or below."""
+    bad = [f"{path.relative_to(PACKAGE_DIR.parent)}:{line}: imports {target}"
+           for path in sorted((PACKAGE_DIR / "control").rglob("*.py"))
+           for line, target in imported_modules(path)
+           if stage_of(target) == "experiments"]
+    assert not bad, "the servo (control) imports the runs (experiments):\n" + "\n".join(bad)
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Each sepn_drake module -> the sepn_drake modules it imports (every import)."""
+    graph = {}
+    for path in sorted(PACKAGE_DIR.rglob("*.py")):
+        name = module_name(path)
+        graph[name] = {t for _, t in imported_modules(path)
+                       if stage_of(t) is not None and is_module(t) and t != name}
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The modules that import each other, directly or around a circle: every strongly
+    connected group of more than one module (Tarjan's algorithm)."""
+    index, low, stack, found = {}, {}, [], []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while not group or group[-1] != v:
+                group.append(stack.pop())
+            if len(group) > 1:
+                found.append(sorted(group))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_modules_import_each_other():
+    assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    found = circles(import_graph())
+    assert not found, ("modules that import each other (TYPE_CHECKING and function-local "
+                       "imports count; move the shared name to its own home):\n"
+                       + "\n".join(" <-> ".join(group) for group in found))
 
 
 if __name__ == "__main__":

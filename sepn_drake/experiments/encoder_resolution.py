@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.servo_models import GoalRelativeGoal, LearnedPoses
 from ..files import write_atomically
 from ..learning.checkpoints import check_checkpoint, load_model
 from ..learning.goal_relative import load_goal_relative
@@ -24,7 +25,6 @@ from ..learning.pose_resolution import (
 )
 from ..sim.camera import CameraGeometry
 from ..task_set import load_tasks
-from .servo_models import GoalRelativeGoal, LearnedPoses
 
 
 def _goal_relative_poses(estimator: GoalRelativeGoal, points: np.ndarray) -> np.ndarray:
