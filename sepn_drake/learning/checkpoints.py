@@ -11,11 +11,11 @@ The servo (``sepn_drake.control``) and evaluation read models through this modul
 importing the trainer.
 """
 
+import _compat_pickle
 import dataclasses
 import io
 import math
 import pickle
-import re
 import zipfile
 from pathlib import Path
 
@@ -106,17 +106,17 @@ def load_checkpoint(path, map_location="cpu", trusted: bool = False) -> dict:
             with torch.serialization.safe_globals(_SAFE_GLOBALS):
                 checkpoint = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:
-        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(e))
-        if trusted or found is None:
+        code = [] if trusted else _code_in(path)
+        if not code:
             raise CheckpointError(f"checkpoint {path} cannot be unpickled: it is corrupt "
-                                  f"({_first_line(e)})") from e
+                                  f"({_torch_reason(e)})") from e
         raise CheckpointError(
-            f"checkpoint {path} holds {found.group(1)}, not only weights and plain metadata: "
-            "loading it could run code, so it is refused. If it is a run of your own, "
-            "export_checkpoint(path, new_path) writes a plain copy.") from e
+            f"checkpoint {path} holds code ({', '.join(code)}), not only weights and plain "
+            "metadata: it will not be loaded, since loading it could run that code. If it is "
+            "a run of your own, export_checkpoint(path, new_path) writes a plain copy.") from e
     except Exception as e:  # torch's readers raise RuntimeError, EOFError, KeyError, ...
         raise CheckpointError(f"checkpoint {path} cannot be read ({type(e).__name__}: "
-                              f"{_first_line(e)}): it is corrupt") from e
+                              f"{_torch_reason(e)}): it is corrupt") from e
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a sepn_drake checkpoint (no format "
                               f"{CHECKPOINT_FORMAT!r})")
@@ -128,6 +128,35 @@ def load_checkpoint(path, map_location="cpu", trusted: bool = False) -> dict:
 
 def _first_line(error: BaseException) -> str:
     return (str(error).strip().splitlines() or [""])[0][:200]
+
+
+def _code_in(path: Path) -> list[str]:
+    """The classes and functions a whole checkpoint archive's pickle names beyond what
+    ``weights_only=True`` loads (read without unpickling: torch disassembles it), by their
+    Python 3 names (pickle protocol 2 writes some by their Python 2 ones, subprocess as
+    commands); [] where there are none or the pickle cannot be read."""
+    try:
+        with torch.serialization.safe_globals(_SAFE_GLOBALS):
+            found = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    except Exception:  # a damaged pickle: not code, corrupt
+        return []
+    names = []
+    for name in sorted(found):
+        module, _, attr = name.rpartition(".")
+        module, attr = _compat_pickle.NAME_MAPPING.get((module, attr), (module, attr))
+        names.append(f"{_compat_pickle.IMPORT_MAPPING.get(module, module)}.{attr}")
+    return names
+
+
+def _torch_reason(error: BaseException) -> str:
+    """The first line of what torch says is wrong, without its advice to load with
+    ``weights_only=False`` (which would run any code the file holds)."""
+    text = str(error)
+    if "WeightsUnpickler error:" in text:
+        text = text.split("WeightsUnpickler error:", 1)[1]
+    text = text.replace(torch.serialization.UNSAFE_MESSAGE, "").replace(
+        "Weights only load failed.", "")
+    return (text.strip().splitlines() or [""])[0].strip()[:200]
 
 
 def plain(value, key: str = "checkpoint"):

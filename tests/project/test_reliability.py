@@ -178,6 +178,23 @@ class _Payload:
         return (open, (self.marker, "w"))
 
 
+def torch_saved(value) -> bytes:
+    buffer = io.BytesIO()
+    torch.save(value, buffer)
+    return buffer.getvalue()
+
+
+def _garble_pickle(archive: bytes, path):
+    """``archive`` with its pickle (data.pkl) replaced by bytes that are none, rewritten
+    with their CRCs: past the archive check, a corrupt pickle."""
+    with zipfile.ZipFile(io.BytesIO(archive)) as src, zipfile.ZipFile(path, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename.endswith("/data.pkl"):
+                data = b"\x80\x02" + bytes(range(171, 255))
+            dst.writestr(info, data)
+
+
 def _bad_checkpoint(tmp_path, fault):
     good = (SHIPPED / "sepn_cpu_60x80.pt").read_bytes()
     path = tmp_path / f"{fault}.pt"
@@ -191,6 +208,12 @@ def _bad_checkpoint(tmp_path, fault):
         _flip_a_weight(good, path)
     elif fault == "code":
         torch.save({"format": CHECKPOINT_FORMAT, "model": _Payload(tmp_path / "ran")}, path)
+    elif fault == "a class":  # a dataclass of the package's own, not a plain dict
+        torch.save({"format": CHECKPOINT_FORMAT, "model_config": ModelConfig()}, path)
+    elif fault == "a function":  # of a module torch blocks outright (os.system is posix's)
+        torch.save({"format": CHECKPOINT_FORMAT, "model": os.system}, path)
+    elif fault == "a garbled pickle":  # a whole archive (its CRCs agree) of no pickle
+        _garble_pickle(torch_saved({"format": CHECKPOINT_FORMAT}), path)
     elif fault == "not a checkpoint":
         torch.save({"weights": torch.zeros(3)}, path)
     return path
@@ -201,14 +224,19 @@ def _bad_checkpoint(tmp_path, fault):
     ("truncated", "is not a whole PyTorch checkpoint archive"),
     ("empty", "is not a whole PyTorch checkpoint archive"),
     ("flipped byte", "is corrupt: its record .* fails its checksum"),
-    ("code", "holds io.open, not only weights and plain metadata"),
+    ("code", r"holds code \(io.open\), not only weights and plain metadata: it will not be "
+             "loaded, since loading it could run that code"),
+    ("a class", r"holds code \(sepn_drake.learning.models.ModelConfig\), .* will not be loaded"),
+    ("a function", r"holds code \(posix.system\), .* will not be loaded"),
+    ("a garbled pickle", r"cannot be unpickled: it is corrupt \(Unsupported operand"),
     ("not a checkpoint", "is not a sepn_drake checkpoint"),
     ("missing", "does not exist"),
 ])
 def test_bad_checkpoints_give_one_error_naming_the_file(tmp_path, fault, says):
     path = _bad_checkpoint(tmp_path, fault)
-    with pytest.raises(CheckpointError, match=f"{path} {says}"):
+    with pytest.raises(CheckpointError, match=f"{path} {says}") as refused:
         load_model(path)
+    assert "weights_only" not in str(refused.value)  # torch's advice to unpickle in full
     if fault != "missing":  # servoing reads the file once, with the same error
         with pytest.raises(CheckpointError, match=str(path)):
             load_servo_model(str(path), StationConfig())
@@ -470,7 +498,7 @@ def test_servo_sweep_names_a_bad_checkpoint_without_a_traceback(tmp_path):
     proc = run_script("servo_sweep.py", "--models", path, "--methods", "gn", "--task-names",
                    "task0", "--out", tmp_path / "sweep")
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
-    assert f"servo_sweep.py: error: checkpoint {path} holds io.open" in proc.stderr
+    assert f"servo_sweep.py: error: checkpoint {path} holds code (io.open)" in proc.stderr
     assert not (tmp_path / "ran").exists()
 
 
