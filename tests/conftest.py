@@ -40,3 +40,14 @@ def station_240x320(sim_config_240x320):
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 4 MiB tmpfs at ``tmp_path``/disk that fills for real (``tests/small_disk.py``);
+    the test is skipped where no tmpfs can be mounted."""
+    from small_disk import mount_small_disk, unmount
+
+    disk = mount_small_disk(tmp_path / "disk")
+    yield disk
+    unmount(disk)

@@ -27,7 +27,6 @@ import hashlib
 import io
 import json
 import multiprocessing
-import os
 import sys
 import time
 from pathlib import Path
@@ -46,7 +45,7 @@ from ..config import (
     load_station_config,
 )
 from ..data.collection import parse_shard_spec
-from ..files import write_atomically
+from ..files import WriteError, save_figure, write_atomically, write_failure
 from ..task_set import TaskError, load_tasks
 
 
@@ -208,12 +207,7 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
         writer.writerow({**r, "final_joint_error_deg": " ".join(
             f"{e:.3f}" for e in r["final_joint_error_deg"])})
     write_atomically(out / "summary.csv", buffer.getvalue())
-    figure = out / f"convergence.{os.getpid()}.tmp.png"  # shards may share the folder
-    try:
-        plot_convergence(results, figure)
-        os.replace(figure, out / "convergence.png")
-    finally:
-        figure.unlink(missing_ok=True)
+    plot_convergence(results, out / "convergence.png")
     write_atomically(out / "summary.md", summary_markdown(results))
     totals = {}
     for r in results:
@@ -240,6 +234,8 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
 
 
 def plot_convergence(results: list[dict], path: Path) -> None:
+    """Mean absolute joint error against iteration, per model and method, written
+    atomically (with a temporary file of this process's own: sweep shards share a folder)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -266,7 +262,7 @@ def plot_convergence(results: list[dict], path: Path) -> None:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, unique=True)
     plt.close(fig)
 
 
@@ -469,11 +465,16 @@ def merge_sweeps(folders, out_dir) -> list[dict]:
 
 def main(argv=None) -> None:
     """The sweep's command line (``scripts/servo_sweep.py``): a bad checkpoint, station
-    config, task file or sweep folder ends it with one line that names it."""
+    config, task file or sweep folder, or a failed write (a full disk), ends it with one
+    line that names it."""
     from ..learning.checkpoints import CheckpointError  # torch: as in _run_one
 
     try:
         _main(argv)
+    except WriteError as e:
+        sys.exit("servo_sweep.py: error: " + write_failure(
+            e, "every finished run (runs/*.json) is kept",
+            "to resume: the finished runs are not servoed again"))
     except (CheckpointError, ConfigError, SweepError, TaskError, FileNotFoundError) as e:
         sys.exit(f"servo_sweep.py: error: {e}")
 

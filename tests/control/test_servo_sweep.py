@@ -11,9 +11,11 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
+from scripts_in_process import run_script
 
 from sepn_drake.config import REPO_ROOT
 from sepn_drake.control import closed_loop, sweep
@@ -131,6 +133,43 @@ def test_shards_split_the_jobs_and_merge_into_one_summary(fake_runs, monkeypatch
                     str(tmp_path / "other")])
     with pytest.raises(SystemExit, match="error: .*holds no finished servo runs"):
         sweep.main(["--out", str(tmp_path / "x"), "--merge", str(tmp_path / "empty")])
+
+
+@pytest.mark.parametrize("pages,fails_at", [
+    (0, "config.yaml"),  # before anything is servoed
+    (1, "runs/oracle__gn__task1.json"),  # the run's CSV fits, its record does not
+    (3, "convergence.png"),  # every run finished, the summary.csv written, then its figure
+])
+def test_a_full_disk_ends_in_one_line_and_the_rerun_resumes(fake_runs, small_disk, pages,
+                                                            fails_at):
+    """A disk that fills for real (a tmpfs, tests/small_disk.py) with ``pages`` pages left
+    once task0 is finished: the sweep of task0 and task1 ends in one line naming the file,
+    nothing half-written is left, the finished run is kept byte for byte, and after space
+    is freed the same command servos only what was left."""
+    out = small_disk.path / "sweep"
+    args = ["--models", "oracle", "--methods", "gn", "--task-names", "task0", "task1",
+            "--out", out]
+    fake_runs()
+    assert run_script("servo_sweep.py", *args[:-3], "--out", out).returncode == 0
+    finished = {p: p.read_bytes() for p in (out / "runs").glob("*")}
+    small_disk.fill(leave=pages * 4096)
+    full = run_script("servo_sweep.py", *args)
+    assert full.returncode == 1 and "Traceback" not in full.stderr
+    assert full.stderr.strip().splitlines()[-1] == (
+        f"servo_sweep.py: error: Writing {out / fails_at} failed ([Errno 28] No space left on "
+        f"device): nothing partial is left and {Path(fails_at).name} "
+        + ("still holds what it held before" if (out / fails_at).exists() else "was not written")
+        + "; every finished run (runs/*.json) is kept. The disk is full: free space and rerun "
+        "the same command to resume: the finished runs are not servoed again.")
+    assert not [p for p in out.rglob("*") if ".tmp" in p.name]
+    assert all(p.read_bytes() == data for p, data in finished.items())
+    assert (out / "convergence.png").read_bytes()[:4] == b"\x89PNG"
+
+    small_disk.free()
+    rerun = fake_runs()
+    assert run_script("servo_sweep.py", *args).returncode == 0
+    assert rerun.calls == ([] if fails_at == "convergence.png" else [("gn", "task1")])
+    assert _summary(out) == {("gn", "task0"), ("gn", "task1")}
 
 
 @pytest.mark.parametrize("spec", ["2/2", "one", "0/0"])
