@@ -6,7 +6,6 @@ one that servoing uses: with ``noise.enabled`` its own noise systems perturb the
 the commands, and the recorder only seeds them and jitters the camera per trajectory.
 """
 
-import errno
 import json
 import os
 import time
@@ -18,7 +17,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
 from ..config import NUM_JOINTS, StationConfig
-from ..files import fsync_dir
+from ..files import fsync_dir, write_failure
 from ..sim.ground_truth import NUM_PARTS
 from ..sim.noise import noisy_depth
 from ..sim.resize import area_resize
@@ -184,12 +183,9 @@ class Recorder:
         except BaseException as e:
             tmp.unlink(missing_ok=True)
             if isinstance(e, OSError):
-                full = e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
-                raise ShardError(
-                    f"Writing {final} failed ({e}); its partial file was removed and finished "
-                    "shards are kept. "
-                    + ("The disk is full: free space and rerun" if full else "Rerun")
-                    + " the same command to resume.") from e
+                raise ShardError(write_failure(
+                    e, "the finished shards are kept", "to record only the shards left",
+                    final)) from e
             raise
         return {"index": index, "frames": frames_per_shard(self.config), "start": t_start,
                 "end": time.time(), "cpu": time.process_time() - cpu_start}

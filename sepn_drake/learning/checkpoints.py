@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch.torch_version import TorchVersion
 
-from ..files import write_atomically
+from ..files import write_atomically, write_failure
 from .models import ModelConfig, build_model
 
 CHECKPOINT_FORMAT = "sepn_drake checkpoint 1"
@@ -53,15 +53,12 @@ def save_checkpoint(path: Path, checkpoint: dict) -> None:
     leaves the partial file behind)."""
     buffer = io.BytesIO()
     torch.save(checkpoint, buffer)
-    had = path.exists()
     try:
         write_atomically(path, buffer.getbuffer())
     except OSError as e:
-        kept = ("still holds the previous checkpoint" if had else "was not written")
-        raise CheckpointError(
-            f"writing checkpoint {path} failed ({e}): nothing partial is left and "
-            f"{path.name} {kept}. If the disk is full, free space and rerun the same "
-            "command: a run resumes from its last.pt.") from e
+        raise CheckpointError(write_failure(
+            e, "the other checkpoints are kept", "(a run resumes from its last.pt)",
+            path)) from e
 
 
 # Checkpoints written before torch_version was stored as a str hold torch's version

@@ -2,11 +2,14 @@
 events where tensorboard is installed, and the per-part gradient norms of the train log."""
 
 import csv
+import io
+import os
 from pathlib import Path
 
 import torch
 
 from ..config import NUM_JOINTS
+from ..files import WriteError, write_atomically
 from .pose_resolution import CONTROLLED_JOINTS
 
 LOSS_FIELDS = ["loss", "loss_3d", "loss_pose", "loss_ground", "loss_link", "loss_diff",
@@ -34,7 +37,8 @@ def gradient_norms(groups: dict[str, list]) -> dict[str, float]:
 
 class CsvLog:
     """A CSV file of rows keyed by "iteration"; on resume, rows after ``keep_until`` (written
-    after the checkpoint being resumed) are dropped."""
+    after the checkpoint being resumed) are dropped. A failed write (a full disk) is a
+    ``WriteError`` naming the file, which keeps every whole row it had and no torn one."""
 
     def __init__(self, path: Path, fields: list[str], keep_until: int | None):
         self.path, self.fields = path, fields
@@ -42,14 +46,20 @@ class CsvLog:
         if keep_until is not None and path.exists():
             with open(path, newline="") as f:
                 rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= keep_until]
-        with open(path, "w", newline="") as f:
-            writer = csv.DictWriter(f, fields)
-            writer.writeheader()
-            writer.writerows(rows)
+        text = io.StringIO(newline="")
+        writer = csv.DictWriter(text, fields)
+        writer.writeheader()
+        writer.writerows(rows)
+        write_atomically(path, text.getvalue())
 
     def write(self, row: dict) -> None:
-        with open(self.path, "a", newline="") as f:
-            csv.DictWriter(f, self.fields, restval="", extrasaction="ignore").writerow(row)
+        size = self.path.stat().st_size
+        try:
+            with open(self.path, "a", newline="") as f:
+                csv.DictWriter(f, self.fields, restval="", extrasaction="ignore").writerow(row)
+        except OSError as e:
+            os.truncate(self.path, size)  # the part of the row that was written
+            raise WriteError(e.errno, e.strerror or str(e), str(self.path)) from e
 
 
 def tensorboard_writer(out_dir: Path):

@@ -41,6 +41,7 @@ from ..config import REPO_ROOT, ConfigError, dump_yaml, station_config_from_yaml
 from ..data import frame_cache
 from ..data.dataset import FramePairDataset
 from ..data.shards import ShardError
+from ..files import WriteError, write_atomically, write_failure
 from ..sim import se3_torch
 from ..task_set import load_tasks
 from . import losses
@@ -116,7 +117,7 @@ def _train(config, train_set, val_set, out_dir, rank, world, progress) -> TrainR
             print(f"{out_dir} has already reached {run.start} iterations")
         return run.result(run.start)
     if run.lead:
-        (out_dir / "config.yaml").write_text(dump_yaml(requested))
+        write_atomically(out_dir / "config.yaml", dump_yaml(requested))
         print(f"precision: {config.precision}"
               f"{' + channels-last' if config.channels_last else ''} ({cpu_info()[0]})")
     net = run.model
@@ -472,6 +473,11 @@ def main(argv=None) -> int:
         result = train(config, train_set, val_set, args.out)
     except (ConfigError, ShardError, ValueError, CheckpointError, TrainingDiverged) as e:
         print(f"train.py: error: {e}", file=sys.stderr)
+        return 1
+    except WriteError as e:  # a log or config.yaml (a checkpoint's is a CheckpointError)
+        print("train.py: error: " + write_failure(e, "the checkpoints are kept",
+                                                  "(a run resumes from its last.pt)"),
+              file=sys.stderr)
         return 1
     if result.best_iteration:
         print(f"done: {result.iteration} iterations; best validation score "

@@ -141,8 +141,12 @@ def test_full_disk_loses_only_the_shard_in_progress(sim_config, tmp_path):
     full = subprocess.run(command + ["40"], capture_output=True, text=True, timeout=120,
                           preexec_fn=small_files)
     assert full.returncode == 2
-    assert f"Writing {out / shard_name(1)} failed" in full.stderr
-    assert "disk is full" in full.stderr
+    assert full.stderr.strip().splitlines()[-1] == (
+        f"collect_data.py: error: Writing {out / shard_name(1)} failed ([Errno 27] File too "
+        f"large): nothing partial is left and {shard_name(1)} was not written; the finished "
+        "shards are kept. The file is over a size limit (of the file system, or the "
+        "process's ulimit -f): raise it and rerun the same command to record only the shards "
+        "left.")
     assert sorted(p.name for p in out.iterdir()) == ["collection.lock", "collection.yaml",
                                                      shard_name(0)]
     assert verify(out) == {}

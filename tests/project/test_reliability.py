@@ -21,6 +21,7 @@ from sepn_drake.control.tasks import check_task
 from sepn_drake.data.collection import ShardLocks, ViewError, collect
 from sepn_drake.data.dataset import FramePairDataset
 from sepn_drake.data.shards import ShardError, shard_name, verify
+from sepn_drake.files import WriteError
 from sepn_drake.learning.checkpoints import (
     CHECKPOINT_FORMAT,
     CheckpointError,
@@ -30,6 +31,7 @@ from sepn_drake.learning.checkpoints import (
 )
 from sepn_drake.learning.models import ModelConfig
 from sepn_drake.learning.train_config import TrainConfig, load_train_config
+from sepn_drake.learning.train_logs import CsvLog
 from sepn_drake.learning.training import train
 from sepn_drake.task_set import ServoTask, TaskError, load_tasks
 
@@ -297,8 +299,11 @@ def test_full_disk_while_checkpointing_keeps_the_last_good_one(tmp_path):
     soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
     resource.setrlimit(resource.RLIMIT_FSIZE, (size // 2, hard))
     try:
-        with pytest.raises(CheckpointError, match=r"writing checkpoint .*\.pt failed "
-                           r"\(\[Errno 27\] File too large\): nothing partial is left"):
+        with pytest.raises(CheckpointError, match=r"Writing .*/last\.pt failed \(\[Errno 27\] "
+                           r"File too large\): nothing partial is left and last\.pt still "
+                           r"holds what it held before; the other checkpoints are kept\. The "
+                           r"file is over a size limit .*: raise it and rerun the same command "
+                           r"\(a run resumes from its last\.pt\)\."):
             run(tmp_path / "run", 4)
     finally:
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
@@ -309,6 +314,26 @@ def test_full_disk_while_checkpointing_keeps_the_last_good_one(tmp_path):
     whole = load_checkpoint(tmp_path / "whole" / "last.pt")["model"]
     for key, value in load_checkpoint(tmp_path / "run" / "last.pt")["model"].items():
         assert torch.equal(value, whole[key]), key
+
+
+def test_a_full_disk_leaves_the_training_logs_whole(small_disk):
+    """On a disk that fills for real (a tmpfs): a log row that does not fit is a WriteError
+    naming the log, which keeps every whole row and no torn one; rewriting the log on
+    resume fails before touching it."""
+    path = small_disk.path / "train_log.csv"
+    log = CsvLog(path, ["iteration", "loss"], None)
+    small_disk.fill()
+    with pytest.raises(WriteError, match="No space left on device") as failed:
+        for i in range(4096):  # rows of 104 bytes: one ends past the page that has room
+            log.write({"iteration": f"{i:04d}", "loss": "x" * 97})
+    assert failed.value.filename == str(path)
+    text = path.read_text()
+    rows = text.splitlines()[1:]
+    assert rows and text.endswith("\n")
+    assert rows == [f"{i:04d},{'x' * 97}" for i in range(len(rows))]
+    with pytest.raises(WriteError):
+        CsvLog(path, ["iteration", "loss"], keep_until=len(rows) // 2)
+    assert path.read_text() == text and not list(small_disk.path.glob("*.tmp"))
 
 
 def test_build_and_sim_names_a_bad_checkpoint_without_a_traceback(tmp_path):
