@@ -17,6 +17,7 @@ from pathlib import Path
 
 from ..config import DIAGRAMS_DIR, ConfigError, load_station_config
 from ..data.shards import ShardError
+from ..files import WriteError, write_failure
 from ..learning.checkpoints import CheckpointError
 from ..learning.evaluation import evaluate
 from ..task_set import TaskError
@@ -53,6 +54,10 @@ def main(argv=None) -> None:
             evaluate(args.checkpoints, test_sets, station_config, args.out, args.pairs)
     except (CheckpointError, ConfigError, ShardError, TaskError) as e:  # name file and fix
         sys.exit(f"evaluate.py: error: {e}")
+    except WriteError as e:  # a full disk: nothing half-written
+        sys.exit("evaluate.py: error: " + write_failure(
+            e, "the files written before it are whole", "to measure again (an evaluation "
+            "starts over)"))
     written = ["pose_resolution.md", "pose_resolution.json"] if args.resolution_tasks else []
     if test_sets:
         written += ["table_one.md", "prediction_table.md", "prediction_table.csv",

@@ -18,6 +18,7 @@ Behind ``scripts/evaluate.py``. For each checkpoint and each test set:
 """
 
 import csv
+import io
 import itertools
 import json
 from pathlib import Path
@@ -30,7 +31,7 @@ from scipy.stats import spearmanr
 from ..config import NUM_JOINTS
 from ..data.dataset import FramePairDataset, batches, collate
 from ..data.sampling import sample_configurations
-from ..files import write_atomically
+from ..files import save_figure, write_atomically
 from ..sim import se3, se3_torch
 from ..sim.baxter_model import PART_NAMES
 from ..sim.ground_truth import NUM_PARTS
@@ -359,7 +360,7 @@ def mask_figure(models: dict, dataset, path: Path, index: int = 0) -> None:
         ax.set_xticks([])
         ax.set_yticks([])
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -395,8 +396,10 @@ TABLE_FIELDS = ["model", "test_set", "iteration", "flow_error", "zero_flow_error
 def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
              pairs: int = 800, sensitivity_configurations: int = 10) -> list[dict]:
     """Runs every measure for every checkpoint on every test set; writes CSV, markdown,
-    JSON and the mask figure to ``out_dir``. The joint sensitivity renders 14 images for
-    each of ``sensitivity_configurations`` configurations. (The pose resolution near a
+    JSON and the mask figure to ``out_dir``, each atomically (``files.write_atomically``:
+    a full disk is a ``WriteError`` and leaves no half-written file; each row is printed as
+    it is measured). The joint sensitivity renders 14 images for each of
+    ``sensitivity_configurations`` configurations. (The pose resolution near a
     development set's goals, as the servo encodes: ``control.encoder_resolution``.)"""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -421,10 +424,11 @@ def evaluate(checkpoints: list[str], test_sets: dict, station_config, out_dir,
             write_atomically(out / "segmentation_floor.md",
                              segmentation_floor_markdown(floor, zero))
     write_atomically(out / "evaluation.json", json.dumps(rows, indent=1))
-    with open(out / "prediction_table.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=TABLE_FIELDS, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
+    table = io.StringIO(newline="")
+    writer = csv.DictWriter(table, fieldnames=TABLE_FIELDS, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_atomically(out / "prediction_table.csv", table.getvalue())
     write_atomically(out / "prediction_table.md", prediction_table_markdown(rows))
     write_atomically(out / "table_one.md", table_one_markdown(rows))
     return rows

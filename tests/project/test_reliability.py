@@ -518,6 +518,31 @@ def test_evaluate_script_names_a_bad_checkpoint_without_a_traceback(synthetic_sh
     assert f"evaluate.py: error: checkpoint {path} is not a whole" in proc.stderr
 
 
+def test_a_full_disk_ends_an_evaluation_in_one_line(synthetic_shards, small_disk, tmp_path):
+    """On a disk that fills for real (a tmpfs): the evaluation measures, then ends in one
+    line naming the file it could not write; nothing half-written is left, and the same
+    command writes everything once space is freed."""
+    train(_tiny_train_config(iterations=2, val_every=2), FramePairDataset(synthetic_shards,
+          "train"), FramePairDataset(synthetic_shards, "val"), tmp_path / "run",
+          progress=False)
+    out = small_disk.path / "eval"
+    args = ["--checkpoints", tmp_path / "run" / "last.pt", "--noisy-data", synthetic_shards,
+            "--resolution-tasks", "", "--pairs", "4", "--out", out]
+    small_disk.fill()
+    full = run_script("evaluate.py", *args)
+    assert full.returncode == 1 and "Traceback" not in full.stderr
+    assert full.stderr.strip().splitlines()[-1] == (
+        f"evaluate.py: error: Writing {out / 'evaluation.json'} failed ([Errno 28] No space "
+        "left on device): nothing partial is left and evaluation.json was not written; the "
+        "files written before it are whole. The disk is full: free space and rerun the same "
+        "command to measure again (an evaluation starts over).")
+    assert list(out.iterdir()) == []
+    small_disk.free()
+    again = run_script("evaluate.py", *args)
+    assert again.returncode == 0, again.stderr
+    assert "| sepn | noisy |" in (out / "prediction_table.md").read_text()
+
+
 def test_servo_sweep_names_a_bad_checkpoint_without_a_traceback(tmp_path):
     path = _bad_checkpoint(tmp_path, "code")
     proc = run_script("servo_sweep.py", "--models", path, "--methods", "gn", "--task-names",
