@@ -14,7 +14,7 @@ import torch
 from ..config import DIAGRAMS_DIR, REPO_ROOT
 from ..control import loop_timing
 from ..control.runtimes import FAST_EXTRA, RUNTIMES, calibration_points, missing_packages
-from ..files import check_output_file, write_atomically
+from ..files import WriteError, check_output_file, write_atomically, write_failure
 from ..learning import precision as precision_policy
 from . import collect, control, models, report, roofline, station
 
@@ -332,7 +332,13 @@ def main(argv=None) -> None:
     _derived(results["results"])
     print(f"total: {results['seconds']:.0f} s (goal <= 600 s)")
     if args.json:
-        write_atomically(args.json, json.dumps(results, indent=1))
+        try:
+            write_atomically(args.json, json.dumps(results, indent=1))
+        except WriteError as e:  # a full disk: the measurements are not lost with the file
+            print(json.dumps(results), flush=True)
+            sys.exit("benchmark.py: error: " + write_failure(
+                e, "the results are printed above as one line of JSON (save that line)",
+                "to measure again"))
 
 
 def _add_roofline(results: dict, name: str, row: Row, ms: float, quick: bool) -> None:

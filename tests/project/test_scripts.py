@@ -85,6 +85,28 @@ def test_benchmark_quick_writes_json(tmp_path):
     assert machine["cores"] == os.cpu_count()
 
 
+def test_benchmark_json_on_a_full_disk_ends_in_one_line_keeping_the_results(small_disk):
+    """On a disk that fills for real (a tmpfs): the measurements are printed as one line
+    of JSON, then one error line names the file; no half-written file is left, and the
+    same command writes it once space is freed."""
+    out = small_disk.path / "bench.json"
+    small_disk.fill()
+    full = run_script("benchmark.py", "--quick", "--only", "render_fps_60x80", "--json", out)
+    assert full.returncode == 1 and "Traceback" not in full.stderr
+    assert full.stderr.strip().splitlines()[-1] == (
+        f"benchmark.py: error: Writing {out} failed ([Errno 28] No space left on device): "
+        "nothing partial is left and bench.json was not written; the results are printed "
+        "above as one line of JSON (save that line). The disk is full: free space and rerun "
+        "the same command to measure again.")
+    results = json.loads(full.stdout.strip().splitlines()[-1])
+    assert results["results"]["render_fps_60x80"] > 0
+    assert sorted(p.name for p in small_disk.path.iterdir()) == ["ballast"]
+    small_disk.free()
+    assert run_script("benchmark.py", "--quick", "--only", "render_fps_60x80", "--json",
+                      out).returncode == 0
+    assert json.loads(out.read_text())["results"]["render_fps_60x80"] > 0
+
+
 def test_benchmark_json_says_why_a_row_was_skipped(tmp_path, monkeypatch):
     monkeypatch.setattr(precision_policy, "bf16_is_fast", lambda: False)  # a CPU without bf16 units
     out = tmp_path / "bench.json"
