@@ -52,7 +52,7 @@ def mount_small_disk(folder: Path, size: str = "4m"):
                           capture_output=True, text=True)
     if done.returncode != 0:
         pytest.skip("cannot mount a small tmpfs to fill for real (needs root or "
-                    f"CAP_SYS_ADMIN): {done.stderr.strip() or done.returncode}")
+                    f"CAP_SYS_ADMIN): {(done.stderr.strip().splitlines() or [done.returncode])[0]}")
     return SmallDisk(folder)
 
 
