@@ -21,6 +21,7 @@ from sepn_drake.data.dataset import FramePairDataset
 from sepn_drake.data.shards import ShardError, shard_name, verify
 from sepn_drake.experiments.closed_loop import load_servo_model
 from sepn_drake.experiments.tasks import check_task
+from sepn_drake.files import WriteError
 from sepn_drake.learning.checkpoints import (
     CHECKPOINT_FORMAT,
     CheckpointError,
@@ -30,6 +31,7 @@ from sepn_drake.learning.checkpoints import (
 )
 from sepn_drake.learning.models import ModelConfig
 from sepn_drake.learning.train_config import TrainConfig, load_train_config
+from sepn_drake.learning.train_logs import CsvLog
 from sepn_drake.learning.training import train
 from sepn_drake.task_set import ServoTask, TaskError, load_tasks
 
@@ -178,6 +180,23 @@ class _Payload:
         return (open, (self.marker, "w"))
 
 
+def torch_saved(value) -> bytes:
+    buffer = io.BytesIO()
+    torch.save(value, buffer)
+    return buffer.getvalue()
+
+
+def _garble_pickle(archive: bytes, path):
+    """``archive`` with its pickle (data.pkl) replaced by bytes that are none, rewritten
+    with their CRCs: past the archive check, a corrupt pickle."""
+    with zipfile.ZipFile(io.BytesIO(archive)) as src, zipfile.ZipFile(path, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename.endswith("/data.pkl"):
+                data = b"\x80\x02" + bytes(range(171, 255))
+            dst.writestr(info, data)
+
+
 def _bad_checkpoint(tmp_path, fault):
     good = (SHIPPED / "sepn_cpu_60x80.pt").read_bytes()
     path = tmp_path / f"{fault}.pt"
@@ -191,6 +210,12 @@ def _bad_checkpoint(tmp_path, fault):
         _flip_a_weight(good, path)
     elif fault == "code":
         torch.save({"format": CHECKPOINT_FORMAT, "model": _Payload(tmp_path / "ran")}, path)
+    elif fault == "a class":  # a dataclass of the package's own, not a plain dict
+        torch.save({"format": CHECKPOINT_FORMAT, "model_config": ModelConfig()}, path)
+    elif fault == "a function":  # of a module torch blocks outright (os.system is posix's)
+        torch.save({"format": CHECKPOINT_FORMAT, "model": os.system}, path)
+    elif fault == "a garbled pickle":  # a whole archive (its CRCs agree) of no pickle
+        _garble_pickle(torch_saved({"format": CHECKPOINT_FORMAT}), path)
     elif fault == "not a checkpoint":
         torch.save({"weights": torch.zeros(3)}, path)
     return path
@@ -201,14 +226,19 @@ def _bad_checkpoint(tmp_path, fault):
     ("truncated", "is not a whole PyTorch checkpoint archive"),
     ("empty", "is not a whole PyTorch checkpoint archive"),
     ("flipped byte", "is corrupt: its record .* fails its checksum"),
-    ("code", "holds io.open, not only weights and plain metadata"),
+    ("code", r"holds code \(io.open\), not only weights and plain metadata: it will not be "
+             "loaded, since loading it could run that code"),
+    ("a class", r"holds code \(sepn_drake.learning.models.ModelConfig\), .* will not be loaded"),
+    ("a function", r"holds code \(posix.system\), .* will not be loaded"),
+    ("a garbled pickle", r"cannot be unpickled: it is corrupt \(Unsupported operand"),
     ("not a checkpoint", "is not a sepn_drake checkpoint"),
     ("missing", "does not exist"),
 ])
 def test_bad_checkpoints_give_one_error_naming_the_file(tmp_path, fault, says):
     path = _bad_checkpoint(tmp_path, fault)
-    with pytest.raises(CheckpointError, match=f"{path} {says}"):
+    with pytest.raises(CheckpointError, match=f"{path} {says}") as refused:
         load_model(path)
+    assert "weights_only" not in str(refused.value)  # torch's advice to unpickle in full
     if fault != "missing":  # servoing reads the file once, with the same error
         with pytest.raises(CheckpointError, match=str(path)):
             load_servo_model(str(path), StationConfig())
@@ -269,8 +299,11 @@ def test_full_disk_while_checkpointing_keeps_the_last_good_one(tmp_path):
     soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
     resource.setrlimit(resource.RLIMIT_FSIZE, (size // 2, hard))
     try:
-        with pytest.raises(CheckpointError, match=r"writing checkpoint .*\.pt failed "
-                           r"\(\[Errno 27\] File too large\): nothing partial is left"):
+        with pytest.raises(CheckpointError, match=r"Writing .*/last\.pt failed \(\[Errno 27\] "
+                           r"File too large\): nothing partial is left and last\.pt still "
+                           r"holds what it held before; the other checkpoints are kept\. The "
+                           r"file is over a size limit .*: raise it and rerun the same command "
+                           r"\(a run resumes from its last\.pt\)\."):
             run(tmp_path / "run", 4)
     finally:
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
@@ -281,6 +314,26 @@ def test_full_disk_while_checkpointing_keeps_the_last_good_one(tmp_path):
     whole = load_checkpoint(tmp_path / "whole" / "last.pt")["model"]
     for key, value in load_checkpoint(tmp_path / "run" / "last.pt")["model"].items():
         assert torch.equal(value, whole[key]), key
+
+
+def test_a_full_disk_leaves_the_training_logs_whole(small_disk):
+    """On a disk that fills for real (a tmpfs): a log row that does not fit is a WriteError
+    naming the log, which keeps every whole row and no torn one; rewriting the log on
+    resume fails before touching it."""
+    path = small_disk.path / "train_log.csv"
+    log = CsvLog(path, ["iteration", "loss"], None)
+    small_disk.fill()
+    with pytest.raises(WriteError, match="No space left on device") as failed:
+        for i in range(4096):  # rows of 104 bytes: one ends past the page that has room
+            log.write({"iteration": f"{i:04d}", "loss": "x" * 97})
+    assert failed.value.filename == str(path)
+    text = path.read_text()
+    rows = text.splitlines()[1:]
+    assert rows and text.endswith("\n")
+    assert rows == [f"{i:04d},{'x' * 97}" for i in range(len(rows))]
+    with pytest.raises(WriteError):
+        CsvLog(path, ["iteration", "loss"], keep_until=len(rows) // 2)
+    assert path.read_text() == text and not list(small_disk.path.glob("*.tmp"))
 
 
 def test_build_and_sim_names_a_bad_checkpoint_without_a_traceback(tmp_path):
@@ -465,12 +518,37 @@ def test_evaluate_script_names_a_bad_checkpoint_without_a_traceback(synthetic_sh
     assert f"evaluate.py: error: checkpoint {path} is not a whole" in proc.stderr
 
 
+def test_a_full_disk_ends_an_evaluation_in_one_line(synthetic_shards, small_disk, tmp_path):
+    """On a disk that fills for real (a tmpfs): the evaluation measures, then ends in one
+    line naming the file it could not write; nothing half-written is left, and the same
+    command writes everything once space is freed."""
+    train(_tiny_train_config(iterations=2, val_every=2), FramePairDataset(synthetic_shards,
+          "train"), FramePairDataset(synthetic_shards, "val"), tmp_path / "run",
+          progress=False)
+    out = small_disk.path / "eval"
+    args = ["--checkpoints", tmp_path / "run" / "last.pt", "--noisy-data", synthetic_shards,
+            "--resolution-tasks", "", "--pairs", "4", "--out", out]
+    small_disk.fill()
+    full = run_script("evaluate.py", *args)
+    assert full.returncode == 1 and "Traceback" not in full.stderr
+    assert full.stderr.strip().splitlines()[-1] == (
+        f"evaluate.py: error: Writing {out / 'evaluation.json'} failed ([Errno 28] No space "
+        "left on device): nothing partial is left and evaluation.json was not written; the "
+        "files written before it are whole. The disk is full: free space and rerun the same "
+        "command to measure again (an evaluation starts over).")
+    assert list(out.iterdir()) == []
+    small_disk.free()
+    again = run_script("evaluate.py", *args)
+    assert again.returncode == 0, again.stderr
+    assert "| sepn | noisy |" in (out / "prediction_table.md").read_text()
+
+
 def test_servo_sweep_names_a_bad_checkpoint_without_a_traceback(tmp_path):
     path = _bad_checkpoint(tmp_path, "code")
     proc = run_script("servo_sweep.py", "--models", path, "--methods", "gn", "--task-names",
                    "task0", "--out", tmp_path / "sweep")
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
-    assert f"servo_sweep.py: error: checkpoint {path} holds io.open" in proc.stderr
+    assert f"servo_sweep.py: error: checkpoint {path} holds code (io.open)" in proc.stderr
     assert not (tmp_path / "ran").exists()
 
 
