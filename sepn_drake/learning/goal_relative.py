@@ -185,7 +185,10 @@ def near_errors(net, sampler: PairSampler, max_deg: float = 1.0, limit: int = 40
 
 
 def train(train_dirs: list[str], dev_dirs: list[str], out: str, settings: TrainSettings,
-          config: GoalRelativeConfig | None = None) -> Path:
+          config: GoalRelativeConfig | None = None, stop_after: int | None = None) -> Path:
+    """Trains (or resumes, from ``out``/last.pt) and writes ``out``/goal_relative.pt;
+    ``stop_after`` ends the run after that iteration's last.pt, as a cut-off would (a
+    session's share of a longer run), and returns last.pt."""
     from ..data.goal_pairs import load_pairs  # the data stage reads the pairs
 
     config = config or GoalRelativeConfig()
@@ -243,6 +246,8 @@ def train(train_dirs: list[str], dev_dirs: list[str], out: str, settings: TrainS
                 "optimizer": optimizer.state_dict(), "scheduler": schedule.state_dict(),
                 "generator": generator.get_state(), "torch_rng": torch.get_rng_state(),
                 "iteration": it, "log": log})
+            if stop_after is not None and it >= stop_after:
+                return last
     checkpoint = {**meta, "model": net.state_dict(), "iteration": settings.iterations,
                   "log": log}
     path = out / "goal_relative.pt"
