@@ -132,8 +132,9 @@ class GoalRelativeGoal:
     ``__call__(points, goal_points, poses, goal_poses)`` -> (goal (K, 3, 4), share):
     near the goal (the estimator's joint offsets all within ``near_deg``) the goal is the
     current poses moved by the estimated difference of each link (w2's link with w1's, as
-    the servo holds w2); beyond ``far_deg`` it is ``goal_poses``, the encoder's poses of the
-    goal image; in between a blend. ``share`` is the estimate's weight (0..1). The
+    the servo holds w2; a background channel before the links stays where it is); beyond
+    ``far_deg`` it is ``goal_poses``, the encoder's poses of the goal image; in between a
+    blend. ``share`` is the estimate's weight (0..1). The
     estimator runs in fp32 eager: one small net a step."""
 
     def __init__(self, net, near_deg: float = 2.0, far_deg: float = 4.0):
@@ -168,16 +169,22 @@ class GoalRelativeGoal:
         if share == 0.0:
             return np.asarray(goal_poses, np.float32), 0.0
         P = np.asarray(poses, np.float64)
+        # An SE3-Pose-Net's pose channels are the background's, then the links s0..w2: the
+        # background keeps its current pose (nothing to servo there).
+        first = len(P) - NUM_JOINTS
+        if first < 0:
+            raise ValueError(f"the goal-relative estimator moves the {NUM_JOINTS} links' poses; "
+                             f"these poses have {len(P)} channels")
         moved = P.copy()
-        links = min(6, len(P))
-        moved[:links, :, :3] = dR[:links] @ P[:links, :, :3]
-        moved[:links, :, 3] = P[:links, :, 3] + dp[:links]
-        # Links past w1 (w2's) move rigidly with w1: T' = dT_w1 T, with dT_w1 taking the
-        # current w1 pose to its estimated goal pose.
-        for k in range(links, len(P)):
-            moved[k, :, :3] = dR[links - 1] @ P[k, :, :3]
-            moved[k, :, 3] = moved[links - 1, :, 3] + dR[links - 1] @ (
-                P[k, :, 3] - P[links - 1, :, 3])
+        links = slice(first, first + len(dp))
+        moved[links, :, :3] = dR @ P[links, :, :3]
+        moved[links, :, 3] = P[links, :, 3] + dp
+        # w2's link (past w1) moves rigidly with w1 while the servo holds w2: T' = dT_w1 T,
+        # with dT_w1 taking the current w1 pose to its estimated goal pose.
+        w1 = first + len(dp) - 1
+        for k in range(w1 + 1, len(P)):
+            moved[k, :, :3] = dR[-1] @ P[k, :, :3]
+            moved[k, :, 3] = moved[w1, :, 3] + dR[-1] @ (P[k, :, 3] - P[w1, :, 3])
         goal = share * moved + (1.0 - share) * np.asarray(goal_poses, np.float64)
         return goal.astype(np.float32), share
 

@@ -89,7 +89,8 @@ def constant_estimator(dq_deg: float, dr_deg: float) -> GoalRelativeGoal:
 
 def test_the_goal_is_the_estimate_near_and_the_goal_image_far():
     rng = np.random.default_rng(0)
-    poses = np.concatenate([np.tile(np.eye(3), (7, 1, 1)), rng.normal(size=(7, 3, 1))], axis=2)
+    # The background's channel, then s0..w2's.
+    poses = np.concatenate([np.tile(np.eye(3), (8, 1, 1)), rng.normal(size=(8, 3, 1))], axis=2)
     goal_image_poses = poses + 0.1
     cloud = np.ones((3, 60, 80), np.float32)
     near, share = constant_estimator(1.0, 0.5)(cloud, cloud, poses, goal_image_poses)
@@ -97,11 +98,12 @@ def test_the_goal_is_the_estimate_near_and_the_goal_image_far():
     angle = np.radians(0.5)
     Rz = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0],
                    [0, 0, 1]])
-    np.testing.assert_allclose(near[:6, :, :3], np.tile(Rz, (6, 1, 1)), atol=1e-6)
-    np.testing.assert_allclose(near[:6, :, 3], poses[:6, :, 3], atol=1e-6)
+    np.testing.assert_allclose(near[0], poses[0], atol=1e-6)  # the background stays
+    np.testing.assert_allclose(near[1:7, :, :3], np.tile(Rz, (6, 1, 1)), atol=1e-6)
+    np.testing.assert_allclose(near[1:7, :, 3], poses[1:7, :, 3], atol=1e-6)
     # w2's link turns with w1's about w1's origin.
-    np.testing.assert_allclose(near[6, :, 3], poses[5, :, 3] + Rz @ (poses[6, :, 3]
-                                                                    - poses[5, :, 3]), atol=1e-6)
+    np.testing.assert_allclose(near[7, :, 3], poses[6, :, 3] + Rz @ (poses[7, :, 3]
+                                                                    - poses[6, :, 3]), atol=1e-6)
     far, share = constant_estimator(5.0, 0.5)(cloud, cloud, poses, goal_image_poses)
     assert share == 0.0 and np.allclose(far, goal_image_poses)
     _, share = constant_estimator(3.0, 0.5)(cloud, cloud, poses, goal_image_poses)
