@@ -15,8 +15,14 @@ import torch
 from ..config import load_station_config
 from ..control.servo_config import ServoConfig
 from ..control.servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
-from ..control.servo_models import LearnedPoses, LearnedTransition, PointSpaceModel
+from ..control.servo_models import (
+    GoalRelativeGoal,
+    LearnedPoses,
+    LearnedTransition,
+    PointSpaceModel,
+)
 from ..experiments.closed_loop import compute_threads, observe
+from ..learning.goal_relative import EstimatorConfig, GoalRelativeNet
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import make_station, set_arm_positions
 
@@ -56,10 +62,17 @@ def _stepper(observations, kind, channels, height, width, precision, runtime,
              method="gn"):
     """One servo step at a time for an (untrained: speed does not depend on the weights)
     model, what a controller's update runs; restarts the servo state when it stops.
-    ``method`` "mpc": PoseMPC's step (SE3-Pose-Nets only), its plan warm-started."""
+    ``method`` "mpc": PoseMPC's step (SE3-Pose-Nets only), its plan warm-started;
+    "goal_relative": Gauss-Newton to the goal-relative estimator's goal (an untrained
+    estimator, run every step on the current and the goal image, as the encoder runs it)."""
     start, goal = observations
     torch.manual_seed(0)
     net = build_model(ModelConfig(kind=kind, channels=channels, height=height, width=width))
+    goal_relative = None
+    if method == "goal_relative":
+        method = "gn"
+        goal_relative = GoalRelativeGoal(GoalRelativeNet(EstimatorConfig(height, width)),
+                                         near_deg=1e9, far_deg=2e9)  # the estimate throughout
     config = ServoConfig(method=method)
     logic = ServoLogic(config)
     if kind.startswith("sepn"):
@@ -74,7 +87,11 @@ def _stepper(observations, kind, channels, height, width, precision, runtime,
 
         def residuals():
             current = poses(start["point_cloud"], start["joint_angles"])
-            r = transition.residuals(current, goal_poses, logic.joints)
+            target = goal_poses
+            if goal_relative is not None:
+                target, _ = goal_relative(start["point_cloud"], goal["point_cloud"], current,
+                                          goal_poses)
+            r = transition.residuals(current, target, logic.joints)
             return PoseProblem(r, current, goal_poses) if method == "mpc" else r
     elif runtime == "eager" and method != "mpc":
         model = PointSpaceModel(net, precision)

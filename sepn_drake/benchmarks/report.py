@@ -19,6 +19,9 @@ GOALS = {
     # The closed loop from a 240x320 sensor, simulation and rendering included (issue 29).
     "loop_hz_240x320_to_60x80": ">= 60",
     "loop_hz_240x320_to_120x160": ">= 40",
+    # The servo with the goal-relative estimator beside the encoder (issue 33).
+    "control_hz_sepn_60x80_goal_relative": ">= 300",
+    "loop_hz_240x320_to_60x80_goal_relative": ">= 60",
     "servo_resize_ms_240x320_to_60x80": "<= 0.5",
     "servo_resize_ms_240x320_to_120x160": "<= 1",
 }

@@ -214,6 +214,10 @@ def _control_rows(quick: bool, bf16_skip: str | None, names) -> dict[str, Row]:
                     # PoseMPC's step (its rollouts on the NumPy transition), interleaved
                     # with Gauss-Newton's (control_hz_sepn_60x80).
                     rows["control_hz_mpc_sepn_60x80"] = ("60x80", "sepn", "narrow", "mpc")
+                    # Gauss-Newton to the goal-relative estimator's goal (issue 33): the
+                    # estimator runs every step beside the encoder.
+                    rows["control_hz_sepn_60x80_goal_relative"] = ("60x80", "sepn", "narrow",
+                                                                   "goal_relative")
                     # The flow net servos in fp32 only: its controls enter before the bf16
                     # decoder, and the finite-difference Jacobian drowns in bf16 rounding
                     # (servo_models.PointSpaceModel).
@@ -245,23 +249,26 @@ def _loop_rows(quick: bool) -> dict[str, Row]:
     frames = 5 if quick else 50
 
     @functools.cache
-    def parts(h, w):
-        return loop_timing.closed_loop_parts(SIM, h, w, (240, 320), frames)
+    def parts(h, w, goal_relative=False):
+        return loop_timing.closed_loop_parts(SIM, h, w, (240, 320), frames,
+                                             goal_relative=goal_relative)
 
-    def bound(h, w):
-        p = parts(h, w)
+    def bound(h, w, goal_relative=False):
+        p = parts(h, w, goal_relative)
         return f"bounded by {p['bound']} ({p[p['bound']] / p['total']:.0%} of the period)"
 
-    for h, w in ((60, 80), (120, 160)):
-        res = f"240x320_to_{h}x{w}"
-        for part in (*loop_timing.LOOP_PARTS, "total"):
-            table[f"loop_ms_{part}_{res}"] = Row(lambda h=h, w=w, p=part: parts(h, w)[p],
-                                                 "auto", "eager")
+    for h, w, extra in ((60, 80, False), (120, 160, False), (60, 80, True)):
+        res = f"240x320_to_{h}x{w}" + ("_goal_relative" if extra else "")
+        names = (*loop_timing.LOOP_PARTS, "goal_relative", "total") if extra else \
+            (*loop_timing.LOOP_PARTS, "total")
+        for part in names:
+            table[f"loop_ms_{part}_{res}"] = Row(
+                lambda h=h, w=w, p=part, e=extra: parts(h, w, e)[p], "auto", "eager")
         for name, key in (("loop_hz", "total"), ("sensor_control_hz", "sensor"),
                           ("real_camera_control_hz", "real_camera")):
-            table[f"{name}_{res}"] = Row(lambda h=h, w=w, k=key: 1000 / parts(h, w)[k],
+            table[f"{name}_{res}"] = Row(lambda h=h, w=w, k=key, e=extra: 1000 / parts(h, w, e)[k],
                                          "auto", "eager")
-        table[f"loop_hz_{res}"].note = lambda h=h, w=w: bound(h, w)
+        table[f"loop_hz_{res}"].note = lambda h=h, w=w, e=extra: bound(h, w, e)
     return table
 
 

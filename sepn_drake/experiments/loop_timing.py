@@ -13,7 +13,8 @@ from pydrake.systems.analysis import Simulator
 from ..config import load_station_config
 from ..control.servo_config import ServoConfig
 from ..control.servo_logic import ServoLogic, ServoState
-from ..control.servo_models import LearnedPoses, LearnedTransition
+from ..control.servo_models import GoalRelativeGoal, LearnedPoses, LearnedTransition
+from ..learning.goal_relative import EstimatorConfig, GoalRelativeNet
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import set_arm_positions
 from .closed_loop import compute_threads, make_servo_station, observe
@@ -22,7 +23,8 @@ LOOP_PARTS = ("simulate", "render", "resize", "encoder", "controller")
 
 
 def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
-                      frames: int = 50, threads: int = 1, net=None) -> dict:
+                      frames: int = 50, threads: int = 1, net=None,
+                      goal_relative: bool = False) -> dict:
     """Median ms over ``frames`` periods of each part: ``simulate`` (the station's dynamics
     over one period under the last command), ``render`` (the depth image at the ``sensor``
     resolution (H, W): the servo's only image, no label image), ``resize`` (to the model's
@@ -34,7 +36,10 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
     ``sensor`` (render + resize + encoder + controller: a sensor feeding the model, no
     simulation) and ``real_camera`` (resize + encoder + controller: what is left where a
     real camera delivers the image). ``bound``: the part that takes the largest share of
-    the period (what to make faster first). Wall-clock ms, as the user sees them."""
+    the period (what to make faster first). Wall-clock ms, as the user sees them.
+    ``goal_relative``: one more part, ``goal_relative``, after the encoder: the goal-relative
+    estimator on the current and the goal image and the goal it gives (an untrained
+    estimator, its estimate used throughout)."""
     config = load_station_config(config_path)
     config.camera.height, config.camera.width = height, width
     config.camera.sensor_height, config.camera.sensor_width = sensor or (0, 0)
@@ -49,6 +54,9 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
         net = build_model(ModelConfig(height=height, width=width))
     servo = ServoConfig()
     logic = ServoLogic(servo)
+    parts = (*LOOP_PARTS[:4], "goal_relative", LOOP_PARTS[4]) if goal_relative else LOOP_PARTS
+    estimator = GoalRelativeGoal(GoalRelativeNet(EstimatorConfig(height, width)), 1e9, 2e9) \
+        if goal_relative else None
     with compute_threads(threads):
         poses = LearnedPoses(net, servo.runtime.precision)
         transition = LearnedTransition(net)
@@ -58,7 +66,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
         cloud = station.GetOutputPort("camera.point_cloud_image")
         joint_angles = station.GetOutputPort("baxter.position_measured")
         dt = 1.0 / servo.rate_hz
-        state, times = ServoState(), {p: [] for p in LOOP_PARTS}
+        state, times = ServoState(), {p: [] for p in parts}
         for i in range(frames + 3):
             clock = [time.perf_counter()]
             command.FixValue(context, state.command)
@@ -70,14 +78,18 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
             clock.append(time.perf_counter())
             current = poses(points, joint_angles.Eval(context))
             clock.append(time.perf_counter())
+            target = goal_poses
+            if estimator is not None:
+                target, _ = estimator(points, goal["point_cloud"], current, goal_poses)
+                clock.append(time.perf_counter())
             state = logic.step(ServoState() if state.done else state,
-                               transition.residuals(current, goal_poses, logic.joints))
+                               transition.residuals(current, target, logic.joints))
             clock.append(time.perf_counter())
             if i >= 3:  # the first periods build oneDNN's kernels
-                for part, a, b in zip(LOOP_PARTS, clock, clock[1:]):
+                for part, a, b in zip(parts, clock, clock[1:]):
                     times[part].append(1000 * (b - a))
     out = {p: statistics.median(t) for p, t in times.items()}
-    periods = np.array([times[p] for p in LOOP_PARTS])
+    periods = np.array([times[p] for p in parts])
     out["total"] = float(np.median(periods.sum(0)))
     out["sensor"] = float(np.median(periods[1:].sum(0)))
     out["real_camera"] = float(np.median(periods[2:].sum(0)))
@@ -86,5 +98,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
 
 
 def bounding_part(parts: dict) -> str:
-    """The part of a period (``LOOP_PARTS``) with the largest median ms."""
-    return max(LOOP_PARTS, key=lambda p: parts[p])
+    """The part of a period (``LOOP_PARTS``, and ``goal_relative`` where measured) with the
+    largest median ms."""
+    return max((p for p in (*LOOP_PARTS, "goal_relative") if p in parts),
+               key=lambda p: parts[p])

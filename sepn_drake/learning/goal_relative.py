@@ -49,7 +49,7 @@ PRIVILEGED = ["link poses in the camera frame (targets)", "joint angles (targets
 
 
 @dataclasses.dataclass
-class GoalRelativeConfig:
+class EstimatorConfig:
     height: int = 60
     width: int = 80
     channels: list = dataclasses.field(default_factory=lambda: [8, 24, 48, 96, 128])
@@ -60,7 +60,7 @@ class GoalRelativeConfig:
 
 
 class GoalRelativeNet(nn.Module):
-    def __init__(self, config: GoalRelativeConfig):
+    def __init__(self, config: EstimatorConfig):
         super().__init__()
         self.config = config
         layers, c_in = [], 3
@@ -185,13 +185,13 @@ def near_errors(net, sampler: PairSampler, max_deg: float = 1.0, limit: int = 40
 
 
 def train(train_dirs: list[str], dev_dirs: list[str], out: str, settings: TrainSettings,
-          config: GoalRelativeConfig | None = None, stop_after: int | None = None) -> Path:
+          config: EstimatorConfig | None = None, stop_after: int | None = None) -> Path:
     """Trains (or resumes, from ``out``/last.pt) and writes ``out``/goal_relative.pt;
     ``stop_after`` ends the run after that iteration's last.pt, as a cut-off would (a
     session's share of a longer run), and returns last.pt."""
     from ..data.goal_pairs import load_pairs  # the data stage reads the pairs
 
-    config = config or GoalRelativeConfig()
+    config = config or EstimatorConfig()
     torch.manual_seed(settings.seed)
     torch.set_num_threads(settings.threads)
     out = Path(out)
@@ -262,8 +262,8 @@ def load_goal_relative(path) -> tuple[GoalRelativeNet, dict]:
     if config.get("kind") != KIND:
         raise CheckpointError(f"checkpoint {path} holds a {config.get('kind')!r} model, not a "
                               f"{KIND} estimator")
-    fields = {f.name for f in dataclasses.fields(GoalRelativeConfig)}
-    net = GoalRelativeNet(GoalRelativeConfig(**{k: v for k, v in config.items() if k in fields}))
+    fields = {f.name for f in dataclasses.fields(EstimatorConfig)}
+    net = GoalRelativeNet(EstimatorConfig(**{k: v for k, v in config.items() if k in fields}))
     try:
         net.load_state_dict(checkpoint["model"])
     except RuntimeError as e:

@@ -76,7 +76,7 @@ def test_an_sepn_checkpoint_is_not_an_estimator():
 def constant_estimator(dq_deg: float, dr_deg: float) -> GoalRelativeGoal:
     """A real estimator whose last layer gives every link a rotation of dr_deg about the
     camera's z axis, no translation, and joint offsets of dq_deg."""
-    net = gr.GoalRelativeNet(gr.GoalRelativeConfig())
+    net = gr.GoalRelativeNet(gr.EstimatorConfig())
     last = net.head[-1]
     with torch.no_grad():
         last.weight.zero_()
