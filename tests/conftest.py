@@ -1,6 +1,10 @@
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# The servo's precision "auto" without timing (fp32 by rule): a test's outcome must not
+# hang on a measurement, nor write the user's cache (control/precision_choice.py, whose
+# own tests switch it back on).
+os.environ.setdefault("SEPN_DRAKE_PRECISION_TIMING", "0")
 
 import torch  # noqa: E402
 

@@ -173,48 +173,52 @@ class ServoLoop:
     goal_source: object  # the output port whose value at the goal is the goal
     goal_input: object  # the diagram's exported goal input
     joint_log: object  # VectorLogSink: the joint positions each controller step read
+    # The learned net's precision: what was chosen and why (PrecisionChoice.record()).
+    precision: dict | None = None
 
 
 def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
     """The oracle's TruePoses or an SE3-Pose-Net's PoseEncoder, wired to the station, and
-    the transition that goes with it."""
+    the transition that goes with it, and the net's precision choice (None: the oracle)."""
     out = station.GetOutputPort
     dt = 1.0 / config.rate_hz
     if model.net is None:
         source = builder.AddNamedSystem("true_poses", TruePoses())
         builder.Connect(out("baxter.link_poses_in_camera"), source.get_input_port())
-        return source, KinematicTransition(station.GetSubsystemByName("plant"), dt)
+        return source, KinematicTransition(station.GetSubsystemByName("plant"), dt), None
     calibration = None  # read only for the runtime that needs it
     runtime = config.runtime
     if runtime.name == "openvino_int8":
         calibration = calibration_points(runtime.calibration_data)
-    poses = LearnedPoses(model.net, runtime.precision, runtime.name, calibration)
+    poses = LearnedPoses(model.net, runtime.precision, runtime.name, calibration,
+                         threads=runtime.threads)
     if config.pose_jitter > 0:
         poses = JitteredPoses(poses, config.pose_jitter, config.pose_jitter_seed)
     source = builder.AddNamedSystem("encoder", PoseEncoder(poses))
     builder.Connect(out("camera.point_cloud_image"), source.GetInputPort("point_cloud"))
     if model.joint_angles:
         builder.Connect(out("baxter.position_measured"), source.GetInputPort("joint_angles"))
-    return source, LearnedTransition(model.net, model.horizon(dt))
+    return source, LearnedTransition(model.net, model.horizon(dt)), poses.choice
 
 
 def _controller(builder, station, model: ServoModel, config: ServoConfig):
     """The model's controller (and pose source) wired to the station; returns it, its goal
-    input and the output port whose value at the goal is the goal."""
+    input, the output port whose value at the goal is the goal, and the net's precision
+    choice (None: the oracle)."""
     out = station.GetOutputPort
     if model.net is None or model.net.config.family == "sepn":
-        source, transition = _pose_source(builder, station, model, config)
+        source, transition, choice = _pose_source(builder, station, model, config)
         system = PoseMPC if config.method == "mpc" else PoseController
         controller = builder.AddNamedSystem("controller", system(transition, config))
         builder.Connect(source.get_output_port(), controller.GetInputPort("poses"))
-        return controller, controller.GetInputPort("goal_poses"), source.get_output_port()
+        return (controller, controller.GetInputPort("goal_poses"), source.get_output_port(),
+                choice)
     if config.method == "mpc":
         raise ValueError(f"servo method 'mpc' plans over an SE3-Pose-Net's transition or the "
                          f"oracle's; {model.name} is a point-space "
                          f"{model.net.config.family} model: use --methods gn or backprop.")
-    controller = builder.AddNamedSystem(
-        "controller", PointSpaceController(PointSpaceModel(model.net, config.runtime.precision),
-                                           config))
+    point_model = PointSpaceModel(model.net, config.runtime.precision, config.runtime.threads)
+    controller = builder.AddNamedSystem("controller", PointSpaceController(point_model, config))
     for port, name in (("camera.point_cloud_image", "point_cloud"),
                        ("camera.part_image", "part_image"),
                        ("baxter.link_poses_in_camera", "link_poses")):
@@ -222,7 +226,7 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
     if model.joint_angles:
         builder.Connect(out("baxter.position_measured"), controller.GetInputPort("joint_angles"))
     return (controller, controller.GetInputPort("goal_link_poses"),
-            out("baxter.link_poses_in_camera"))
+            out("baxter.link_poses_in_camera"), point_model.choice)
 
 
 def make_servo_station(station_config, meshcat=None, noise_seed: int = 0):
@@ -243,7 +247,7 @@ def build_servo_diagram(station_config, model: ServoModel, servo_config: ServoCo
         station_config, meshcat=meshcat, noise_seed=noise_seed))
     if model.checkpoint is not None:
         _check_camera_placement(model, station)
-    controller, goal, goal_source = _controller(builder, station, model, servo_config)
+    controller, goal, goal_source, choice = _controller(builder, station, model, servo_config)
     builder.Connect(controller.GetOutputPort("joint_velocities"),
                     station.GetInputPort("baxter.velocity_command"))
     builder.ExportInput(goal, f"servo.{goal.get_name()}")
@@ -256,7 +260,8 @@ def build_servo_diagram(station_config, model: ServoModel, servo_config: ServoCo
     diagram = builder.Build()
     diagram.set_name("servo_loop")
     return ServoLoop(diagram, station, controller, goal_source,
-                     diagram.GetInputPort(f"servo.{goal.get_name()}"), joint_log)
+                     diagram.GetInputPort(f"servo.{goal.get_name()}"), joint_log,
+                     None if choice is None else choice.record())
 
 
 def observe(station, station_context) -> dict:
@@ -414,6 +419,8 @@ def _record(run: ServoRun, model: ServoModel, method: str, task: ServoTask,
         "controlled_joints": list(joints),
         "target_positions": target_q.round(6).tolist(),
         "noisy": noisy,
+        # The learned net's precision: requested, used, and how ("set", "rule", "measured").
+        "precision": run.loop.precision,
         "control_hz": state.iterations / wall if wall > 0 else float("nan"),
         "wall_s": wall,
     }

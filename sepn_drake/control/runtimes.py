@@ -42,7 +42,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..learning.precision import autocast, servo_precision
+from ..learning.precision import autocast
 from ..sim import se3
 
 RUNTIMES = ("eager", "compile", "onnxruntime", "openvino", "openvino_int8")
@@ -164,13 +164,14 @@ def _check_calibration(net, calibration) -> np.ndarray:
 
 
 class Precision:
-    """The precision a servo's learned model runs its convolutions in: "fp32", "bf16"
-    (autocast + channels-last; the vector heads and SE(3) stay fp32, as in training), or
-    "auto": bf16 where this CPU has bf16 matrix units and the net's control acts through
-    fp32 layers only (the policy: ``learning.precision.servo_precision``)."""
+    """The precision a servo's learned model runs its convolutions in: "fp32" or "bf16"
+    (autocast + channels-last; the vector heads and SE(3) stay fp32, as in training).
+    A servo's "auto" is decided before, per net (``precision_choice.choose``)."""
 
     def __init__(self, net, precision: str):
-        precision = servo_precision(precision, net.control_path_fp32)
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"Precision takes 'fp32' or 'bf16', not {precision!r} (a servo's "
+                             "'auto' is decided by sepn_drake.control.precision_choice.choose)")
         self.name = precision
         self.bf16 = precision == "bf16"
         if self.bf16:

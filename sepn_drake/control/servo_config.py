@@ -51,8 +51,9 @@ class RuntimeConfig:
     # Torch's threads (and NumPy's BLAS's, closed_loop.compute_threads): fixed, so that a
     # task's result does not depend on how many cores or workers ran it.
     threads: int = 1
-    # Learned models' convolutions: "auto" (bf16 + channels-last where the CPU has bf16
-    # matrix units, else fp32), "fp32" or "bf16".
+    # Learned models' convolutions: "auto" (of fp32 and bf16 + channels-last, the one
+    # measured faster on this CPU for the net and its input size, fp32 without timing where
+    # the CPU has no bf16 units: control/precision_choice.py), "fp32" or "bf16".
     precision: str = "auto"
     # SE3-Pose-Nets' pose path (the per-frame encoder call) on "eager" PyTorch, or on
     # "openvino", "onnxruntime" (fp32 only), "openvino_int8" (fp32 only; int8

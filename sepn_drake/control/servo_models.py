@@ -26,6 +26,7 @@ from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS
 from ..sim import se3
 from ..sim.ground_truth import flow_from_link_poses
 from ..sim.station import arm_instance, arm_link_bodies
+from . import precision_choice
 from .runtimes import Precision, pose_encoder
 
 
@@ -82,13 +83,16 @@ class LearnedPoses:
 
     ``runtime`` runs it on another inference runtime (``sepn_drake.control.runtimes``;
     "eager" is PyTorch itself); ``calibration``: point clouds (N, 3, H, W) for
-    "openvino_int8".
+    "openvino_int8". ``precision`` "auto" is the one faster on this CPU for this net on
+    ``runtime`` at ``threads`` (default torch's now), measured at load where bf16 units
+    exist (``precision_choice``); ``self.choice`` says what was chosen and why.
     """
 
     def __init__(self, net, precision: str = "auto", runtime: str = "eager",
-                 calibration=None):
+                 calibration=None, threads: int | None = None):
         self.net = net.eval()
-        self.precision = Precision(self.net, precision)
+        self.choice = _servo_choice(net, precision, runtime, threads, "poses")
+        self.precision = Precision(self.net, self.choice.used)
         self.joint_angles = net.config.joint_angles
         self.num_poses = net.config.num_parts
         self.image_shape = (net.config.height, net.config.width)
@@ -106,6 +110,18 @@ class LearnedPoses:
         return self._encode(points, q)[0].numpy()
 
 
+def _servo_choice(net, precision: str, runtime: str, threads: int | None, what: str):
+    """``precision_choice.choose`` for ``net``'s servo call ``what`` ("poses", "flow")."""
+    if precision != "auto":  # nothing to time: no key, no timer
+        return precision_choice.choose(precision, net.control_path_fp32, "", dict)
+    threads = threads or torch.get_num_threads()
+    timer = (precision_choice.pose_path_timer(net, runtime, threads) if what == "poses"
+             else precision_choice.flow_timer(net, threads))
+    return precision_choice.choose(precision, net.control_path_fp32,
+                                   precision_choice.cache_key(net, runtime, threads, what),
+                                   timer, runtime=runtime)
+
+
 class JitteredPoses:
     """A pose path's poses plus Gaussian noise of std ``scale``: how much a servo's outcome
     depends on its encoder's last bits (``ServoConfig.pose_jitter``). The noise is a
@@ -114,6 +130,7 @@ class JitteredPoses:
 
     def __init__(self, poses, scale: float, seed: int = 0):
         self.poses, self.scale, self.seed = poses, float(scale), int(seed)
+        self.choice = getattr(poses, "choice", None)
         self.joint_angles = poses.joint_angles
         self.num_poses = poses.num_poses
         self.image_shape = poses.image_shape
@@ -348,9 +365,11 @@ class PointSpaceModel:
     over those pixels.
     """
 
-    def __init__(self, net, precision: str = "auto"):
+    def __init__(self, net, precision: str = "auto", threads: int | None = None):
         self.net = net.eval()
-        self.precision = Precision(self.net, precision)
+        # "auto": as LearnedPoses' (fp32 for the flow nets by rule), timed on the forward.
+        self.choice = _servo_choice(net, precision, "eager", threads, "flow")
+        self.precision = Precision(self.net, self.choice.used)
         self.joint_angles = net.config.joint_angles
         self.image_shape = (net.config.height, net.config.width)
 

@@ -4,12 +4,14 @@ Precision is "fp32", "bf16" (the convolutions under bf16 autocast with channels-
 memory; the vector heads, the SE(3) maths and the transform layer always stay fp32:
 ``full_precision``) or "auto", which this module alone turns into one of the other two:
 
-- on a CPU with bf16 matrix units (AMX or AVX512-BF16) "auto" is bf16, elsewhere fp32
-  (emulated bf16 is several times slower than fp32);
+- training on a CPU with bf16 matrix units (AMX or AVX512-BF16): "auto" is bf16,
+  elsewhere fp32 (emulated bf16 is several times slower than fp32);
 - training on CUDA: "auto" is fp32;
-- the servo: "auto" is fp32 also for a net whose control acts through its (bf16)
-  convolutions (``control_path_fp32`` false, the flow nets): the servo's 1e-3 finite
-  difference of their flow would drown in bf16 rounding.
+- the servo: "auto" is the precision measured faster on this CPU for each net and input
+  size, fp32 without timing where the CPU has no bf16 units or the net's control acts
+  through its (bf16) convolutions (``control_path_fp32`` false, the flow nets: the servo's
+  1e-3 finite difference of their flow would drown in bf16 rounding). That choice needs
+  the servo's runtimes: ``sepn_drake.control.precision_choice``.
 """
 
 import contextlib
@@ -54,7 +56,8 @@ def check_precision(precision: str, what: str = "precision") -> None:
 
 def resolve_precision(precision: str) -> str:
     """"auto" -> "bf16" where this CPU has bf16 matrix units, else "fp32"; "fp32" and
-    "bf16" pass through. The one place precision is chosen from the CPU."""
+    "bf16" pass through: training's choice from the CPU (the servo's is measured:
+    ``control.precision_choice``)."""
     check_precision(precision)
     if precision == "auto":
         return "bf16" if bf16_is_fast() else "fp32"
@@ -65,14 +68,6 @@ def training_precision(precision: str, device_type: str) -> str:
     """The precision a training run on ``device_type`` ("cpu", "cuda") uses: "auto" is
     fp32 on CUDA and the CPU's choice (``resolve_precision``) on a CPU."""
     if precision == "auto" and device_type == "cuda":
-        return "fp32"
-    return resolve_precision(precision)
-
-
-def servo_precision(precision: str, control_path_fp32: bool) -> str:
-    """The precision a servo's learned net runs in: "auto" is the CPU's choice where the
-    net's control acts through fp32 layers only, else fp32 (module docstring)."""
-    if precision == "auto" and not control_path_fp32:
         return "fp32"
     return resolve_precision(precision)
 

@@ -329,7 +329,7 @@ def test_kinematic_transition_is_the_plants_kinematics(station, sim_config):
 
 @pytest.mark.parametrize("name", ["sepn_cpu_60x80.pt", "sepn_kp_noisy_cpu_60x80.pt"])
 def test_bf16_servo_matches_fp32_on_the_shipped_model(station, sim_config, name):
-    """Control runs the encoder in bf16 where the CPU has bf16 units ("auto"): on the
+    """Control runs the encoder in bf16 where "auto" measures it faster: on the
     shipped depth-only models (both pose heads) its poses and Gauss-Newton steps must
     match fp32's."""
     context = station.CreateDefaultContext()

@@ -55,6 +55,12 @@ def test_checkpoint_servos_in_the_loop(checkpoints, sim_config, kind):
     assert result["stop_reason"].startswith(STOP_REASONS), result["stop_reason"]
     assert result["servo_failed"] == (result["stop_reason"] not in ("converged",
                                                                      "maximum steps"))
+    # What the net ran in and why (the flow net: fp32 by rule, its control in the decoder).
+    precision = result["precision"]
+    assert precision["requested"] == "auto" and precision["used"] in ("fp32", "bf16")
+    assert precision["how"] in ("rule", "measured") and precision["why"]
+    if kind == "flow":
+        assert (precision["used"], precision["how"]) == ("fp32", "rule")
 
 
 def test_shipped_checkpoint_servos_toward_the_goal(sim_config):

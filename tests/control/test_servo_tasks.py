@@ -37,6 +37,7 @@ def test_oracle_servo_solves_task0(sim_config, method):
     assert len(result["pose_errors"]) == result["iterations"]
     assert len(result["joint_errors_deg"]) == result["iterations"] + 1
     assert result["pose_errors"][-1] < 1e-4 * result["pose_errors"][0]
+    assert result["precision"] is None  # no net runs
 
 
 @pytest.mark.parametrize("model,source,controller_inputs", [
