@@ -10,7 +10,14 @@ from pydrake.geometry import StartMeshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from ..config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, dump_yaml, load_station_config
+from ..config import (
+    DIAGRAMS_DIR,
+    MODELS_DIR,
+    REPO_ROOT,
+    ConfigError,
+    dump_yaml,
+    load_station_config,
+)
 from ..sim.ground_truth import flow_from_link_poses, visibility_mask
 from ..sim.station import camera_geometry, make_station, set_arm_positions
 from ..task_set import TaskError, load_tasks
@@ -21,6 +28,15 @@ from .sweep import model_label, plot_convergence
 # the SE3-Pose-Net with joint angles, the shipped model that servos every task
 # (docs/results.md); wrist/sepn_relative100.pt is the best depth-only one.
 SHIPPED_MODEL = MODELS_DIR / "checkpoints" / "sepn_ja_cpu_60x80.pt"
+
+# What --help opens with (the module docstring is for the code's readers).
+DESCRIPTION = (
+    "Servos one task in the simulated Baxter station and shows how it converged: by "
+    "default task 0 of diagrams/tasks.yaml, with the shipped SE3-Pose-Net + joint angles "
+    "and Gauss-Newton. Writes result.json (success, errors, control rate, precision), "
+    "convergence.png, a Meshcat replay.html and the diagram's drawing to --out "
+    "(outputs/). With --station-only it runs a scripted motion instead and writes "
+    "frames.png, summary.json, the drawing and the replay.")
 
 
 class ScriptedJointVelocities(LeafSystem):
@@ -138,16 +154,26 @@ def run_servo_demo(config_path, out_dir, model: str, method: str, task_index: in
                       on_built=lambda diagram: save_diagram_drawing(diagram, out_dir))
     if meshcat is not None:
         (out_dir / "replay.html").write_text(meshcat.StaticHtml())
-    plot_convergence([result], out_dir / "convergence.png")
+    result["model"] = model_label(model)  # the figure's legend: the short name, no path
+    plot_convergence([result], out_dir / "convergence.png",
+                     title=task_title(task_index, task.name, tasks_path))
     record = {k: result[k] for k in ("task", "model", "model_inputs", "method", "success",
                                      "iterations",
                                      "final_joint_error_deg", "control_hz", "stop_reason",
-                                     "initial_mean_error_deg", "final_mean_error_deg")}
-    record["model"] = model_label(model)
+                                     "initial_mean_error_deg", "final_mean_error_deg",
+                                     "precision")}
     record["checkpoint"] = None if model == "oracle" else str(model)
     record["period_ms"] = _period_parts(config_path, config, model)
     (out_dir / "result.json").write_text(json.dumps(record, indent=1))
     return record
+
+
+def task_title(index: int, name: str, tasks_path) -> str:
+    """The convergence figure's title: which task of which file ("task 0
+    (diagrams/tasks.yaml)"; the task's name too where it is not "task<index>")."""
+    path = Path(tasks_path).resolve()
+    shown = path.relative_to(REPO_ROOT) if path.is_relative_to(REPO_ROOT) else tasks_path
+    return f"task {index} ({shown})" + ("" if name == f"task{index}" else f": {name}")
 
 
 def _period_parts(config_path, config, model: str) -> dict | None:
@@ -172,7 +198,7 @@ def _period_parts(config_path, config, model: str) -> dict | None:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog="build_and_sim.py", description=DESCRIPTION)
     parser.add_argument("--config", default=str(DIAGRAMS_DIR / "sim.yaml"),
                         help="station config (YAML of sepn_drake.config.StationConfig)")
     parser.add_argument("--out", default="outputs", help="output directory")

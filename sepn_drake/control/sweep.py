@@ -59,7 +59,7 @@ SUMMARY_FIELDS = ["model", "method", "task", "success", "failure", "success_orig
                   "iterations", "stop_reason",
                   "servo_failed", "initial_mean_error_deg", "final_mean_error_deg",
                   "final_joint_error_deg", "keepout_violations", "compute_ms_mean",
-                  "control_hz", "wall_s", "pose_error_stop", "pose_error_probe"]
+                  "control_hz", "wall_s", "pose_error_stop", "pose_error_probe", "precision"]
 
 
 def model_label(spec: str) -> str:
@@ -206,7 +206,9 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
     writer.writeheader()
     for r in results:
         writer.writerow({**r, "final_joint_error_deg": " ".join(
-            f"{e:.3f}" for e in r["final_joint_error_deg"])})
+            f"{e:.3f}" for e in r["final_joint_error_deg"]),
+            # what the learned net ran in (the record's precision says how it was chosen)
+            "precision": (r.get("precision") or {}).get("used", "")})
     write_atomically(out / "summary.csv", buffer.getvalue())
     figure = out / f"convergence.{os.getpid()}.tmp.png"  # shards may share the folder
     try:
@@ -239,10 +241,21 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
     return results
 
 
-def plot_convergence(results: list[dict], path: Path) -> None:
+def plot_convergence(results: list[dict], path: Path, title: str | None = None) -> None:
+    """Mean absolute joint error against iteration, a curve per model and method (the
+    legend names each by its ``model`` label); ``title`` above it, where given."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = convergence_figure(results, title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def convergence_figure(results: list[dict], title: str | None = None):
+    """``plot_convergence``'s figure, not saved."""
     import matplotlib.pyplot as plt
 
     groups: dict[tuple, list] = {}
@@ -265,9 +278,10 @@ def plot_convergence(results: list[dict], path: Path) -> None:
     ax.axhline(1.5, color="grey", lw=0.8, ls=":")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
 
 
 def summary_markdown(results: list[dict]) -> str:

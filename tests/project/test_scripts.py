@@ -41,6 +41,44 @@ def test_build_and_sim_writes_its_outputs(tmp_path):
     assert "<html" in (tmp_path / "replay.html").read_text()[:2000].lower()
 
 
+def test_build_and_sim_help_opens_with_a_sentence_for_a_user():
+    """Its --help says, after argparse's usage, what it does and writes, in words (not
+    the module's docstring, whose reST double backquotes are for the code's readers)."""
+    help_text = _run("scripts/build_and_sim.py", "--help").stdout
+    description = help_text.split("\n\n")[1]  # the paragraph after the usage
+    first = description.splitlines()[0]
+    assert first.startswith("Servos one task") and "`" not in description
+    for name in ("result.json", "convergence.png", "replay.html", "--station-only"):
+        assert name in " ".join(description.split()), name
+
+
+def test_convergence_figure_names_the_model_and_the_task():
+    """The main job's figure: the legend names the model by its short name (the
+    checkpoint's stem, never its path), the title the task and its file."""
+    import numpy as np
+
+    from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR
+    from sepn_drake.control.demo import task_title
+    from sepn_drake.control.sweep import convergence_figure, model_label
+
+    checkpoint = str(MODELS_DIR / "checkpoints" / "sepn_ja_cpu_60x80.pt")
+    title = task_title(0, "task0", DIAGRAMS_DIR / "tasks.yaml")
+    assert title == "task 0 (diagrams/tasks.yaml)"
+    assert task_title(2, "reach", "/elsewhere/my_tasks.yaml") == \
+        "task 2 (/elsewhere/my_tasks.yaml): reach"
+    errors = np.linspace(30.0, 1.0, 5)[:, None] * np.ones(7)
+    result = {"model": model_label(checkpoint), "method": "gn", "success": True,
+              "joint_errors_deg": errors, "controlled_joints": list(range(7))}
+    figure = convergence_figure([result], title)
+    ax = figure.axes[0]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["sepn_ja_cpu_60x80 gn (1/1)"]
+    assert ax.get_title() == "task 0 (diagrams/tasks.yaml)"
+    assert model_label("oracle") == "oracle"
+    import matplotlib.pyplot as plt
+
+    plt.close(figure)
+
+
 @pytest.mark.slow
 def test_main_job_servos_task0(tmp_path):
     """The whole main job; test_servo_checkpoint's test_shipped_checkpoint_servos_toward_the_goal
@@ -52,6 +90,10 @@ def test_main_job_servos_task0(tmp_path):
     assert len(result["final_joint_error_deg"]) == 7
     assert result["task"] == "task0" and result["method"] == "gn"
     assert result["success"], result  # the shipped +JA model servos task 0
+    assert result["model"] == "sepn_ja_cpu_60x80"  # its short name, not the path
+    # What the encoder ran in, and how that was decided (a rule or a measurement).
+    assert result["precision"]["requested"] == "auto"
+    assert result["precision"]["how"] in ("rule", "measured")
     parts = result["period_ms"]  # what each part of a period took, the step among them
     assert set(parts) >= {"simulate", "render", "resize", "encoder", "controller", "total"}
     for name in ("convergence.png", "replay.html", "diagram.dot"):
