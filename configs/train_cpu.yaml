@@ -28,6 +28,11 @@ link_pose_weight: 1.0
 link_pose_length: 0.1
 consistency_trains_transition: true
 frame_step: 2
+# The pairs from the data's frame cache (data/frame_cache.py: the shards' values
+# uncompressed and memory-mapped, ~20 GB for the 120k recording; scripts/train.py builds
+# it where missing) with one loader worker: the same batches as from the shards, a step
+# waiting ~0.03 of its time for them instead of ~0.4 (docs/benchmarks.md).
+data_cache: true
 num_workers: 1
 val_every: 1000
 val_batches: 20

@@ -11,6 +11,7 @@ GOALS = {
     "station_overhead_240x320": "<= 0.25",
     "collect_speedup_2workers": ">= 1.7",
     "data_wait_fraction": "< 0.1",
+    "data_wait_fraction_recipe": "<= 0.1 (configs/table1_sensor.yaml as written)",
     "control_hz_sepn_wide_240x320": ">= 30 (no bf16 units)",
     "control_hz_sepn_wide_240x320_bf16": ">= 100 (AMX)",
     "control_hz_sepn_60x80": ">= 500",

@@ -279,9 +279,11 @@ def benchmarks(quick: bool, data_dir: str | None = None,
         # their frame cache (data.frame_cache; built here where missing).
         recipe = str(REPO_ROOT / "configs" / "table1_sensor.yaml")
         # One run alone on the machine: a loader worker on the free core (num_workers 1).
+        # "_recipe": the config as written (its data_cache and num_workers).
         for name, cache, workers in (("data_wait_fraction", False, 0),
                                      ("data_wait_fraction_cached", True, 0),
-                                     ("data_wait_fraction_cached_1worker", True, 1)):
+                                     ("data_wait_fraction_cached_1worker", True, 1),
+                                     ("data_wait_fraction_recipe", None, None)):
             table[name] = Row(lambda cache=cache, workers=workers: models.data_wait_fraction(
                 data_dir, recipe, "sepn", 60, cache=cache, workers=workers), "auto", "eager")
     table.update(_control_rows(quick, bf16_skip, names))

@@ -89,3 +89,35 @@ def test_a_failed_build_leaves_no_cache(data_dir, monkeypatch):
     assert not list(target.parent.glob("*.tmp-*"))
     monkeypatch.undo()
     assert frame_cache.build_shard(shard) and frame_cache.is_current(shard)
+
+
+def test_the_shipped_recipe_reads_the_cache_and_trains_as_from_the_shards(data_dir, tmp_path):
+    """configs/table1_sensor.yaml (the README's pipeline) reads the frame cache with a
+    loader worker; the same batches give the same losses as the shards read in-process,
+    to the last bit."""
+    import csv
+
+    from sepn_drake.config import REPO_ROOT
+    from sepn_drake.learning.train_config import load_train_config
+    from sepn_drake.learning.training import train
+
+    recipe = load_train_config(REPO_ROOT / "configs" / "table1_sensor.yaml")
+    assert recipe.data_cache and recipe.num_workers == 1
+    frame_cache.build(data_dir, progress=False)
+    losses = []
+    for cache, workers in ((True, 1), (False, 0)):
+        config = load_train_config(REPO_ROOT / "configs" / "table1_sensor.yaml")
+        config.data_cache, config.num_workers = cache, workers
+        data = FramePairDataset(data_dir, split=None, depth_noise=config.depth_noise,
+                                noise_fraction=config.depth_noise_fraction,
+                                noise_seed=config.seed, cache=cache)
+        config.model.height, config.model.width = data.resolution
+        config.iterations, config.batch_size, config.log_every = 3, 2, 1
+        config.val_every = config.checkpoint_every = 3
+        config.val_batches, config.min_moving = 1, 10
+        out = tmp_path / f"cache{cache}"
+        train(config, data, FramePairDataset(data_dir, split=None, cache=cache), out,
+              progress=False)
+        with open(out / "train_log.csv", newline="") as f:
+            losses.append([(r["loss"], r["loss_3d"], r["loss_pose"]) for r in csv.DictReader(f)])
+    assert len(losses[0]) == 3 and losses[0] == losses[1]

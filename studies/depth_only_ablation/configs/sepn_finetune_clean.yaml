@@ -8,3 +8,4 @@ iterations: 10000
 learning_rate: 0.0003
 lr_milestones: [6000, 8500]
 init_from: models/checkpoints/sepn_cpu_60x80.pt
+data_cache: false              # as its recorded runs read the pairs (the same batches; the record's times)

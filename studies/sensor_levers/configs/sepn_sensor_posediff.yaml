@@ -3,3 +3,5 @@
 # (losses.pose_difference_loss; privileged link poses, a training aid).
 base: ../../../configs/sepn_sensor.yaml
 pose_difference_weight: 100.0        # ~1 at the start: true pair differences are ~0.1 link lengths
+data_cache: false              # as its recorded runs read the pairs (the same batches; the record's times)
+num_workers: 0                 # as its recorded runs (two or more sharing the two cores)

@@ -6,3 +6,5 @@ base: ../../../configs/sepn_sensor.yaml
 iterations: 3000
 lr_milestones: [2000, 2600]
 select_from: 1500             # half the run, as configs/sepn_sensor.yaml
+data_cache: false              # as its recorded runs read the pairs (the same batches; the record's times)
+num_workers: 0                 # as its recorded runs (two or more sharing the two cores)

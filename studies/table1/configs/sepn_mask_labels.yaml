@@ -6,3 +6,4 @@ init_from: models/checkpoints/sepn_cpu_60x80.pt
 iterations: 1500
 lr_milestones: [1000]
 mask_label_weight: 1.0
+data_cache: false              # as its recorded runs read the pairs (the same batches; the record's times)

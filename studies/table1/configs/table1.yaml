@@ -4,3 +4,4 @@
 base: ../../../configs/train_cpu.yaml
 iterations: 6000
 lr_milestones: [4000, 5200]
+data_cache: false              # as its recorded runs read the pairs (the same batches; the record's times)

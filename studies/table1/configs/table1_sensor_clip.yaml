@@ -4,3 +4,5 @@
 # (--iterations 6000), past where the unclipped run's loss spiked (about 5000).
 base: ../../../configs/table1_sensor.yaml
 grad_clip: 1.0
+data_cache: false              # as its recorded runs read the pairs (the same batches; the record's times)
+num_workers: 0                 # as its recorded runs (two or more sharing the two cores)

@@ -7,7 +7,7 @@ init_from: models/checkpoints/table1_sensor/sepn.pt
 iterations: 4000
 learning_rate: 0.0003
 lr_milestones: [3000]
-data_cache: true
+num_workers: 0                 # as its recorded runs (three to six sharing the two cores)
 val_every: 500
 checkpoint_every: 500
 # best.pt by pose resolution near the development set's goals (tasks_dev_seed8), never
