@@ -30,8 +30,9 @@ consistency_trains_transition: true
 frame_step: 2
 # The pairs from the data's frame cache (data/frame_cache.py: the shards' values
 # uncompressed and memory-mapped, ~20 GB for the 120k recording; scripts/train.py builds
-# it where missing) with one loader worker: the same batches as from the shards, a step
-# waiting ~0.03 of its time for them instead of ~0.4 (docs/benchmarks.md).
+# it where missing) with one loader worker: the same batches as from the shards, a Table
+# I recipe step waiting ~0.03 of its time for them instead of ~0.4 (where no core is free
+# for the worker, num_workers: 0 steps faster: docs/benchmarks.md).
 data_cache: true
 num_workers: 1
 val_every: 1000
