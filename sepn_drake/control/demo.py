@@ -226,7 +226,8 @@ def main(argv=None) -> None:
             parser.exit(1, f"build_and_sim.py: error: {e}\n")
         for key, value in summary.items():
             print(f"{key}: {value}")
-        print(f"wrote {args.out}/frames.png, diagram.*, replay.html, summary.json")
+        print(f"wrote {args.out}/frames.png, diagram.*, "
+              f"{'' if args.no_replay else 'replay.html, '}summary.json")
         return
     from ..learning.checkpoints import CheckpointError  # torch: not needed by --station-only
 
@@ -236,4 +237,5 @@ def main(argv=None) -> None:
     except (ConfigError, TaskError, CheckpointError, FileNotFoundError) as e:
         parser.exit(1, f"build_and_sim.py: error: {e}\n")
     print(json.dumps(record, indent=1))
-    print(f"wrote {args.out}/result.json, convergence.png, diagram.*, replay.html")
+    print(f"wrote {args.out}/result.json, convergence.png, diagram.*"
+          + ("" if args.no_replay else ", replay.html"))
