@@ -172,13 +172,19 @@ def _compare(ms: dict) -> str:
         f"{p} {ms[p]:.3f} ms" for p in sorted(ms, key=lambda p: p != faster)) + " a call")
 
 
-def interleaved_ms(calls: dict, warmup: int = 3, rounds: int = 5, per_round: int = 3) -> dict:
+def interleaved_ms(calls: dict, warmup: int = 3, rounds: int = 5, per_round: int = 3,
+                   budget_s: float = 0.05) -> dict:
     """{name: median ms of one call} of the zero-argument ``calls``, each warmed up, then
-    timed in turn ``rounds`` times (``per_round`` calls each), so that a machine's drift
-    falls on every candidate alike."""
+    timed in turn ``rounds`` times (up to ``per_round`` calls each, fewer where that would
+    pass ``budget_s`` a candidate: a slow call is timed ``rounds`` times), so that a
+    machine's drift falls on every candidate alike."""
+    slowest = 0.0
     for fn in calls.values():
         for _ in range(warmup):
+            t = time.perf_counter()
             fn()
+        slowest = max(slowest, time.perf_counter() - t)
+    per_round = max(1, min(per_round, int(budget_s / (rounds * max(slowest, 1e-9)))))
     times = {name: [] for name in calls}
     for _ in range(rounds):
         for name, fn in calls.items():
