@@ -57,13 +57,17 @@ class EstimatorConfig:
     depth_offset: float = 1.1  # metres taken off the depths (the arm's range ~0.8-1.5 m)
     diff_scale: float = 50.0  # the difference channel: 2 cm -> 1
     diff_clip: float = 5.0  # ... clipped (a dropout or the background behind an edge)
+    # A fourth channel, the difference at a finer scale (500: 2 mm -> 1), clipped to
+    # fine_clip: near the goal a degree of w0 moves the wrist's depth by millimetres. 0: none.
+    fine_scale: float = 0.0
+    fine_clip: float = 3.0
 
 
 class GoalRelativeNet(nn.Module):
     def __init__(self, config: EstimatorConfig):
         super().__init__()
         self.config = config
-        layers, c_in = [], 3
+        layers, c_in = [], 4 if config.fine_scale > 0 else 3
         for i, c in enumerate(config.channels):
             layers += [nn.Conv2d(c_in, c, 3, stride=1 if i == 0 else 2, padding=1, bias=False),
                        nn.BatchNorm2d(c), nn.ReLU(inplace=True)]
@@ -78,10 +82,13 @@ class GoalRelativeNet(nn.Module):
         self.to(memory_format=torch.channels_last)
 
     def inputs(self, z: torch.Tensor, z_goal: torch.Tensor) -> torch.Tensor:
-        """(B, H, W) current and goal depths (m) -> the net's (B, 3, H, W) input."""
+        """(B, H, W) current and goal depths (m) -> the net's (B, 3 or 4, H, W) input."""
         c = self.config
-        diff = ((z - z_goal) * c.diff_scale).clamp(-c.diff_clip, c.diff_clip)
-        return torch.stack([z_goal - c.depth_offset, z - c.depth_offset, diff], dim=1)
+        channels = [z_goal - c.depth_offset, z - c.depth_offset,
+                    ((z - z_goal) * c.diff_scale).clamp(-c.diff_clip, c.diff_clip)]
+        if c.fine_scale > 0:
+            channels.append(((z - z_goal) * c.fine_scale).clamp(-c.fine_clip, c.fine_clip))
+        return torch.stack(channels, dim=1)
 
     def forward(self, z: torch.Tensor, z_goal: torch.Tensor) -> torch.Tensor:
         """(B, OUTPUTS): per link [dp (cm), dr (deg)] x LINKS, then dq (deg) x JOINTS."""
@@ -116,6 +123,10 @@ class TrainSettings:
     goal_share: float = 0.5  # of the pairs, the goal itself with a render near it
     far_deg: float = 10.0  # a pair this far apart (any joint) counts far_weight in the loss
     far_weight: float = 0.3
+    # Targets clipped to +-target_clip (degrees, cm; 0: not clipped): the servo reads the
+    # estimate only near the goal, so far pairs need only say "far", and the net's capacity
+    # goes to the last degrees.
+    target_clip: float = 0.0
     seed: int = 0
     threads: int = 2
     chunks: int = 0  # the first this many chunks of each training folder (0: every one)
@@ -158,6 +169,8 @@ class PairSampler:
 
 def loss_of(out, target, settings: TrainSettings):
     far = target[:, LINKS * 6:].abs().amax(dim=1) > settings.far_deg
+    if settings.target_clip > 0:
+        target = target.clamp(-settings.target_clip, settings.target_clip)
     weight = torch.where(far, settings.far_weight, 1.0)
     per = F.smooth_l1_loss(out, target, reduction="none", beta=1.0).mean(dim=1)
     return (weight * per).sum() / weight.sum()
@@ -283,11 +296,17 @@ def main(argv=None) -> int:
     for f in dataclasses.fields(TrainSettings):
         parser.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default),
                             default=f.default)
+    net_fields = [f for f in dataclasses.fields(EstimatorConfig) if f.name not in
+                  ("height", "width", "channels")]
+    for f in net_fields:
+        parser.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default),
+                            default=f.default, help="the estimator's EstimatorConfig")
     args = parser.parse_args(argv)
     settings = TrainSettings(**{f.name: getattr(args, f.name)
                                 for f in dataclasses.fields(TrainSettings)})
+    config = EstimatorConfig(**{f.name: getattr(args, f.name) for f in net_fields})
     try:
-        path = train(args.data, args.dev, args.out, settings)
+        path = train(args.data, args.dev, args.out, settings, config)
     except (FileNotFoundError, CheckpointError) as e:
         print(f"goal_relative: {e}", file=sys.stderr)
         return 2
