@@ -10,6 +10,7 @@ import torch
 from sepn_drake.control import runtimes
 from sepn_drake.control.runtimes import RUNTIMES, available, missing_packages, pose_encoder
 from sepn_drake.learning.models import ModelConfig, build_model
+from sepn_drake.learning.precision import cpu_info
 
 OPTIONAL = ("onnxruntime", "openvino", "openvino_int8")
 
@@ -133,10 +134,16 @@ def test_int8_runtime_runs_int8_convolutions_close_to_eager_fp32(kind, pose_head
     # by ~4e-2 (docs/benchmarks.md).
     error = float((poses - reference).abs().max())
     assert 1e-5 < error < 3e-2, error
-    convolutions = {op.get_rt_info()["runtimePrecision"].astype(str)
+    convolutions = [op.get_rt_info()["runtimePrecision"].astype(str)
                     for op in encode.compiled_model.get_runtime_model().get_ops()
-                    if op.get_rt_info()["layerType"].astype(str) == "Convolution"}
-    assert convolutions == {"i8"}  # OpenVINO did not fall back to fp32 convolutions
+                    if op.get_rt_info()["layerType"].astype(str) == "Convolution"]
+    if {"avx512_vnni", "avx_vnni", "amx_int8"} & cpu_info()[1]:
+        assert set(convolutions) == {"i8"}  # OpenVINO did not fall back to fp32 convolutions
+    else:
+        # Without VNNI (an AMD EPYC with AVX2 only, seen): u8 activations, and a layer or
+        # two kept in f32; most convolutions still run in 8 bits.
+        eight_bit = sum(c in ("i8", "u8") for c in convolutions)
+        assert eight_bit > len(convolutions) / 2, convolutions
 
 
 def test_int8_runtime_says_what_calibration_to_pass():
