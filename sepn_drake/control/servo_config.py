@@ -95,8 +95,14 @@ class GoalRelativeConfig:
     checkpoint: str = ""
     near_deg: float = 2.0
     far_deg: float = 4.0
+    # The links s0.. (1-6) that take the estimate; the others (and w2's link, unless 6)
+    # keep the goal image's poses: where the estimator does not resolve a joint near the
+    # goal, its links steer by the encoder as before.
+    links: int = 6
 
     def validate(self) -> None:
+        if not 1 <= self.links <= 6:
+            raise ValueError(f"servo goal_relative.links ({self.links}) must be 1-6 (s0..w1).")
         if not 0.0 <= self.near_deg < self.far_deg:
             raise ValueError(f"servo goal_relative.near_deg ({self.near_deg}) must be >= 0 and "
                              f"below goal_relative.far_deg ({self.far_deg}).")

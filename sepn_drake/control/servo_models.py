@@ -154,9 +154,12 @@ class GoalRelativeGoal:
     blend. ``share`` is the estimate's weight (0..1). The
     estimator runs in fp32 eager: one small net a step."""
 
-    def __init__(self, net, near_deg: float = 2.0, far_deg: float = 4.0):
+    def __init__(self, net, near_deg: float = 2.0, far_deg: float = 4.0, links: int = 6):
         self.net = net.eval()
         self.near_deg, self.far_deg = float(near_deg), float(far_deg)
+        # The links s0.. whose estimate is used; the others keep the goal image's poses
+        # (where the estimator does not resolve their joints: goal_relative.links).
+        self.links = int(links)
         self.image_shape = (net.config.height, net.config.width)
 
     @torch.inference_mode()
@@ -202,6 +205,8 @@ class GoalRelativeGoal:
         for k in range(w1 + 1, len(P)):
             moved[k, :, :3] = dR[-1] @ P[k, :, :3]
             moved[k, :, 3] = moved[w1, :, 3] + dR[-1] @ (P[k, :, 3] - P[w1, :, 3])
+        if self.links < len(dp):  # the links past them keep the goal image's poses
+            moved[first + self.links:] = np.asarray(goal_poses, np.float64)[first + self.links:]
         goal = share * moved + (1.0 - share) * np.asarray(goal_poses, np.float64)
         return goal.astype(np.float32), share
 

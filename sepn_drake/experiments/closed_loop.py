@@ -203,7 +203,8 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
     if config.goal_relative.checkpoint:
         estimator, _ = load_goal_relative(config.goal_relative.checkpoint)
         goal_relative = GoalRelativeGoal(estimator, config.goal_relative.near_deg,
-                                         config.goal_relative.far_deg)
+                                         config.goal_relative.far_deg,
+                                         config.goal_relative.links)
     source = builder.AddNamedSystem("encoder", PoseEncoder(poses, goal_relative))
     builder.Connect(out("camera.point_cloud_image"), source.GetInputPort("point_cloud"))
     if model.joint_angles:

@@ -108,3 +108,9 @@ def test_the_goal_is_the_estimate_near_and_the_goal_image_far():
     assert share == 0.0 and np.allclose(far, goal_image_poses)
     _, share = constant_estimator(3.0, 0.5)(cloud, cloud, poses, goal_image_poses)
     assert share == pytest.approx(0.5)
+    # Only s0..e1 take the estimate: w0's, w1's and w2's links keep the goal image's poses.
+    estimator = constant_estimator(1.0, 0.5)
+    estimator.links = 4
+    part, _ = estimator(cloud, cloud, poses, goal_image_poses)
+    np.testing.assert_allclose(part[:5], near[:5], atol=1e-6)
+    np.testing.assert_allclose(part[5:], goal_image_poses[5:], atol=1e-6)
