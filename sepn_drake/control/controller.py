@@ -17,7 +17,7 @@ from pydrake.systems.framework import LeafSystem
 from ..config import NUM_JOINTS
 from .servo_config import ServoConfig
 from .servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
-from .servo_models import point_cloud_problem
+from .servo_models import WeightedResidual, point_cloud_problem
 
 
 class BadObservation(ValueError):
@@ -78,11 +78,18 @@ class PoseController(_Controller):
     the camera frame, from a ``PoseEncoder`` (the goal's from a goal point cloud), a
     ``TruePoses`` source (the oracle) or any other source. ``transition`` predicts them one
     period ahead (``LearnedTransition``, ``KinematicTransition``). ``logic``: the step
-    (default ``ServoLogic``; ``PoseMPC`` passes ``MPCLogic``)."""
+    (default ``ServoLogic``; ``PoseMPC`` passes ``MPCLogic``).
 
-    def __init__(self, transition, config: ServoConfig, logic: ServoLogic | None = None):
+    ``metric``: a ``servo_models.PoseMetric`` or None (the plain residual). With one, the
+    residual is weighted, r -> W r, W looked up from the goal_poses input: the error the
+    controller outputs and its stop rules (and the monitor) see is then the weighted one,
+    and the backprop method takes the finite-difference gradient of it."""
+
+    def __init__(self, transition, config: ServoConfig, logic: ServoLogic | None = None,
+                 metric=None):
         super().__init__(config, logic)
         self._transition = transition
+        self._metric = metric
         self._shape = (transition.num_poses, 3, 4)
         blank = AbstractValue.Make(np.zeros(self._shape))
         self._poses = self.DeclareAbstractInputPort("poses", blank)
@@ -90,7 +97,12 @@ class PoseController(_Controller):
 
     def _residuals(self, context):
         poses, goal = self._inputs(context)
-        return self._transition.residuals(poses, goal, self._logic.joints)
+        return self._weighted(self._transition.residuals(poses, goal, self._logic.joints), goal)
+
+    def _weighted(self, residuals, goal):
+        if self._metric is None:
+            return residuals
+        return WeightedResidual(residuals, self._metric.lookup(goal))
 
     def _inputs(self, context) -> tuple:
         """The poses and goal poses, checked."""
@@ -119,12 +131,13 @@ class PoseMPC(PoseController):
             raise TypeError(f"PoseMPC plans by rolling its transition forward: "
                             f"{type(transition).__name__} has no rollout(poses, "
                             "controls); use a LearnedTransition or KinematicTransition.")
-        super().__init__(transition, config, MPCLogic(config, transition))
+        super().__init__(transition, config, MPCLogic(config, transition), metric)
 
     def _residuals(self, context):
         poses, goal = self._inputs(context)
-        return PoseProblem(self._transition.residuals(poses, goal, self._logic.joints),
-                           np.asarray(poses, float), np.asarray(goal, float))
+        residuals = self._weighted(self._transition.residuals(poses, goal, self._logic.joints),
+                                   goal)
+        return PoseProblem(residuals, np.asarray(poses, float), np.asarray(goal, float))
 
 
 class PointSpaceController(_Controller):

@@ -6,6 +6,7 @@
 - ``runtime``: where and in what precision a learned model runs (``RuntimeConfig``);
 - ``mpc``: PoseMPC's planner (``mpc.MPCConfig``);
 - ``goal_relative``: the goal-relative estimator near the goal (``GoalRelativeConfig``);
+- ``metric``: a state-dependent weighting of the pose residual (``MetricConfig``);
 
 
 @dataclasses.dataclass
@@ -99,6 +100,22 @@ class GoalRelativeConfig:
         if not 0.0 <= self.near_deg < self.far_deg:
             raise ValueError(f"servo goal_relative.near_deg ({self.near_deg}) must be >= 0 and "
                              f"below goal_relative.far_deg ({self.far_deg}).")
+
+
+@dataclasses.dataclass
+class MetricConfig:
+    """A metric for the pose residual (``servo_models.PoseMetric``): ``bank`` is a metric
+    bank (``python -m sepn_drake.experiments.servo_metric build``, an .npz made for the
+    servo's SE3-Pose-Net checkpoint) and the residual r is weighted to W r, W looked up from
+    the goal's encoded poses (the ``neighbours`` nearest bank entries). '' is off: the plain
+    residual, bit for bit. The oracle's true poses are never weighted."""
+
+    bank: str = ""
+    neighbours: int = 3
+
+    def validate(self) -> None:
+        if self.neighbours < 1:
+            raise ValueError(f"servo metric.neighbours ({self.neighbours}) must be >= 1.")
 
 
 @dataclasses.dataclass
@@ -203,6 +220,7 @@ class ServoConfig:
     runtime: RuntimeConfig = dataclasses.field(default_factory=RuntimeConfig)
     mpc: MPCConfig = dataclasses.field(default_factory=MPCConfig)
     goal_relative: GoalRelativeConfig = dataclasses.field(default_factory=GoalRelativeConfig)
+    metric: MetricConfig = dataclasses.field(default_factory=MetricConfig)
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -213,6 +231,7 @@ class ServoConfig:
         self.monitor.validate()
         self.mpc.validate()  # for every method: a sweep's overrides are shared
         self.goal_relative.validate()
+        self.metric.validate()
         for i, box in enumerate(self.keepout_boxes):
             if len(box) != 6 or not np.all(np.isfinite(box)) or \
                     not np.all(np.less(box[:3], box[3:])):

@@ -20,6 +20,7 @@ the goal.
 
 import contextlib
 import dataclasses
+import hashlib
 import time
 import zlib
 from pathlib import Path
@@ -43,6 +44,7 @@ from ..control.servo_models import (
     LearnedPoses,
     LearnedTransition,
     PointSpaceModel,
+    PoseMetric,
 )
 from ..control.steps import error_of
 from ..learning.checkpoints import (
@@ -208,6 +210,23 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
     return source, LearnedTransition(model.net, model.horizon(dt))
 
 
+def _pose_metric(model: ServoModel, config: ServoConfig):
+    """The servo's ``PoseMetric`` (``config.metric``), or None: off, or the oracle (its true
+    poses are not the encoder's the bank holds). A bank made for another checkpoint (its
+    sha256) is refused."""
+    if not config.metric.bank or model.net is None:
+        return None
+    metric = PoseMetric.load(config.metric.bank, config.metric.neighbours)
+    sha = hashlib.sha256(Path(model.name).read_bytes()).hexdigest()
+    if metric.info.get("checkpoint_sha256") != sha:
+        raise CheckpointMismatch(
+            f"metric bank {config.metric.bank} was made for checkpoint "
+            f"{metric.info.get('checkpoint')} (sha256 {metric.info.get('checkpoint_sha256')}),"
+            f" not {model.name}: build one for it (python -m sepn_drake.experiments."
+            "servo_metric build).")
+    return metric
+
+
 def _controller(builder, station, model: ServoModel, config: ServoConfig):
     """The model's controller (and pose source) wired to the station; returns it, its goal
     input, the output port whose value at the goal is the goal (the goal image's point
@@ -216,7 +235,8 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
     if model.net is None or model.net.config.family == "sepn":
         source, transition = _pose_source(builder, station, model, config)
         system = PoseMPC if config.method == "mpc" else PoseController
-        controller = builder.AddNamedSystem("controller", system(transition, config))
+        controller = builder.AddNamedSystem(
+            "controller", system(transition, config, metric=_pose_metric(model, config)))
         poses = source.GetOutputPort("poses")
         builder.Connect(poses, controller.GetInputPort("poses"))
         if source.HasInputPort("goal_point_cloud"):  # the goal is an image: the estimator's
