@@ -124,9 +124,11 @@ class PoseMPC(PoseController):
     ``poses`` and ``goal_poses``, (K, 3, 4) in the camera frame; outputs
     ``joint_velocities`` (7), ``error``, ``done``, ``failed``) and stop rules, with
     ``MPCLogic``'s command. ``transition`` needs ``rollout`` (``LearnedTransition``,
-    ``KinematicTransition``)."""
+    ``KinematicTransition``). With a ``metric`` the residual its stop rules and
+    Gauss-Newton plan see is weighted (``PoseController``); the planner's rollout cost is
+    not."""
 
-    def __init__(self, transition, config: ServoConfig):
+    def __init__(self, transition, config: ServoConfig, metric=None):
         if not hasattr(transition, "rollout"):
             raise TypeError(f"PoseMPC plans by rolling its transition forward: "
                             f"{type(transition).__name__} has no rollout(poses, "

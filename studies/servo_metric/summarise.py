@@ -24,15 +24,18 @@ for item in args.folders:
         "success": sum(r["success"] for r in runs),
         "success_original": sum(bool(r["success_original"]) for r in runs),
         "failures": dict(failures),
-        "mean_final_error_deg": round(float(np.mean([r["final_mean_error_deg"] for r in runs])), 3),
-        "median_final_w0_deg": round(float(np.median([r["final_joint_error_deg"][4] for r in runs])), 3),
+        "mean_final_error_deg": round(float(np.mean(
+            [r["final_mean_error_deg"] for r in runs])), 3),
+        "median_final_w0_deg": round(float(np.median(
+            [r["final_joint_error_deg"][4] for r in runs])), 3),
         "mean_iterations": round(float(np.mean([r["iterations"] for r in runs])), 1),
         "per_task": {r["task"]: {"success": r["success"], "failure": r["failure"],
                                  "final_mean_error_deg": round(r["final_mean_error_deg"], 3),
                                  "stop_reason": r["stop_reason"]} for r in runs},
     })
-    print(f"| {label} | {rows[-1]['success']}/{len(runs)} | {rows[-1]['success_original']}/{len(runs)} | "
-          f"{dict(failures)} | {rows[-1]['mean_final_error_deg']:.2f} | {rows[-1]['median_final_w0_deg']:.2f} | "
-          f"{rows[-1]['mean_iterations']} |")
+    row = rows[-1]
+    print(f"| {label} | {row['success']}/{len(runs)} | {row['success_original']}/{len(runs)} "
+          f"| {dict(failures)} | {row['mean_final_error_deg']:.2f} "
+          f"| {row['median_final_w0_deg']:.2f} | {row['mean_iterations']} |")
 with open(args.out, "w") as fh:
     json.dump(rows, fh, indent=1)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
 
-from sepn_drake.control.controller import PoseController
+from sepn_drake.control.controller import PoseController, PoseMPC
 from sepn_drake.control.servo_config import ServoConfig, apply_overrides
 from sepn_drake.control.servo_models import PoseMetric, WeightedResidual, mean_whitening
 from sepn_drake.experiments.closed_loop import ServoModel, _pose_metric
@@ -117,6 +117,11 @@ def test_weighted_run_residual_is_W_r():
     W = metric.lookup(goal)
     np.testing.assert_allclose(r(U), plain @ W.T)
     assert r.horizon == 1.0 and not hasattr(r, "gradient")
+    # PoseMPC: the same weighted residual inside its PoseProblem.
+    transition = _Transition()
+    transition.rollout = lambda poses, controls, periods=1.0: None
+    problem = _residuals(PoseMPC(transition, config, metric=metric), poses, goal)
+    np.testing.assert_allclose(problem(U), plain @ W.T)
 
 
 def test_metric_settings_are_checked():
