@@ -20,7 +20,7 @@ metric for the pose error"), but that covariance depends on where the arm is. So
   looked-up metric (from the goal's encoded poses only), by the goal's own covariance (the
   bound) and by one metric pooled over the bank.
 
-``python -m sepn_drake.experiments.servo_metric build --out models/metrics/x.npz`` and
+``python -m sepn_drake.experiments.servo_metric build --out outputs/metrics/x.npz`` and
 ``... measure --bank x.npz --tasks diagrams/tasks_dev_seed8.yaml --out results.json``.
 """
 
