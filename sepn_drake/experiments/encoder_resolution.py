@@ -96,7 +96,7 @@ def resolution_rows(checkpoints: list[str], station_config, tasks_path,
 
 
 def resolution_markdown(rows: list[dict]) -> str:
-    joints = "s0 | s1 | e0 | e1 | w0 | w1"
+    joints = "(s0 s1 e0 e1 w0 w1)"
     head = (f"| model | checkpoint | precision | linear share | resolution RMS {joints} | worst "
             f"(deg) | read-out RMS {joints} (median; worst) | slope / residual {joints} |")
     lines = [head, "|" + "---|" * 8]
