@@ -98,8 +98,10 @@ class GoalRelativeConfig:
     far_deg: float = 4.0
     # The links s0.. (1-6) that take the estimate; the others (and w2's link, unless 6)
     # keep the goal image's poses: where the estimator does not resolve a joint near the
-    # goal, its links steer by the encoder as before.
-    links: int = 6
+    # goal, its links steer by the encoder as before. 4 (s0..e1): the shipped estimator
+    # resolves s0-e1 to 0.06-0.24 degrees but not w0 (0.62, no better than no estimate);
+    # on the development sets 6 servoed 8 of 44, 4 29.5 (studies/goal_relative).
+    links: int = 4
 
     def validate(self) -> None:
         if not 1 <= self.links <= 6:
