@@ -9,7 +9,11 @@ planner, ``--method mpc``: the same ports) sends joint velocities to the station
 velocity integrator until the live poses reach the goal poses.
 
     python examples/servo_to_goal_image.py [--model CKPT] [--method gn|mpc] [--task 0] \
-        [--max-steps 200]
+        [--max-steps 200] [--goal-relative models/checkpoints/goal_relative/goal_relative.pt]
+
+With ``--goal-relative`` one encoder reads both images: the goal image on its
+``goal_point_cloud`` port, and its ``goal_poses`` output (near the goal, the current poses
+moved by the goal-relative estimator's difference) is the controller's goal.
 
 A +JA model's goal encoder also reads joint angles: here those of the goal
 configuration, from a constant source.
@@ -27,7 +31,7 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, load_station_config
 from sepn_drake.control.controller import PoseController, PoseMPC
 from sepn_drake.control.encoder import PoseEncoder
-from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
+from sepn_drake.control.servo_models import GoalRelativeGoal, LearnedPoses, LearnedTransition
 from sepn_drake.experiments.closed_loop import (
     compute_threads,
     goal_configuration,
@@ -36,6 +40,7 @@ from sepn_drake.experiments.closed_loop import (
     servo_config_for,
 )
 from sepn_drake.learning.checkpoints import CheckpointError
+from sepn_drake.learning.goal_relative import load_goal_relative
 from sepn_drake.sim.station import make_station, set_arm_positions
 from sepn_drake.task_set import TaskError, load_tasks
 
@@ -51,13 +56,14 @@ def goal_point_cloud(station_config, q_goal) -> np.ndarray:
     return station.GetOutputPort("camera.point_cloud_image").Eval(context).copy()
 
 
-def build(station_config, model, servo_config, goal_cloud, q_goal):
-    """Station, live encoder, goal image -> goal encoder, controller -> station."""
+def build(station_config, model, servo_config, goal_cloud, q_goal, goal_relative=None):
+    """Station, live encoder, goal image -> goal encoder, controller -> station; with
+    ``goal_relative`` (a GoalRelativeGoal) the live encoder reads the goal image too and
+    gives the controller its goal."""
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", make_servo_station(station_config))
     pose_path = LearnedPoses(model.net, servo_config.runtime.precision)  # one net for both
-    encoder = builder.AddNamedSystem("encoder", PoseEncoder(pose_path))
-    goal_encoder = builder.AddNamedSystem("goal_encoder", PoseEncoder(pose_path))
+    encoder = builder.AddNamedSystem("encoder", PoseEncoder(pose_path, goal_relative))
     goal_image = builder.AddNamedSystem(
         "goal_image", ConstantValueSource(AbstractValue.Make(goal_cloud)))
     transition = LearnedTransition(model.net, model.horizon(1.0 / servo_config.rate_hz))
@@ -65,16 +71,23 @@ def build(station_config, model, servo_config, goal_cloud, q_goal):
     controller = builder.AddNamedSystem("controller", system(transition, servo_config))
     builder.Connect(station.GetOutputPort("camera.point_cloud_image"),
                     encoder.GetInputPort("point_cloud"))
+    if model.joint_angles:
+        builder.Connect(station.GetOutputPort("baxter.position_measured"),
+                        encoder.GetInputPort("joint_angles"))
+    builder.Connect(encoder.GetOutputPort("poses"), controller.GetInputPort("poses"))
+    builder.Connect(controller.GetOutputPort("joint_velocities"),
+                    station.GetInputPort("baxter.velocity_command"))
+    if goal_relative is not None:
+        builder.Connect(goal_image.get_output_port(), encoder.GetInputPort("goal_point_cloud"))
+        builder.Connect(encoder.GetOutputPort("goal_poses"),
+                        controller.GetInputPort("goal_poses"))
+        return builder.Build(), station, controller
+    goal_encoder = builder.AddNamedSystem("goal_encoder", PoseEncoder(pose_path))
     builder.Connect(goal_image.get_output_port(), goal_encoder.GetInputPort("point_cloud"))
     if model.joint_angles:
         goal_q = builder.AddNamedSystem("goal_joint_angles", ConstantVectorSource(q_goal))
-        builder.Connect(station.GetOutputPort("baxter.position_measured"),
-                        encoder.GetInputPort("joint_angles"))
         builder.Connect(goal_q.get_output_port(), goal_encoder.GetInputPort("joint_angles"))
-    builder.Connect(encoder.GetOutputPort("poses"), controller.GetInputPort("poses"))
     builder.Connect(goal_encoder.GetOutputPort("poses"), controller.GetInputPort("goal_poses"))
-    builder.Connect(controller.GetOutputPort("joint_velocities"),
-                    station.GetInputPort("baxter.velocity_command"))
     return builder.Build(), station, controller
 
 
@@ -87,11 +100,15 @@ def main(argv=None) -> dict:
     parser.add_argument("--method", default="gn", choices=["gn", "backprop", "mpc"])
     parser.add_argument("--task", type=int, default=0, help="start and goal: this task's")
     parser.add_argument("--max-steps", type=int, default=200)
+    parser.add_argument("--goal-relative", default="",
+                        help="a goal-relative estimator checkpoint (near the goal the servo "
+                        "steers by it: docs/servoing.md)")
     args = parser.parse_args(argv)
     try:  # a bad file, model or task number: one line naming it
         config = load_station_config(args.config)
         model = load_servo_model(args.model, config)
         tasks = load_tasks(args.tasks)
+        estimator = load_goal_relative(args.goal_relative)[0] if args.goal_relative else None
     except (ConfigError, CheckpointError, TaskError, FileNotFoundError) as e:
         parser.error(str(e))
     if model.net is None or model.net.config.family != "sepn":
@@ -101,8 +118,13 @@ def main(argv=None) -> dict:
     servo_config = servo_config_for(model, args.method, {"stop.max_steps": args.max_steps})
     task = tasks[args.task]
     q_goal = goal_configuration(task, servo_config)  # w2 held for a six-joint servo
+    goal_relative = None
+    if estimator is not None:
+        settings = servo_config.goal_relative
+        goal_relative = GoalRelativeGoal(estimator, settings.near_deg, settings.far_deg,
+                                         settings.links)
     diagram, station, controller = build(config, model, servo_config,
-                                         goal_point_cloud(config, q_goal), q_goal)
+                                         goal_point_cloud(config, q_goal), q_goal, goal_relative)
 
     simulator = Simulator(diagram)
     set_arm_positions(station, station.GetMyMutableContextFromRoot(

@@ -41,3 +41,19 @@ def test_servo_to_goal_image_converges_as_the_servo_diagram_does(sim_config):
     assert result["reason"] == "converged"
     assert result["errors"][-1] < 1e-4 * result["errors"][0]
     assert max(result["joint_error_deg"]) < 1.5
+
+
+def test_servo_to_goal_image_with_the_goal_relative_estimator_steps_as_the_servo_diagram_does(
+        sim_config):
+    """One encoder reading both images (the goal on its goal_point_cloud port): step for
+    step what run_task's diagram does with the same estimator."""
+    from sepn_drake.config import MODELS_DIR
+
+    estimator = str(MODELS_DIR / "checkpoints" / "goal_relative" / "goal_relative.pt")
+    example = _example("servo_to_goal_image")
+    result = example.main(["--task", "0", "--max-steps", "10", "--goal-relative", estimator])
+    reference = run_task(sim_config, str(example.DEPTH_ONLY), "gn", load_tasks()[0],
+                         servo_overrides={"stop.max_steps": 10,
+                                          "goal_relative.checkpoint": estimator})
+    np.testing.assert_array_equal(result["errors"], reference["pose_errors"])
+    assert result["errors"][-1] < result["errors"][0]
