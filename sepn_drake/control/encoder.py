@@ -67,13 +67,14 @@ class PoseEncoder(LeafSystem):
                 lambda context, out: out.SetFromVector([self._estimate.Eval(context)[1]]),
                 prerequisites_of_calc=ticket)
 
-    def _calc(self, context, output):
-        points = self._cloud.Eval(context)
+    def _encode(self, context, points):
         if point_cloud_problem(points):
-            output.set_value(self._blank)
-            return
+            return self._blank
         q = None if self._q is None else self._q.Eval(context)
-        output.set_value(self._pose_path(points, q))
+        return self._pose_path(points, q)
+
+    def _calc(self, context, output):
+        output.set_value(self._encode(context, self._cloud.Eval(context)))
 
     def _calc_goal(self, context, output):
         points, goal_points = self._cloud.Eval(context), self._goal_cloud.Eval(context)
@@ -84,12 +85,7 @@ class PoseEncoder(LeafSystem):
                                              self._goal_image_poses.Eval(context)))
 
     def _calc_goal_image(self, context, output):
-        goal_points = self._goal_cloud.Eval(context)
-        if point_cloud_problem(goal_points):
-            output.set_value(self._blank)
-            return
-        q = None if self._q is None else self._q.Eval(context)
-        output.set_value(self._pose_path(goal_points, q))
+        output.set_value(self._encode(context, self._goal_cloud.Eval(context)))
 
 
 class TruePoses(LeafSystem):
@@ -107,3 +103,4 @@ class TruePoses(LeafSystem):
 
     def _calc(self, context, output):
         output.set_value(np.asarray(self._link_poses.Eval(context))[:, :3, :].copy())
+
