@@ -103,4 +103,3 @@ class TruePoses(LeafSystem):
 
     def _calc(self, context, output):
         output.set_value(np.asarray(self._link_poses.Eval(context))[:, :3, :].copy())
-
