@@ -22,7 +22,7 @@ from ..control.servo_models import (
     PointSpaceModel,
 )
 from ..experiments.closed_loop import compute_threads, observe
-from ..learning.goal_relative import EstimatorConfig, GoalRelativeNet
+from ..learning.goal_relative import untrained
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import make_station, set_arm_positions
 
@@ -71,8 +71,7 @@ def _stepper(observations, kind, channels, height, width, precision, runtime,
     goal_relative = None
     if method == "goal_relative":
         method = "gn"
-        goal_relative = GoalRelativeGoal(GoalRelativeNet(EstimatorConfig(height, width)),
-                                         near_deg=1e9, far_deg=2e9)  # the estimate throughout
+        goal_relative = GoalRelativeGoal.throughout(untrained(height, width))
     config = ServoConfig(method=method)
     logic = ServoLogic(config)
     if kind.startswith("sepn"):

@@ -157,7 +157,7 @@ class GoalRelativeGoal:
     blend. ``share`` is the estimate's weight (0..1). The
     estimator runs in fp32 eager: one small net a step."""
 
-    def __init__(self, net, near_deg: float = 2.0, far_deg: float = 4.0, links: int = 6):
+    def __init__(self, net, near_deg: float = 2.0, far_deg: float = 4.0, links: int = 4):
         self.net = net.eval()
         self.near_deg, self.far_deg = float(near_deg), float(far_deg)
         # The links s0.. whose estimate is used; the others keep the goal image's poses
@@ -180,6 +180,11 @@ class GoalRelativeGoal:
         dp, rotvec, dq = self.difference(points, goal_points)
         return dp, se3.axis_angle_to_rotation(rotvec), dq
 
+    @classmethod
+    def throughout(cls, net) -> "GoalRelativeGoal":
+        """The estimate used at every distance, for every link (timings)."""
+        return cls(net, near_deg=1e9, far_deg=2e9, links=6)
+
     def share(self, dq_deg: np.ndarray) -> float:
         far = float(np.abs(dq_deg).max())
         if far <= self.near_deg:
@@ -198,6 +203,9 @@ class GoalRelativeGoal:
         if first < 0:
             raise ValueError(f"the goal-relative estimator moves the {NUM_JOINTS} links' poses; "
                              f"these poses have {len(P)} channels")
+        # Each pose's origin moves by its link origin's estimated change: exact for a pose
+        # at its link's origin (the grounded channels are), a few mm off at 2 degrees for
+        # one elsewhere on the link; at the goal the change is zero either way.
         moved = P.copy()
         links = slice(first, first + len(dp))
         moved[links, :, :3] = dR @ P[links, :, :3]

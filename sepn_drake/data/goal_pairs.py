@@ -26,7 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..config import NUM_JOINTS, ConfigError, load_station_config
-from ..files import write_atomically
+from ..files import WriteError, write_atomically, write_failure
 from ..sim.station import (
     MIN_LINK_PIXELS,
     jitter_camera,
@@ -57,8 +57,11 @@ def _in_view(station, context, q) -> bool:
     return bool((link_pixel_counts(station, context, q) >= 3 * MIN_LINK_PIXELS).all())
 
 
-def render_chunk(station, config, seed: int, index: int, goals: int, per_goal: int) -> dict:
-    """One chunk: ``goals`` goals and ``per_goal`` currents each (module docstring)."""
+def render_chunk(station, config, seed: int, index: int, goals: int, per_goal: int,
+                 chunk: int | None = None) -> dict:
+    """One chunk: ``goals`` goals and ``per_goal`` currents each (module docstring);
+    ``chunk``: the collection's goals a chunk (a last chunk holds fewer), which numbers its
+    noise frames apart from every other chunk's."""
     rng = np.random.default_rng([seed, index])
     context = station.CreateDefaultContext()
     lower, upper = joint_limits(station)
@@ -72,7 +75,7 @@ def render_chunk(station, config, seed: int, index: int, goals: int, per_goal: i
         context.SetTime(frame / config.camera.fps)
         return cloud.Eval(context)[2].copy(), links.Eval(context)[:, :3, :].copy()
 
-    frame = FRAME_BASE + index * goals * (per_goal + 1)
+    frame = FRAME_BASE + index * (chunk or goals) * (per_goal + 1)
     while len(out["q_goal"]) < goals:
         goal = sample_configurations(config.sampling, lower, upper, 1, rng)[0]
         if not _in_view(station, context, goal):
@@ -125,11 +128,12 @@ def collect(config_path: str, out_dir: str, goals: int, per_goal: int, seed: int
             if chunk_path(out, i).exists():  # another process rendered it meanwhile
                 continue
             n = min(chunk, goals - i * chunk)
-            arrays = render_chunk(station, config, seed, i, n, per_goal)
+            arrays = render_chunk(station, config, seed, i, n, per_goal, chunk)
             arrays["seed"] = np.array([seed, i])
             buffer = io.BytesIO()
             np.savez(buffer, **arrays)
-            write_atomically(chunk_path(out, i), buffer.getvalue())
+            # unique: two processes sharing a folder may render the same chunk at once
+            write_atomically(chunk_path(out, i), buffer.getvalue(), unique=True)
     return [chunk_path(out, i) for i in range(n_chunks)]
 
 
@@ -149,6 +153,12 @@ def load_pairs(out_dir: str | Path, chunks: int | None = None) -> dict:
         raise FileNotFoundError(f"goal pairs: no pairs_*.npz in {out_dir}; collect them with "
                                 "python -m sepn_drake.data.goal_pairs")
     parts = [dict(np.load(p)) for p in paths]
+    seeds = {int(p["seed"][0]) for p in parts}
+    shapes = {p["z"].shape[1:] for p in parts}
+    if len(seeds) > 1 or len(shapes) > 1:
+        raise ValueError(f"goal pairs: {out_dir} mixes collections (seeds {sorted(seeds)}, "
+                         f"renders a goal {sorted(s[0] for s in shapes)}): give each "
+                         "collection its own folder")
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "seed"}
 
 
@@ -169,12 +179,12 @@ def main(argv=None) -> int:
     try:
         collect(args.config, args.out, args.goals, args.per_goal, args.seed, args.chunk,
                 args.reverse)
-    except (ConfigError, FileNotFoundError) as e:
+    except (ConfigError, FileNotFoundError, ValueError) as e:
         print(f"goal_pairs: {e}", file=sys.stderr)
         return 2
-    except OSError as e:
-        print(f"goal_pairs: cannot write to {args.out} ({e.strerror}); the chunks written "
-              "are kept: free space and rerun to resume", file=sys.stderr)
+    except WriteError as e:
+        line = write_failure(e, "every finished chunk is kept", "to render only the others")
+        print(f"goal_pairs: {line}", file=sys.stderr)
         return 1
     return 0
 

@@ -32,6 +32,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 from threadpoolctl import threadpool_limits
 
+from ..config import NUM_JOINTS
 from ..control.controller import PointSpaceController, PoseController, PoseMPC
 from ..control.encoder import PoseEncoder, TruePoses
 from ..control.mpc import box_depth
@@ -189,6 +190,9 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
     the transition that goes with it, and the net's precision choice (None: the oracle)."""
     out = station.GetOutputPort
     dt = 1.0 / config.rate_hz
+    if model.net is None and config.goal_relative.checkpoint:
+        raise CheckpointMismatch("goal_relative.checkpoint serves a depth-only SE3-Pose-Net; "
+                                 "the oracle reads the true poses: servo it without one.")
     if model.net is None:
         source = builder.AddNamedSystem("true_poses", TruePoses())
         builder.Connect(out("baxter.link_poses_in_camera"), source.get_input_port())
@@ -203,10 +207,7 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
         poses = JitteredPoses(poses, config.pose_jitter, config.pose_jitter_seed)
     goal_relative = None
     if config.goal_relative.checkpoint:
-        estimator, _ = load_goal_relative(config.goal_relative.checkpoint)
-        goal_relative = GoalRelativeGoal(estimator, config.goal_relative.near_deg,
-                                         config.goal_relative.far_deg,
-                                         config.goal_relative.links)
+        goal_relative = _goal_relative(model, poses, config)
     source = builder.AddNamedSystem("encoder", PoseEncoder(poses, goal_relative))
     builder.Connect(out("camera.point_cloud_image"), source.GetInputPort("point_cloud"))
     if model.joint_angles:
@@ -231,6 +232,30 @@ def _pose_metric(model: ServoModel, config: ServoConfig):
     return metric
 
 
+def _goal_relative(model: ServoModel, poses, config: ServoConfig) -> GoalRelativeGoal:
+    """The goal-relative estimator of ``config.goal_relative``, checked against the model it
+    serves before anything runs: a depth-only SE3-Pose-Net (background + the 7 links'
+    poses) servoing six joints (it holds w2; a +JA net's goal poses would need the goal's
+    joint angles), and the estimator made for its image size."""
+    path = config.goal_relative.checkpoint
+    estimator, _ = load_goal_relative(path)
+    problem = ""
+    if model.joint_angles or sorted(config.controlled_joints) != list(range(6)):
+        problem = ("serves a depth-only SE3-Pose-Net that servos s0..w1 (a +JA net, the "
+                   "oracle or a seven-joint servo cannot use it)")
+    elif poses.num_poses != NUM_JOINTS + 1:
+        problem = (f"moves the {NUM_JOINTS} links' poses after the background's; {model.name} "
+                   f"has {poses.num_poses} pose channels")
+    elif (estimator.config.height, estimator.config.width) != tuple(poses.image_shape):
+        problem = (f"was trained at {estimator.config.height}x{estimator.config.width}, "
+                   f"{model.name} reads {poses.image_shape[0]}x{poses.image_shape[1]}")
+    if problem:
+        raise CheckpointMismatch(f"goal_relative.checkpoint {path} {problem}; servo without it "
+                                 "(goal_relative.checkpoint='').")
+    return GoalRelativeGoal(estimator, config.goal_relative.near_deg,
+                            config.goal_relative.far_deg, config.goal_relative.links)
+
+
 def _controller(builder, station, model: ServoModel, config: ServoConfig):
     """The model's controller (and pose source) wired to the station; returns it, its goal
     input, the output port whose value at the goal is the goal (the goal image's point
@@ -250,6 +275,10 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
             return (controller, source.GetInputPort("goal_point_cloud"),
                     out("camera.point_cloud_image"), poses, choice)
         return controller, controller.GetInputPort("goal_poses"), poses, poses, choice
+    if config.goal_relative.checkpoint:
+        raise CheckpointMismatch(f"goal_relative.checkpoint serves a depth-only SE3-Pose-Net; "
+                                 f"{model.name} is a point-space {model.net.config.family} "
+                                 "model: servo it without one.")
     if config.method == "mpc":
         raise ValueError(f"servo method 'mpc' plans over an SE3-Pose-Net's transition or the "
                          f"oracle's; {model.name} is a point-space "

@@ -14,7 +14,7 @@ from ..config import load_station_config
 from ..control.servo_config import ServoConfig
 from ..control.servo_logic import ServoLogic, ServoState
 from ..control.servo_models import GoalRelativeGoal, LearnedPoses, LearnedTransition
-from ..learning.goal_relative import EstimatorConfig, GoalRelativeNet
+from ..learning.goal_relative import untrained
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import set_arm_positions
 from .closed_loop import compute_threads, make_servo_station, observe
@@ -55,8 +55,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
     servo = ServoConfig()
     logic = ServoLogic(servo)
     parts = (*LOOP_PARTS[:4], "goal_relative", LOOP_PARTS[4]) if goal_relative else LOOP_PARTS
-    estimator = GoalRelativeGoal(GoalRelativeNet(EstimatorConfig(height, width)), 1e9, 2e9) \
-        if goal_relative else None
+    estimator = GoalRelativeGoal.throughout(untrained(height, width)) if goal_relative else None
     with compute_threads(threads):
         poses = LearnedPoses(net, servo.runtime.precision)
         transition = LearnedTransition(net)

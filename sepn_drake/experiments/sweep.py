@@ -136,6 +136,10 @@ def _run_one(job: dict) -> dict:
     return json.loads(json.dumps(record))  # as a kept run reads back (tuples as lists)
 
 
+# Servo settings that name a file the servo reads (their bytes key a kept run).
+FILE_SETTINGS = ("goal_relative.checkpoint", "metric.bank")
+
+
 def _file_digest(spec: str) -> str | None:
     """sha256 of a checkpoint file (None for 'oracle' and other names): a run is kept only
     for the same weights."""
@@ -208,9 +212,10 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
             f"{e:.3f}" for e in r["final_joint_error_deg"]),
             # what the learned net ran in (the record's precision says how it was chosen)
             "precision": (r.get("precision") or {}).get("used", "")})
-    write_atomically(out / "summary.csv", buffer.getvalue())
+    # unique: shards writing into one folder write the summary at once
+    write_atomically(out / "summary.csv", buffer.getvalue(), unique=True)
     plot_convergence(results, out / "convergence.png")
-    write_atomically(out / "summary.md", summary_markdown(results))
+    write_atomically(out / "summary.md", summary_markdown(results), unique=True)
     totals = {}
     for r in results:
         key = f"{r['model']} {r['method']}"
@@ -231,7 +236,7 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
                    "failures": failure_counts(v["records"])}
                for k, v in totals.items()}
     summary["wall_s"] = wall_s
-    write_atomically(out / "summary.json", json.dumps(summary, indent=1))
+    write_atomically(out / "summary.json", json.dumps(summary, indent=1), unique=True)
     return results
 
 
@@ -410,18 +415,23 @@ def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
     config_text = dump_yaml(config)
     overrides = servo_overrides or {}
     _check_settings(out, config_text, overrides, "run it")
-    write_atomically(out / "config.yaml", config_text)
-    write_atomically(out / "servo_overrides.json", json.dumps(overrides))
+    write_atomically(out / "config.yaml", config_text, unique=True)
+    write_atomically(out / "servo_overrides.json", json.dumps(overrides), unique=True)
     if task_names:
         tasks = [t for t in tasks if t.name in set(task_names)]
     digests = {m: _file_digest(m) for m in models}
+    # Files the servo reads beside the model (an estimator, a metric bank): a run is kept
+    # only for the same bytes. Absent where none is named, as in folders written before.
+    named = {key: _file_digest(str(overrides[key])) for key in FILE_SETTINGS
+             if overrides.get(key)}
     jobs = [{"model": m, "label": label, "method": method, "task": t.name,
              "tasks": str(tasks_path), "config": str(config_path), "out": str(out),
              "replay": replays, "servo_overrides": overrides,
              # What a finished run must have run with to be kept.
              "settings": json.loads(json.dumps({
                  "model": m, "model_sha256": digests[m], "method": method,
-                 "task": _task_settings(t)}))}
+                 "task": _task_settings(t),
+                 **({"files_sha256": named} if named else {})}))}
             for m, label in zip(models, model_labels(models), strict=True)
             for method in methods for t in tasks]
     i, n = shard
@@ -471,7 +481,7 @@ def merge_sweeps(folders, out_dir) -> list[dict]:
                     write_atomically(dst, src.read_bytes())
     config_text, overrides = first
     if config_text is not None:
-        write_atomically(out / "config.yaml", config_text)
+        write_atomically(out / "config.yaml", config_text, unique=True)
     write_atomically(out / "servo_overrides.json", json.dumps(overrides or {}))
     return write_summary(out, time.perf_counter() - start)
 

@@ -39,7 +39,13 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..sim.se3_torch import rotation_to_axis_angle
-from .checkpoints import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
+from .checkpoints import (
+    CHECKPOINT_FORMAT,
+    CheckpointError,
+    load_checkpoint,
+    plain,
+    save_checkpoint,
+)
 
 LINKS = 6  # s0..w1
 JOINTS = 6
@@ -94,6 +100,13 @@ class GoalRelativeNet(nn.Module):
         """(B, OUTPUTS): per link [dp (cm), dr (deg)] x LINKS, then dq (deg) x JOINTS."""
         x = self.inputs(z, z_goal).contiguous(memory_format=torch.channels_last)
         return self.head(self.convs(x))
+
+
+def untrained(height: int, width: int) -> GoalRelativeNet:
+    """An estimator of the default shape with its initial weights, seeded: for timings
+    (its speed does not depend on its weights)."""
+    torch.manual_seed(0)
+    return GoalRelativeNet(EstimatorConfig(height, width)).eval()
 
 
 def split_outputs(out: torch.Tensor) -> tuple:
@@ -229,9 +242,11 @@ def train(train_dirs: list[str], dev_dirs: list[str], out: str, settings: TrainS
     log, start, last = [], 1, out / "last.pt"
     if last.exists():  # a cut-off run resumes exactly where its last.pt left it
         state = load_checkpoint(last, trusted=True)
-        if state.get("train_settings") != dataclasses.asdict(settings):
-            raise CheckpointError(f"{last} was written by a run with other settings; give "
-                                  "another --out or delete it to start again")
+        other = [k for k in ("train_settings", "model_config", "data")
+                 if plain(state.get(k)) != plain(meta[k])]
+        if other:
+            raise CheckpointError(f"{last} was written by a run with other {', '.join(other)}; "
+                                  "give another --out, or delete it to start again")
         net.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         schedule.load_state_dict(state["scheduler"])

@@ -47,6 +47,18 @@ def test_off_the_goal_is_the_goal_images_poses():
     assert not loop.diagram.GetSubsystemByName("encoder").HasInputPort("goal_point_cloud")
 
 
+def test_an_estimator_is_refused_where_it_cannot_serve(estimator):
+    """The oracle and a +JA net: refused by name before anything runs."""
+    from sepn_drake.learning.checkpoints import CheckpointMismatch
+
+    config = load_station_config(DIAGRAMS_DIR / "sim.yaml")
+    for name in ("oracle", str(MODELS_DIR / "checkpoints" / "sepn_ja_cpu_60x80.pt")):
+        model = closed_loop.load_servo_model(name, config)
+        servo = closed_loop.servo_config_for(model, "gn", {"goal_relative.checkpoint": estimator})
+        with pytest.raises(CheckpointMismatch, match="goal_relative.checkpoint"):
+            closed_loop.build_servo_diagram(config, model, servo)
+
+
 def test_a_bad_blend_is_refused():
     config = load_station_config(DIAGRAMS_DIR / "sim.yaml")
     model = closed_loop.load_servo_model(DEPTH_ONLY, config)

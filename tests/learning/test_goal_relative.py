@@ -84,7 +84,7 @@ def constant_estimator(dq_deg: float, dr_deg: float) -> GoalRelativeGoal:
         bias[5:gr.LINKS * 6:6] = dr_deg
         bias[gr.LINKS * 6:] = dq_deg
         last.bias.copy_(bias)
-    return GoalRelativeGoal(net, near_deg=2.0, far_deg=4.0)
+    return GoalRelativeGoal(net, near_deg=2.0, far_deg=4.0, links=6)
 
 
 def test_the_goal_is_the_estimate_near_and_the_goal_image_far():

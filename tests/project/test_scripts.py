@@ -56,10 +56,10 @@ def test_convergence_figure_names_the_model_and_the_task():
     """The main job's figure: the legend names the model by its short name (the
     checkpoint's stem, never its path), the title the task and its file."""
     import numpy as np
-    from sepn_drake.control.demo import task_title
-    from sepn_drake.control.sweep import convergence_figure, model_label
 
     from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR
+    from sepn_drake.experiments.demo import task_title
+    from sepn_drake.experiments.sweep import convergence_figure, model_label
 
     checkpoint = str(MODELS_DIR / "checkpoints" / "sepn_ja_cpu_60x80.pt")
     title = task_title(0, "task0", DIAGRAMS_DIR / "tasks.yaml")
