@@ -16,7 +16,7 @@ With ``--goal-relative`` one encoder reads both images: the goal image on its
 moved by the goal-relative estimator's difference) is the controller's goal.
 
 A +JA model's goal encoder also reads joint angles: here those of the goal
-configuration, from a constant source.
+configuration, from a constant source (``--goal-relative`` serves depth-only models only).
 """
 
 import argparse

@@ -22,7 +22,10 @@ class PoseEncoder(LeafSystem):
     ``goal_point_cloud`` ((3, H, W)), and gives the goal to steer to, output ``goal_poses``
     ((K, 3, 4): the encoder's poses of the goal image far from it, the current poses moved
     by the estimated difference near it) and ``goal_relative_share`` (1: the estimate's
-    weight); wire ``goal_poses`` to the controller's input of that name.
+    weight); wire ``goal_poses`` to the controller's input of that name. Two more outputs
+    hold what they are made from: ``goal_image_poses`` (the goal image's own poses, cached
+    until the goal image changes) and ``goal_estimate`` ((goal poses, share), computed once
+    per new pair of images).
     """
 
     def __init__(self, pose_path, goal_relative=None):

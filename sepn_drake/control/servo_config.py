@@ -4,13 +4,9 @@
 - ``stop``: the stop rules (``StopConfig``);
 - ``monitor``: the model monitor (``monitor.MonitorConfig``);
 - ``runtime``: where and in what precision a learned model runs (``RuntimeConfig``);
-- ``mpc``: PoseMPC's planner (``mpc.MPCConfig``);
+- ``mpc``: PoseMPC's planner (``MPCConfig``; the planners: ``mpc``);
 - ``goal_relative``: the goal-relative estimator near the goal (``GoalRelativeConfig``);
 - ``metric``: a state-dependent weighting of the pose residual (``MetricConfig``);
-
-
-@dataclasses.dataclass
-- ``mpc``: PoseMPC's planner (``MPCConfig``; the planners: ``mpc``);
 
 and the step's own constants at the top. Overrides (a sweep's ``--servo KEY=VALUE``) name
 a setting by its dotted key, ``monitor.window`` or ``u_max`` (``setting_keys``,
@@ -99,8 +95,9 @@ class GoalRelativeConfig:
     # The links s0.. (1-6) that take the estimate; the others (and w2's link, unless 6)
     # keep the goal image's poses: where the estimator does not resolve a joint near the
     # goal, its links steer by the encoder as before. 4 (s0..e1): the shipped estimator
-    # resolves s0-e1 to 0.06-0.24 degrees but not w0 (0.62, no better than no estimate);
-    # on the development sets 6 servoed 8 of 44, 4 29.5 (studies/goal_relative).
+    # resolves s0-e1 to 0.07-0.21 degrees at the development goals but not w0 (its offset's
+    # RMS 0.62, no better than no estimate); on the development sets 6 servoed 8 of 44, 4
+    # 29.5, none 28.5 (studies/goal_relative).
     links: int = 4
 
     def validate(self) -> None:

@@ -28,19 +28,20 @@ import argparse
 import hashlib
 import io
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from ..config import DIAGRAMS_DIR, load_station_config
+from ..config import DIAGRAMS_DIR, ConfigError, load_station_config
 from ..control.servo_models import LearnedPoses, PoseMetric, mean_whitening
 from ..data.sampling import sample_configurations
-from ..files import write_atomically
-from ..learning.checkpoints import load_model
+from ..files import WriteError, write_atomically, write_failure
+from ..learning.checkpoints import CheckpointError, load_model
 from ..learning.pose_resolution import CONTROLLED_JOINTS, render_near_goals
 from ..sim.station import MIN_LINK_PIXELS, joint_limits, link_pixel_counts, make_station
-from ..task_set import load_tasks
+from ..task_set import TaskError, load_tasks
 
 JOINT_NAMES = ("s0", "s1", "e0", "e1", "w0", "w1")
 SHRINKS = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2)
@@ -253,6 +254,16 @@ def main(argv=None) -> None:
     m.add_argument("--test", type=int, default=150)
     m.add_argument("--seed", type=int, default=8801)
     args = parser.parse_args(argv)
+    try:
+        _run(args)
+    except WriteError as e:
+        sys.exit("servo_metric: " + write_failure(e, "nothing else was written",
+                                                  "to build or measure again"))
+    except (CheckpointError, ConfigError, TaskError, ValueError, OSError) as e:
+        sys.exit(f"servo_metric: {e}")
+
+
+def _run(args) -> None:
     station_config = load_station_config(args.config)
     if args.command == "build":
         info = build_bank(args.checkpoint, station_config, args.config, args.out,

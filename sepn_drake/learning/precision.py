@@ -2,7 +2,8 @@
 
 Precision is "fp32", "bf16" (the convolutions under bf16 autocast with channels-last
 memory; the vector heads, the SE(3) maths and the transform layer always stay fp32:
-``full_precision``) or "auto", which this module alone turns into one of the other two:
+``full_precision``) or "auto", which this module turns into one of the other two (the
+servo's measured choice: ``control/precision_choice.py``, by this module's rules):
 
 - training on a CPU with bf16 matrix units (AMX or AVX512-BF16): "auto" is bf16,
   elsewhere fp32 (emulated bf16 is several times slower than fp32);

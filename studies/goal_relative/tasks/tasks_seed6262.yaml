@@ -1,5 +1,5 @@
 # The servoing tasks: start and goal right-arm joint positions (rad, s0..w2).
-# Made by `python -m sepn_drake.control.tasks --family standard` (seed below); every joint differs by
+# Made by `python -m sepn_drake.experiments.tasks --family standard` (seed below); every joint differs by
 # 20-40 degrees, both ends inside the data distribution and in view.
 seed: 6262
 mean_error_deg: 28.35
