@@ -28,13 +28,12 @@ from tqdm import tqdm
 from ..config import NUM_JOINTS, ConfigError, load_station_config
 from ..files import WriteError, write_atomically, write_failure
 from ..sim.station import (
-    MIN_LINK_PIXELS,
     jitter_camera,
     joint_limits,
-    link_pixel_counts,
     make_station,
     set_arm_positions,
     set_noise_seeds,
+    well_in_view,
 )
 from .sampling import sample_configurations
 
@@ -51,10 +50,6 @@ def offsets_deg(rng: np.random.Generator, n: int) -> np.ndarray:
     shares = np.array([s for s, _ in OFFSET_MIX])
     scale = np.array([w for _, w in OFFSET_MIX])[rng.choice(len(shares), n, p=shares)]
     return rng.uniform(-1.0, 1.0, (n, CONTROLLED)) * scale[:, None]
-
-
-def _in_view(station, context, q) -> bool:
-    return bool((link_pixel_counts(station, context, q) >= 3 * MIN_LINK_PIXELS).all())
 
 
 def render_chunk(station, config, seed: int, index: int, goals: int, per_goal: int,
@@ -78,7 +73,7 @@ def render_chunk(station, config, seed: int, index: int, goals: int, per_goal: i
     frame = FRAME_BASE + index * (chunk or goals) * (per_goal + 1)
     while len(out["q_goal"]) < goals:
         goal = sample_configurations(config.sampling, lower, upper, 1, rng)[0]
-        if not _in_view(station, context, goal):
+        if not well_in_view(station, context, goal):
             continue
         if noisy:
             jitter_camera(station, context, config.noise, rng)

@@ -40,7 +40,7 @@ from ..data.sampling import sample_configurations
 from ..files import WriteError, write_atomically, write_failure
 from ..learning.checkpoints import CheckpointError, load_model
 from ..learning.pose_resolution import CONTROLLED_JOINTS, render_near_goals
-from ..sim.station import MIN_LINK_PIXELS, joint_limits, link_pixel_counts, make_station
+from ..sim.station import joint_limits, make_station, well_in_view
 from ..task_set import TaskError, load_tasks
 
 JOINT_NAMES = ("s0", "s1", "e0", "e1", "w0", "w1")
@@ -57,7 +57,7 @@ def bank_configurations(station_config, n: int, seed: int) -> np.ndarray:
     kept = []
     while len(kept) < n:
         q = sample_configurations(station_config.sampling, lower, upper, 1, rng)[0]
-        if (link_pixel_counts(station, context, q) >= 3 * MIN_LINK_PIXELS).all():
+        if well_in_view(station, context, q):
             kept.append(q)
     return np.array(kept)
 

@@ -15,6 +15,7 @@ from ..sim.station import (
     make_station,
     set_arm_positions,
     station_plant,
+    well_in_view,
 )
 from ..task_set import ServoTask, TaskError, TaskSet
 
@@ -61,9 +62,7 @@ def _task_set(station, n: int, seed: int, draw) -> TaskSet:
     tasks = []
     while len(tasks) < n:
         ends = draw()
-        if ends is not None and all(
-                (link_pixel_counts(station, context, q) >= 3 * MIN_LINK_PIXELS).all()
-                for q in ends):
+        if ends is not None and all(well_in_view(station, context, q) for q in ends):
             tasks.append(ServoTask(name=f"task{len(tasks)}",
                                    start=np.round(ends[0], 4).tolist(),
                                    goal=np.round(ends[1], 4).tolist()))

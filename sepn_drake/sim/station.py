@@ -500,3 +500,12 @@ def link_pixel_counts(station, station_context, q) -> np.ndarray:
     set_arm_positions(station, station_context, q)
     parts = station.GetOutputPort("camera.part_image").Eval(station_context)
     return np.bincount(parts.ravel(), minlength=len(PART_NAMES) + 1)[1:]
+
+
+# A task's ends and a goal of the training pairs keep every link this well in view.
+WELL_IN_VIEW = 3 * MIN_LINK_PIXELS
+
+
+def well_in_view(station, station_context, q) -> bool:
+    """Whether the camera sees every link s0..w2 with at least WELL_IN_VIEW pixels at q."""
+    return bool((link_pixel_counts(station, station_context, q) >= WELL_IN_VIEW).all())
