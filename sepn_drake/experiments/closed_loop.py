@@ -156,6 +156,24 @@ def servo_config_for(model: ServoModel, method: str,
     return apply_overrides(config, overrides)
 
 
+def settle_precision(station_config, model_name: str, method: str,
+                     overrides: dict | None = None) -> None:
+    """Makes a learned model's servo precision choice once, here (``precision: auto``
+    times fp32 and bf16 where the rules leave it open, into the per-CPU cache), so that a
+    sweep's worker processes all read that one cached answer instead of each timing on a
+    machine the others load."""
+    model = load_servo_model(model_name, station_config)
+    if model.net is None:
+        return
+    runtime = servo_config_for(model, method, overrides).runtime
+    if runtime.precision != "auto" or runtime.name == "openvino_int8":  # int8: fp32 by rule
+        return
+    if model.net.config.family == "sepn":
+        LearnedPoses(model.net, runtime.precision, runtime.name, threads=runtime.threads)
+    else:
+        PointSpaceModel(model.net, runtime.precision, runtime.threads)
+
+
 def _check_camera_placement(model: ServoModel, station) -> None:
     trained_pose = model.checkpoint.get("data", {}).get("camera_pose")
     if trained_pose is None:

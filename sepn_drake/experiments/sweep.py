@@ -441,6 +441,11 @@ def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
         print(f"{out}: {len(jobs) - len(todo)} of {len(jobs)} runs already finished, kept")
     start = time.perf_counter()
     if workers > 1 and len(todo) > 1:
+        from .closed_loop import settle_precision  # torch, as run_task
+
+        for model in models:  # one precision choice for every worker's runs
+            for method in methods:
+                settle_precision(config, model, method, overrides)
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             for _ in tqdm(pool.imap_unordered(_run_one, todo), total=len(todo), desc="servo"):
                 pass
