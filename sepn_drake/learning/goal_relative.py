@@ -283,6 +283,26 @@ def train(train_dirs: list[str], dev_dirs: list[str], out: str, settings: TrainS
     return path
 
 
+def load_estimator_settings(path) -> tuple[EstimatorConfig, TrainSettings]:
+    """The net's config and the training settings of an ``*.estimator_config.yaml`` (what
+    a shipped estimator was trained with, beside its checkpoint); a ValueError names the
+    file and the key that is not a setting."""
+    import yaml
+
+    document = yaml.safe_load(Path(path).read_text()) or {}
+    out = []
+    for key, schema in (("model_config", EstimatorConfig), ("train_settings", TrainSettings)):
+        values = dict(document.get(key) or {})
+        values.pop("kind", None)
+        names = {f.name for f in dataclasses.fields(schema)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"{path}: {key}.{unknown[0]} is not a setting of {schema.__name__} "
+                             f"({', '.join(sorted(names))})")
+        out.append(schema(**values))
+    return tuple(out)
+
+
 def load_goal_relative(path) -> tuple[GoalRelativeNet, dict]:
     """The estimator a checkpoint holds, in eval mode (weights only), and the checkpoint."""
     checkpoint = load_checkpoint(path)

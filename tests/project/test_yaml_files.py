@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 
 from sepn_drake.config import REPO_ROOT, StationConfig, load_station_config
+from sepn_drake.learning.goal_relative import EstimatorConfig, load_estimator_settings
 from sepn_drake.learning.train_config import TrainConfig, load_train_config
 from sepn_drake.task_set import load_tasks
 
@@ -25,10 +26,12 @@ def _yaml_files() -> list[Path]:
 
 def kind_of(path: Path) -> str | None:
     """What a YAML file is, by where it lives: "train" (configs/, a study's configs/, a
-    checkpoint's *.train_config.yaml), "tasks" (tasks*.yaml, a study's tasks/) or
+    checkpoint's *.train_config.yaml), "estimator" (*.estimator_config.yaml), "tasks" (tasks*.yaml, a study's tasks/) or
     "station" (diagrams/, a study's diagrams/); None when no rule says."""
     rel = path.relative_to(REPO_ROOT)
     folder = rel.parent.name
+    if path.name.endswith(".estimator_config.yaml"):
+        return "estimator"
     if path.name.endswith(".train_config.yaml") or folder == "configs":
         return "train"
     if path.name.startswith("tasks") or folder == "tasks":
@@ -53,6 +56,8 @@ def test_every_yaml_file_loads_with_its_loader(path):
                               "which loader reads it; add one to kind_of")
     if kind == "train":
         assert isinstance(load_train_config(path), TrainConfig)
+    elif kind == "estimator":
+        assert isinstance(load_estimator_settings(path)[0], EstimatorConfig)
     elif kind == "station":
         assert isinstance(load_station_config(path), StationConfig)
     else:
