@@ -26,7 +26,8 @@ def _yaml_files() -> list[Path]:
 
 def kind_of(path: Path) -> str | None:
     """What a YAML file is, by where it lives: "train" (configs/, a study's configs/, a
-    checkpoint's *.train_config.yaml), "estimator" (*.estimator_config.yaml), "tasks" (tasks*.yaml, a study's tasks/) or
+    checkpoint's *.train_config.yaml), "estimator" (*.estimator_config.yaml), "tasks"
+    (tasks*.yaml, a study's tasks/) or
     "station" (diagrams/, a study's diagrams/); None when no rule says."""
     rel = path.relative_to(REPO_ROOT)
     folder = rel.parent.name
