@@ -18,6 +18,7 @@ from ..files import write_atomically
 from ..learning.checkpoints import check_checkpoint, load_model
 from ..learning.goal_relative import load_goal_relative
 from ..learning.pose_resolution import (
+    encode_renders,
     local_readout,
     render_near_goals,
     resolution_of_poses,
@@ -76,13 +77,10 @@ def resolution_rows(checkpoints: list[str], station_config, tasks_path,
             {"model": "60x80 depth pixels (read-out only)", "checkpoint": "-", "tasks": tasks,
              "readout_rms_deg": local_readout(readout["dq"], readout["points"][:, :, 2])}]
     for path, (kind, encoder) in encoders.items():
-        def encode(r, e=encoder):
-            return np.array([np.stack([e(p, q) for p, q in zip(P, Q)])
-                             for P, Q in zip(r["points"], r["joint_angles"])])
-
         rows.append({"model": kind, "checkpoint": str(path), "tasks": tasks,
                      "precision": encoder.precision.name,
-                     **_measures(renders, readout, encode(renders), encode(readout))})
+                     **_measures(renders, readout, encode_renders(encoder, renders),
+                                 encode_renders(encoder, readout))})
         print(json.dumps(rows[-1]), flush=True)
     for path, estimator in estimators.items():
         def estimate(r, e=estimator):

@@ -39,7 +39,7 @@ from ..control.servo_models import LearnedPoses, PoseMetric, mean_whitening
 from ..data.sampling import sample_configurations
 from ..files import WriteError, write_atomically, write_failure
 from ..learning.checkpoints import CheckpointError, load_model
-from ..learning.pose_resolution import CONTROLLED_JOINTS, render_near_goals
+from ..learning.pose_resolution import CONTROLLED_JOINTS, encode_renders, render_near_goals
 from ..sim.station import joint_limits, make_station, well_in_view
 from ..task_set import TaskError, load_tasks
 
@@ -60,13 +60,6 @@ def bank_configurations(station_config, n: int, seed: int) -> np.ndarray:
         if well_in_view(station, context, q):
             kept.append(q)
     return np.array(kept)
-
-
-def encode_renders(encoder, renders: dict) -> np.ndarray:
-    """(G, N + 1, m) the encoder's poses, flattened, of each render."""
-    return np.array([np.stack([np.asarray(encoder(p, q), np.float64).reshape(-1)
-                               for p, q in zip(P, Q)])
-                     for P, Q in zip(renders["points"], renders["joint_angles"])])
 
 
 def local_fit(dq: np.ndarray, dp: np.ndarray) -> tuple:

@@ -60,6 +60,14 @@ def render_near_goals(station_config, goals, samples: int = 32, max_deg: float =
     return {k: np.stack(v) for k, v in out.items()}
 
 
+def encode_renders(encoder, renders: dict) -> np.ndarray:
+    """(G, N + 1, m): ``encoder(points, joint_angles)``'s output, flattened, for each of
+    ``render_near_goals``' renders (one call a render, as a servo encodes)."""
+    return np.array([np.stack([np.asarray(encoder(p, q), np.float64).reshape(-1)
+                               for p, q in zip(P, Q)])
+                     for P, Q in zip(renders["points"], renders["joint_angles"])])
+
+
 def resolution_of_poses(dq: np.ndarray, poses: np.ndarray) -> dict:
     """``linear_share`` and per-joint ``rms_deg`` (module docstring) of pose vectors
     ``poses`` (G, N + 1, m) (index 0 at the goal) under joint moves ``dq`` (G, N, j)."""
