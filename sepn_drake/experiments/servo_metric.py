@@ -39,7 +39,15 @@ from ..control.servo_models import LearnedPoses, PoseMetric, mean_whitening
 from ..data.sampling import sample_configurations
 from ..files import WriteError, write_atomically, write_failure
 from ..learning.checkpoints import CheckpointError, load_model
-from ..learning.pose_resolution import CONTROLLED_JOINTS, encode_renders, render_near_goals
+from ..learning.pose_resolution import (
+    CONTROLLED_JOINTS,
+    cross_fitted_errors,
+    encode_renders,
+    local_fit,
+    recover,
+    render_near_goals,
+    rms_deg,
+)
 from ..sim.station import joint_limits, make_station, well_in_view
 from ..task_set import TaskError, load_tasks
 
@@ -62,16 +70,6 @@ def bank_configurations(station_config, n: int, seed: int) -> np.ndarray:
     return np.array(kept)
 
 
-def local_fit(dq: np.ndarray, dp: np.ndarray) -> tuple:
-    """dP ~ dq J + b by least squares: J (j, m), b (m,) and the residual covariance (m, m)
-    (divided by N - j - 1)."""
-    X = np.hstack([dq, np.ones((len(dq), 1))])
-    coef, *_ = np.linalg.lstsq(X, dp, rcond=None)
-    residual = dp - X @ coef
-    cov = residual.T @ residual / max(len(dq) - X.shape[1], 1)
-    return coef[:-1], coef[-1], cov
-
-
 def whitening(cov: np.ndarray, shrink: float) -> np.ndarray:
     """(C + shrink tr(C) I)^(-1/2), symmetric: directions with no spread weighted finitely."""
     m = len(cov)
@@ -80,28 +78,9 @@ def whitening(cov: np.ndarray, shrink: float) -> np.ndarray:
     return (vectors / np.sqrt(np.clip(values, 1e-300, None))) @ vectors.T
 
 
-def recover(J: np.ndarray, b: np.ndarray, dp: np.ndarray, W=None) -> np.ndarray:
-    """dq = argmin ||W (dq J + b - dP)|| for each row of dp (W symmetric; None: identity)."""
-    A, y = J, dp - b
-    if W is not None:
-        A, y = J @ W, y @ W
-    recovered, *_ = np.linalg.lstsq(A.T, y.T, rcond=None)
-    return recovered.T
-
-
-def rms_deg(errors: np.ndarray) -> np.ndarray:
-    return np.degrees(np.sqrt((errors ** 2).mean(axis=0)))
-
-
 def _split_recovery(dq, dp, W=None) -> np.ndarray:
     """Cross-fitted per-joint RMS (deg): J from one half, joints recovered on the other."""
-    half = len(dq) // 2
-    folds = (np.arange(half), np.arange(half, len(dq)))
-    errors = np.zeros_like(dq)
-    for fit, test in (folds, folds[::-1]):
-        J, b, _ = local_fit(dq[fit], dp[fit])
-        errors[test] = recover(J, b, dp[test], W) - dq[test]
-    return rms_deg(errors)
+    return rms_deg(cross_fitted_errors(dq, dp, W))
 
 
 def choose_shrink(keys, covs, dq, dps, neighbours: int, shrinks=SHRINKS) -> tuple:

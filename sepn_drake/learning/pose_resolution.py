@@ -68,6 +68,42 @@ def encode_renders(encoder, renders: dict) -> np.ndarray:
                      for P, Q in zip(renders["points"], renders["joint_angles"])])
 
 
+def local_fit(dq: np.ndarray, dp: np.ndarray) -> tuple:
+    """dP ~ dq J + b by least squares: J (j, m), b (m,) and the residual covariance (m, m)
+    (divided by N - j - 1)."""
+    X = np.hstack([dq, np.ones((len(dq), 1))])
+    coef, *_ = np.linalg.lstsq(X, dp, rcond=None)
+    residual = dp - X @ coef
+    cov = residual.T @ residual / max(len(dq) - X.shape[1], 1)
+    return coef[:-1], coef[-1], cov
+
+
+def recover(J: np.ndarray, b: np.ndarray, dp: np.ndarray, W=None) -> np.ndarray:
+    """dq = argmin ||W (dq J + b - dP)|| for each row of dp (W symmetric; None: identity)."""
+    A, y = J, dp - b
+    if W is not None:
+        A, y = J @ W, y @ W
+    recovered, *_ = np.linalg.lstsq(A.T, y.T, rcond=None)
+    return recovered.T
+
+
+def cross_fitted_errors(dq: np.ndarray, dp: np.ndarray, W=None) -> np.ndarray:
+    """The joints recovered through ``local_fit`` on one half of the moves and ``recover``
+    (weighted by ``W``) on the other, each way round, minus the true moves: (N, j)."""
+    half = len(dq) // 2
+    folds = (np.arange(half), np.arange(half, len(dq)))
+    errors = np.zeros_like(dq)
+    for fit, test in (folds, folds[::-1]):
+        J, b, _ = local_fit(dq[fit], dp[fit])
+        errors[test] = recover(J, b, dp[test], W) - dq[test]
+    return errors
+
+
+def rms_deg(errors: np.ndarray) -> np.ndarray:
+    """Per column, the RMS of errors in radians, in degrees."""
+    return np.degrees(np.sqrt((errors ** 2).mean(axis=0)))
+
+
 def resolution_of_poses(dq: np.ndarray, poses: np.ndarray) -> dict:
     """``linear_share`` and per-joint ``rms_deg`` (module docstring) of pose vectors
     ``poses`` (G, N + 1, m) (index 0 at the goal) under joint moves ``dq`` (G, N, j)."""
@@ -78,15 +114,7 @@ def resolution_of_poses(dq: np.ndarray, poses: np.ndarray) -> dict:
         coef, *_ = np.linalg.lstsq(X, dp, rcond=None)
         total = ((dp - dp.mean(axis=0)) ** 2).sum()
         shares.append(1.0 - ((dp - X @ coef) ** 2).sum() / max(total, 1e-300))
-        half = len(d) // 2
-        folds = (np.arange(half), np.arange(half, len(d)))
-        errors = np.zeros_like(d)
-        for fit, test in (folds, folds[::-1]):
-            coef, *_ = np.linalg.lstsq(X[fit], dp[fit], rcond=None)
-            J, b = coef[:-1], coef[-1]
-            recovered, *_ = np.linalg.lstsq(J.T, (dp[test] - b).T, rcond=None)
-            errors[test] = recovered.T - d[test]
-        rms.append(np.degrees(np.sqrt((errors ** 2).mean(axis=0))))
+        rms.append(rms_deg(cross_fitted_errors(d, dp)))
     rms = np.median(np.array(rms), axis=0)
     return {"linear_share": round(float(np.median(shares)), 3),
             "rms_deg": rms.round(3).tolist(),
@@ -150,8 +178,8 @@ def slope_over_residual(dq: np.ndarray, poses: np.ndarray) -> list[float]:
     ratios = []
     for d, p in zip(dq, poses):
         dp = (p[1:] - p[0]).astype(np.float64).reshape(len(d), -1)
-        X = np.hstack([np.degrees(d), np.ones((len(d), 1))])
-        coef, *_ = np.linalg.lstsq(X, dp, rcond=None)
-        residual = np.sqrt(((dp - X @ coef) ** 2).sum(axis=1).mean())
-        ratios.append(np.linalg.norm(coef[:-1], axis=1) / max(residual, 1e-300))
+        J, _, cov = local_fit(np.degrees(d), dp)
+        dof = max(len(d) - d.shape[1] - 1, 1)  # local_fit's divisor, undone: RMS over moves
+        residual = np.sqrt(np.trace(cov) * dof / len(d))
+        ratios.append(np.linalg.norm(J, axis=1) / max(residual, 1e-300))
     return np.median(np.array(ratios), axis=0).round(3).tolist()

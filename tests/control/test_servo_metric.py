@@ -9,7 +9,8 @@ from sepn_drake.control.controller import PoseController, PoseMPC
 from sepn_drake.control.servo_config import ServoConfig, apply_overrides
 from sepn_drake.control.servo_models import PoseMetric, WeightedResidual, mean_whitening
 from sepn_drake.experiments.closed_loop import ServoModel, _pose_metric
-from sepn_drake.experiments.servo_metric import local_fit, recover, save_bank, whitening
+from sepn_drake.experiments.servo_metric import save_bank, whitening
+from sepn_drake.learning.pose_resolution import local_fit, recover
 
 K, M = 2, 24  # two poses' 3x4 entries
 
