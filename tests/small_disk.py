@@ -59,3 +59,9 @@ def mount_small_disk(folder: Path, size: str = "4m"):
 def unmount(disk: SmallDisk) -> None:
     if subprocess.run(["umount", str(disk.path)], capture_output=True).returncode != 0:
         subprocess.run(["umount", "-l", str(disk.path)], capture_output=True)
+
+
+def error_line(proc) -> str:
+    """The one line a command that failed (exit 1, no traceback) ended with on stderr."""
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    return proc.stderr.strip().splitlines()[-1]

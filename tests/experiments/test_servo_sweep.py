@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scripts_in_process import run_script
+from small_disk import error_line
 
 from sepn_drake.config import REPO_ROOT
 from sepn_drake.experiments import closed_loop, sweep
@@ -154,8 +155,7 @@ def test_a_full_disk_ends_in_one_line_and_the_rerun_resumes(fake_runs, small_dis
     finished = {p: p.read_bytes() for p in (out / "runs").glob("*")}
     small_disk.fill(leave=pages * 4096)
     full = run_script("servo_sweep.py", *args)
-    assert full.returncode == 1 and "Traceback" not in full.stderr
-    assert full.stderr.strip().splitlines()[-1] == (
+    assert error_line(full) == (
         f"servo_sweep.py: error: Writing {out / fails_at} failed ([Errno 28] No space left on "
         f"device): nothing partial is left and {Path(fails_at).name} "
         + ("still holds what it held before" if (out / fails_at).exists() else "was not written")

@@ -13,6 +13,7 @@ import zipfile
 import pytest
 import torch
 from scripts_in_process import run_script
+from small_disk import error_line
 from synthetic_data import SyntheticPairs, write_shard
 
 from sepn_drake.config import REPO_ROOT, ConfigError, StationConfig, dump_yaml, load_yaml
@@ -530,8 +531,7 @@ def test_a_full_disk_ends_an_evaluation_in_one_line(synthetic_shards, small_disk
             "--resolution-tasks", "", "--pairs", "4", "--out", out]
     small_disk.fill()
     full = run_script("evaluate.py", *args)
-    assert full.returncode == 1 and "Traceback" not in full.stderr
-    assert full.stderr.strip().splitlines()[-1] == (
+    assert error_line(full) == (
         f"evaluate.py: error: Writing {out / 'evaluation.json'} failed ([Errno 28] No space "
         "left on device): nothing partial is left and evaluation.json was not written; the "
         "files written before it are whole. The disk is full: free space and rerun the same "

@@ -10,6 +10,7 @@ import sys
 
 import pytest
 from scripts_in_process import run_script
+from small_disk import error_line
 
 from sepn_drake.benchmarks import run as benchmark_run
 from sepn_drake.config import REPO_ROOT
@@ -134,8 +135,7 @@ def test_benchmark_json_on_a_full_disk_ends_in_one_line_keeping_the_results(smal
     out = small_disk.path / "bench.json"
     small_disk.fill()
     full = run_script("benchmark.py", "--quick", "--only", "render_fps_60x80", "--json", out)
-    assert full.returncode == 1 and "Traceback" not in full.stderr
-    assert full.stderr.strip().splitlines()[-1] == (
+    assert error_line(full) == (
         f"benchmark.py: error: Writing {out} failed ([Errno 28] No space left on device): "
         "nothing partial is left and bench.json was not written; the results are printed "
         "above as one line of JSON (save that line). The disk is full: free space and rerun "
