@@ -7,6 +7,7 @@ lives here and in ``diagrams/*.yaml``; nothing is a command-line flag.
 
 import dataclasses
 import math
+import os
 import re
 import types
 import typing
@@ -18,6 +19,14 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DIAGRAMS_DIR = REPO_ROOT / "diagrams"
 MODELS_DIR = REPO_ROOT / "models"
+# The user's cache (converted meshes, the servo's precision choices): $SEPN_DRAKE_CACHE or
+# ~/.cache/sepn_drake.
+CACHE_ENV = "SEPN_DRAKE_CACHE"
+
+
+def cache_dir() -> Path:
+    """The user's sepn_drake cache folder (``CACHE_ENV``, else ~/.cache/sepn_drake)."""
+    return Path(os.environ.get(CACHE_ENV, "~/.cache/sepn_drake")).expanduser()
 
 
 # The right arm's joints, in the order of every per-joint setting (and of every per-joint

@@ -14,8 +14,8 @@ per net and input size (``choose``):
 2. otherwise measured: a few ms of each candidate's servo call at load, fp32 and bf16 in
    turn (``time_candidates``), the faster kept; the answer is cached per CPU model, torch
    version, net (kind, channels, pose head, input size), runtime and thread count in
-   ``<cache dir>/servo_precision.json`` (``CACHE_ENV``, default
-   ``$XDG_CACHE_HOME/sepn_drake`` or ``~/.cache/sepn_drake``), written atomically; an
+   ``<cache dir>/servo_precision.json`` (``config.cache_dir``: ``$SEPN_DRAKE_CACHE`` or
+   ``~/.cache/sepn_drake``, where the converted meshes are too), written atomically; an
    unreadable cache is ignored and rewritten. A cached answer is reused, not re-measured,
    so one machine keeps one choice (delete the file to measure again).
 
@@ -37,7 +37,7 @@ from pathlib import Path
 
 import torch
 
-from ..config import NUM_JOINTS
+from ..config import NUM_JOINTS, cache_dir
 from ..files import write_atomically
 from ..learning import precision as policy
 
@@ -45,7 +45,6 @@ from ..learning import precision as policy
 # runs that must not depend on a measurement).
 TIMING_ENV = "SEPN_DRAKE_PRECISION_TIMING"
 # The folder of the measured choices' cache.
-CACHE_ENV = "SEPN_DRAKE_CACHE_DIR"
 CACHE_FILE = "servo_precision.json"
 CACHE_FORMAT = 1
 CANDIDATES = ("fp32", "bf16")
@@ -78,13 +77,6 @@ class PrecisionChoice:
 
 def timing_enabled() -> bool:
     return os.environ.get(TIMING_ENV, "1").strip().lower() not in ("0", "off", "false", "no")
-
-
-def cache_dir() -> Path:
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "sepn_drake"
 
 
 def cache_key(net, runtime: str, threads: int, what: str = "poses") -> str:

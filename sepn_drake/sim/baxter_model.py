@@ -35,7 +35,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from tqdm import tqdm
 
 # The model's settings and the arm's joints belong to the base layer (config.py).
-from ..config import RIGHT_ARM_JOINTS, BaxterModelConfig
+from ..config import RIGHT_ARM_JOINTS, BaxterModelConfig, cache_dir
 
 # Bump when the conversion below changes what it writes.
 MODEL_FORMAT_VERSION = 5
@@ -71,7 +71,7 @@ def example_robot_data_baxter() -> Path:
 def cache_root(config: BaxterModelConfig) -> Path:
     if config.cache_dir:
         return Path(config.cache_dir).expanduser()
-    return Path(os.environ.get("SEPN_DRAKE_CACHE", "~/.cache/sepn_drake")).expanduser()
+    return cache_dir()
 
 
 def _sha256(path: Path) -> str:

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from sepn_drake.config import CACHE_ENV
 from sepn_drake.control import precision_choice
 from sepn_drake.control.precision_choice import CACHE_FILE, TIMING_ENV, choose
 from sepn_drake.control.servo_models import LearnedPoses, PointSpaceModel
@@ -28,7 +29,7 @@ class FakeTimer:
 @pytest.fixture
 def timing_on(monkeypatch, tmp_path):
     monkeypatch.setenv(TIMING_ENV, "1")
-    monkeypatch.setenv(precision_choice.CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "cache"))
     return tmp_path / "cache" / CACHE_FILE
 
 
@@ -87,7 +88,7 @@ def test_an_unwritable_cache_leaves_the_choice_measured(monkeypatch, tmp_path):
     monkeypatch.setenv(TIMING_ENV, "1")
     blocker = tmp_path / "file"
     blocker.write_text("")
-    monkeypatch.setenv(precision_choice.CACHE_ENV, str(blocker / "below"))  # not a folder
+    monkeypatch.setenv(CACHE_ENV, str(blocker / "below"))  # not a folder
     choice = choose("auto", True, "k", FakeTimer(fp32=1.0, bf16=2.0), bf16_supported=True)
     assert (choice.used, choice.how) == ("fp32", "measured")
 
