@@ -31,9 +31,9 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 from sepn_drake.config import DIAGRAMS_DIR, MODELS_DIR, ConfigError, load_station_config
 from sepn_drake.control.controller import PoseController, PoseMPC
 from sepn_drake.control.encoder import PoseEncoder
+from sepn_drake.control.runtimes import compute_threads
 from sepn_drake.control.servo_models import GoalRelativeGoal, LearnedPoses, LearnedTransition
 from sepn_drake.experiments.closed_loop import (
-    compute_threads,
     goal_configuration,
     load_servo_model,
     make_servo_station,

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from ..config import load_station_config
+from ..control.runtimes import compute_threads
 from ..control.servo_config import ServoConfig
 from ..control.servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
 from ..control.servo_models import (
@@ -21,7 +22,7 @@ from ..control.servo_models import (
     LearnedTransition,
     PointSpaceModel,
 )
-from ..experiments.closed_loop import compute_threads, observe
+from ..experiments.closed_loop import observe
 from ..learning.goal_relative import untrained
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import make_station, set_arm_positions

@@ -17,7 +17,7 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from ..experiments.closed_loop import compute_threads
+from ..control.runtimes import compute_threads
 from ..learning.models import ModelConfig
 from ..learning.precision import autocast
 from ..learning.train_config import TrainConfig

@@ -26,6 +26,7 @@ and why is a ``PrecisionChoice``; its ``record()`` goes into each servo run's re
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import json
@@ -188,13 +189,11 @@ def interleaved_ms(calls: dict, warmup: int = 3, rounds: int = 5, per_round: int
 
 
 def _on_threads(threads: int | None, measure: Callable[[], dict]) -> dict:
-    before = torch.get_num_threads()
-    if threads:
-        torch.set_num_threads(threads)
-    try:
+    """``measure()`` on the servo's threads (``runtimes.compute_threads``), or as it is."""
+    from .runtimes import compute_threads
+
+    with compute_threads(threads) if threads else contextlib.nullcontext():
         return measure()
-    finally:
-        torch.set_num_threads(before)
 
 
 def pose_path_timer(net, runtime: str = "eager", threads: int | None = None):

@@ -32,6 +32,7 @@ hint), the vector heads and SE(3) maths in fp32 where the runtime keeps them so.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import logging
 import os
@@ -41,6 +42,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from threadpoolctl import threadpool_limits
 
 from ..learning.precision import autocast
 from ..sim import se3
@@ -371,3 +373,18 @@ def _openvino_run(model, bf16: bool, threads: int):
 
     encode.compiled_model = compiled  # what OpenVINO runs (its layers' precisions)
     return encode
+
+
+@contextlib.contextmanager
+def compute_threads(n: int):
+    """Torch and NumPy's BLAS run on ``n`` threads inside, as before outside: a
+    convolution's sums are ordered by its thread count, and a servo near its tolerance can
+    tip either way; the NumPy transition's matmuls (the planner's rollouts) on a BLAS pool
+    of every core ran 4-5x slower than on one thread on a loaded machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        with threadpool_limits(limits=n, user_api="blas"):
+            yield
+    finally:
+        torch.set_num_threads(before)

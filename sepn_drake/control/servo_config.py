@@ -49,7 +49,7 @@ class StopConfig:
 class RuntimeConfig:
     """How a learned model runs in the closed loop."""
 
-    # Torch's threads (and NumPy's BLAS's, closed_loop.compute_threads): fixed, so that a
+    # Torch's threads (and NumPy's BLAS's, runtimes.compute_threads): fixed, so that a
     # task's result does not depend on how many cores or workers ran it.
     threads: int = 1
     # Learned models' convolutions: "auto" (of fp32 and bf16 + channels-last, the one

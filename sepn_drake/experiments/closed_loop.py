@@ -18,7 +18,6 @@ is exported (``servo.goal_poses`` or ``servo.goal_link_poses``) and fixed in the
 the goal.
 """
 
-import contextlib
 import dataclasses
 import hashlib
 import time
@@ -30,13 +29,12 @@ import torch
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
-from threadpoolctl import threadpool_limits
 
 from ..config import NUM_JOINTS
 from ..control.controller import PointSpaceController, PoseController, PoseMPC
 from ..control.encoder import PoseEncoder, TruePoses
 from ..control.mpc import box_depth
-from ..control.runtimes import calibration_points
+from ..control.runtimes import calibration_points, compute_threads
 from ..control.servo_config import ServoConfig, apply_overrides
 from ..control.servo_models import (
     GoalRelativeGoal,
@@ -360,21 +358,6 @@ def observe(station, station_context) -> dict:
         "joint_angles": station.GetOutputPort("baxter.position_measured")
         .Eval(station_context).copy(),
     }
-
-
-@contextlib.contextmanager
-def compute_threads(n: int):
-    """Torch and NumPy's BLAS run on ``n`` threads inside, as before outside: a
-    convolution's sums are ordered by its thread count, and a servo near its tolerance can
-    tip either way; the NumPy transition's matmuls (the planner's rollouts) on a BLAS pool
-    of every core ran 4-5x slower than on one thread on a loaded machine."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        with threadpool_limits(limits=n, user_api="blas"):
-            yield
-    finally:
-        torch.set_num_threads(before)
 
 
 class ServoRun:

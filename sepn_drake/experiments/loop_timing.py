@@ -11,13 +11,14 @@ import torch
 from pydrake.systems.analysis import Simulator
 
 from ..config import load_station_config
+from ..control.runtimes import compute_threads
 from ..control.servo_config import ServoConfig
 from ..control.servo_logic import ServoLogic, ServoState
 from ..control.servo_models import GoalRelativeGoal, LearnedPoses, LearnedTransition
 from ..learning.goal_relative import untrained
 from ..learning.models import ModelConfig, build_model
 from ..sim.station import set_arm_positions
-from .closed_loop import compute_threads, make_servo_station, observe
+from .closed_loop import make_servo_station, observe
 
 LOOP_PARTS = ("simulate", "render", "resize", "encoder", "controller")
 

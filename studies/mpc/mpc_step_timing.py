@@ -16,11 +16,11 @@ import time
 import numpy as np
 
 from sepn_drake.config import DIAGRAMS_DIR, load_station_config
+from sepn_drake.control.runtimes import compute_threads
 from sepn_drake.control.servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
 from sepn_drake.control.servo_models import KinematicTransition, LearnedTransition
 from sepn_drake.experiments.closed_loop import (
     build_servo_diagram,
-    compute_threads,
     load_servo_model,
     servo_config_for,
 )
