@@ -223,6 +223,73 @@ class NoiseConfig:
     velocity_noise_sigma: float = 0.0
 
 
+@dataclasses.dataclass
+class TableConfig:
+    """The table the object rests on: a box welded to the world (world frame, metres)."""
+
+    # Centre of the top (x, y) and its extent along x and y.
+    center: list[float] = dataclasses.field(default_factory=lambda: [0.68, -0.3])
+    size: list[float] = dataclasses.field(default_factory=lambda: [0.7, 0.6])
+    top_z: float = -0.2
+    thickness: float = 0.05
+    friction: float = 0.4           # Coulomb friction (static = dynamic) of its top
+
+
+@dataclasses.dataclass
+class ObjectConfig:
+    """One movable box on a table, a free body in the arm's plant (``docs/station.md``).
+
+    Absent (the default: ``object:`` not in the YAML) the station is the arm alone, exactly
+    as before the object existed. The box is placed anew at every trajectory or task: its
+    centre uniform in ``region_center +- region_half_range`` (x, y on the table top), its
+    yaw uniform in ``yaw_range``; resting on the table.
+    """
+
+    size: list[float] = dataclasses.field(default_factory=lambda: [0.08, 0.08, 0.08])
+    mass: float = 0.3               # kg
+    friction: float = 0.5           # Coulomb friction (static = dynamic) against the arm
+    region_center: list[float] = dataclasses.field(default_factory=lambda: [0.68, -0.3])
+    region_half_range: list[float] = dataclasses.field(default_factory=lambda: [0.14, 0.1])
+    yaw_range: list[float] = dataclasses.field(default_factory=lambda: [-0.6, 0.6])
+    # A frame pair counts as the object moving above either (m, rad per frame).
+    moved_translation: float = 0.0005
+    moved_rotation: float = 0.005
+    table: TableConfig = dataclasses.field(default_factory=TableConfig)
+
+    def validate(self) -> None:
+        """Shapes and signs; placements that need the plant are checked by the station."""
+        for name, value, n in (("object.size", self.size, 3),
+                               ("object.region_center", self.region_center, 2),
+                               ("object.region_half_range", self.region_half_range, 2),
+                               ("object.yaw_range", self.yaw_range, 2),
+                               ("object.table.center", self.table.center, 2),
+                               ("object.table.size", self.table.size, 2)):
+            if len(value) != n:
+                raise ValueError(f"{name} must have {n} values, got {len(value)}.")
+        if min(self.size) <= 0 or self.mass <= 0:
+            raise ValueError("object.size and object.mass must be positive.")
+        if self.friction < 0 or self.table.friction < 0:
+            raise ValueError("object.friction and object.table.friction must be >= 0.")
+        if min(self.region_half_range) < 0 or self.yaw_range[0] > self.yaw_range[1]:
+            raise ValueError("object.region_half_range must be >= 0 and object.yaw_range "
+                             "a [low, high] pair.")
+        if min(self.table.size) <= 0 or self.table.thickness <= 0:
+            raise ValueError("object.table.size and object.table.thickness must be positive.")
+        # The box's footprint at any yaw lies within half its diagonal of its centre.
+        reach = 0.5 * math.hypot(self.size[0], self.size[1])
+        for axis, label in ((0, "x"), (1, "y")):
+            lo = self.region_center[axis] - self.region_half_range[axis] - reach
+            hi = self.region_center[axis] + self.region_half_range[axis] + reach
+            t_lo = self.table.center[axis] - 0.5 * self.table.size[axis]
+            t_hi = self.table.center[axis] + 0.5 * self.table.size[axis]
+            if lo < t_lo or hi > t_hi:
+                raise ValueError(
+                    f"object.region_center / object.region_half_range place the box off the "
+                    f"table along {label}: its footprint reaches [{lo:.3f}, {hi:.3f}] m, the "
+                    f"table top (object.table.center, object.table.size) spans "
+                    f"[{t_lo:.3f}, {t_hi:.3f}] m; shrink the region or grow the table.")
+
+
 def sensor_factor(sensor_width: int, sensor_height: int, width: int, height: int) -> int:
     """The integer block size that maps the sensor's image onto the model's; a ValueError
     naming the keys where there is none."""
@@ -248,8 +315,12 @@ class StationConfig:
     motions: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     recording: RecordingConfig = dataclasses.field(default_factory=RecordingConfig)
     noise: NoiseConfig = dataclasses.field(default_factory=NoiseConfig)
+    # A movable box on a table (None: the arm alone; dumped YAML then has no object key).
+    object: ObjectConfig | None = None
 
     def validate(self) -> None:
+        if self.object is not None:
+            self.object.validate()
         n_q = NUM_JOINTS
         for name, value, n in (("arm.kp", self.arm.kp, n_q), ("arm.kd", self.arm.kd, n_q),
                                ("arm.initial_positions", self.arm.initial_positions, n_q),
@@ -432,6 +503,10 @@ def load_station_config(path: str | Path = BASE_STATION_CONFIG) -> StationConfig
     config = load_yaml(path, StationConfig)
     try:
         config.validate()
+        if config.object is not None:  # the placements need the plant (a sim-layer check)
+            from .sim.object_scene import check_placement
+
+            check_placement(config)
     except ValueError as e:  # a value that loads but cannot build a station
         raise ConfigError(f"Config file {path}: {e}") from e
     return config

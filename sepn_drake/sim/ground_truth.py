@@ -4,7 +4,8 @@ This is the one implementation used by the station, the recorder, the dataset an
 evaluation. Inputs are what the station outputs and the recorder stores: the XYZ image
 (3, H, W) in the camera frame, the part-id image (H, W) (0 background, 1..7 the right-arm
 links s0..w2, hand and gripper merged into w2) and the seven link poses in the camera frame
-(7, 4, 4). A pixel of part k moves with D_k = X_k(t+s) X_k(t)^-1; background stays put.
+(7, 4, 4), with the object as part 8 and its pose after the links' where the scene has one
+(``OBJECT_PART``). A pixel of part k moves with D_k = X_k(t+s) X_k(t)^-1; background stays put.
 """
 
 from __future__ import annotations
@@ -16,6 +17,12 @@ from .camera import Intrinsics, project
 from .se3 import relative_motion
 
 NUM_PARTS = len(PART_NAMES)  # right-arm links; part id 0 is the background
+OBJECT_PART = NUM_PARTS + 1  # the movable object's part id, in a scene that has one
+
+
+def part_names(has_object: bool) -> tuple[str, ...]:
+    """The moving parts, by part id 1..: the arm's links, then the object where there is one."""
+    return PART_NAMES + (("object",) if has_object else ())
 
 
 def part_ids_from_labels(label: np.ndarray, label_to_part: np.ndarray) -> np.ndarray:
@@ -27,8 +34,9 @@ def part_ids_from_labels(label: np.ndarray, label_to_part: np.ndarray) -> np.nda
 
 
 def part_motions(poses_t: np.ndarray, poses_ts: np.ndarray) -> np.ndarray:
-    """(8, 4, 4) motions indexed by part id: identity for background, D_k for link k."""
-    D = np.empty((NUM_PARTS + 1, 4, 4))
+    """(P + 1, 4, 4) motions indexed by part id: identity for background, D_k for part k
+    (P poses: the seven links, and the object's pose after them where there is one)."""
+    D = np.empty((len(poses_t) + 1, 4, 4))
     D[0] = np.eye(4)
     D[1:] = relative_motion(np.asarray(poses_t, float), np.asarray(poses_ts, float))
     return D
@@ -41,16 +49,17 @@ def flow_from_link_poses(points_t: np.ndarray, part_ids_t: np.ndarray,
     Background pixels and pixels without depth have exactly zero flow.
     """
     D = part_motions(poses_t, poses_ts)
+    P = len(D) - 1
     points_t = np.asarray(points_t, np.float32)
     ids = np.where(points_t[2] > 0, part_ids_t, 0).ravel()
     flow = np.zeros_like(points_t)
     # The arm pixels grouped by part with one stable sort (not a full-image mask per part):
     # each pixel gets the same arithmetic as before, in float64.
     order = np.argsort(ids, kind="stable")
-    ends = np.cumsum(np.bincount(ids, minlength=NUM_PARTS + 1))
+    ends = np.cumsum(np.bincount(ids, minlength=P + 1))
     points = points_t.reshape(3, -1)
     out = flow.reshape(3, -1)
-    for k in range(1, NUM_PARTS + 1):  # a loop over parts, not pixels
+    for k in range(1, P + 1):  # a loop over parts, not pixels
         pixels = order[ends[k - 1]:ends[k]]
         if len(pixels):
             p = points[:, pixels].astype(np.float64)

@@ -10,7 +10,7 @@ Ground truth at the model's resolution:
 
 * ``points`` (3, h, w): the mean of the block's valid sensor points (0 where none);
 * ``parts`` (h, w): the majority part among the valid pixels, ``part_share`` its share;
-* ``part_moments`` (7, 4, h, w): per arm part k (1..7), ``w_k`` = its share of the valid
+* ``part_moments`` (P, 4, h, w): per moving part k (1..P: the 7 links, and the object), ``w_k`` = its share of the valid
   pixels and ``P_k`` = the sum of its points over the valid-pixel count. A pair's flow is
   then ``sum_k (R_k - I) P_k + w_k t_k`` (``flow_from_part_moments``): the block average
   of the sensor-resolution flow, exactly, whatever the parts a block mixes.
@@ -65,25 +65,26 @@ def _block_index(H: int, W: int, factor: int) -> np.ndarray:
 
 
 def area_resize(depth: np.ndarray, parts: np.ndarray, sensor: Intrinsics, factor: int,
-                rays=None) -> dict:
+                rays=None, num_parts: int = NUM_PARTS) -> dict:
     """Sensor depth (H, W, metres; 0 or inf = none) and part ids (H, W) -> the model's
     ``points``, ``parts``, ``part_share`` and ``part_moments`` (module docstring).
-    ``rays``: ``pixel_rays(sensor)``, where the caller keeps them."""
+    ``rays``: ``pixel_rays(sensor)``, where the caller keeps them. ``num_parts``: the
+    moving parts (7 links, 8 with the object)."""
     H, W = sensor.height, sensor.width
     h, w = H // factor, W // factor
     xyz = depth_to_xyz(depth, sensor, rays).reshape(3, -1)  # float32, 0 where no depth
     valid = xyz[2] > 0
     block = _block_index(H, W, factor)
     # One bin per (block, part) over the valid pixels: counts and point sums in one pass.
-    key = (block * (NUM_PARTS + 1) + np.asarray(parts, np.int64).ravel())[valid]
-    bins = h * w * (NUM_PARTS + 1)
-    counts = np.bincount(key, minlength=bins).reshape(h, w, NUM_PARTS + 1)
+    key = (block * (num_parts + 1) + np.asarray(parts, np.int64).ravel())[valid]
+    bins = h * w * (num_parts + 1)
+    counts = np.bincount(key, minlength=bins).reshape(h, w, num_parts + 1)
     sums = np.stack([np.bincount(key, weights=x[valid], minlength=bins) for x in xyz])
-    sums = sums.reshape(3, h, w, NUM_PARTS + 1)
+    sums = sums.reshape(3, h, w, num_parts + 1)
     n = counts.sum(axis=-1)
     inv = np.where(n > 0, 1.0 / np.maximum(n, 1), 0.0)
     points = average_points(xyz.reshape(3, H, W), factor)  # the servo's path, exactly
-    shares = counts * inv[..., None]  # (h, w, 8)
+    shares = counts * inv[..., None]  # (h, w, P + 1)
     moments = np.concatenate([shares[None, ..., 1:], sums[..., 1:] * inv[..., None]])
     majority = counts.argmax(axis=-1)
     return {"points": points,
@@ -120,7 +121,7 @@ def flow_from_sparse_moments(index: np.ndarray, value: np.ndarray, image_shape,
     """(3, H, W) flow t -> t+s from frame t's sparse part moments (``sparse_part_moments``)
     and the link poses at t and t+s: per entry (R_k - I) P + w t_k, summed per pixel."""
     H, W = image_shape
-    D = part_motions(poses_t, poses_ts)[1:]  # (7, 4, 4), parts 1..7
+    D = part_motions(poses_t, poses_ts)[1:]  # (P, 4, 4), parts 1..P
     k, pixel = np.divmod(np.asarray(index, np.int64), H * W)
     value = np.asarray(value, np.float64)
     A = D[:, :3, :3] - np.eye(3)
@@ -164,9 +165,10 @@ class AreaResize(LeafSystem):
     when one of its ports is evaluated (Drake caches the ``resized`` output they read).
     """
 
-    def __init__(self, geometry: CameraGeometry):
+    def __init__(self, geometry: CameraGeometry, num_parts: int = NUM_PARTS):
         super().__init__()
         self.geometry = geometry  # the station's camera geometry (station.camera_geometry)
+        self.num_parts = num_parts
         sensor, model = geometry.sensor, geometry.model
         self._sensor, self._factor = sensor, geometry.factor
         h, w = model.height, model.width
@@ -176,7 +178,7 @@ class AreaResize(LeafSystem):
             "part_image", AbstractValue.Make(np.zeros((sensor.height, sensor.width), np.uint8)))
         blank = area_resize(np.zeros((sensor.height, sensor.width), np.float32),
                             np.zeros((sensor.height, sensor.width), np.uint8), sensor,
-                            self._factor)
+                            self._factor, num_parts=num_parts)
         self._rays = pixel_rays(sensor)
         self._points = self.DeclareAbstractOutputPort(
             "point_cloud_image", lambda: AbstractValue.Make(blank["points"].copy()),
@@ -199,7 +201,7 @@ class AreaResize(LeafSystem):
     def _calc(self, context, output):
         output.set_value(area_resize(self._depth.Eval(context).data[:, :, 0],
                                      self._parts.Eval(context), self._sensor, self._factor,
-                                     self._rays))
+                                     self._rays, self.num_parts))
 
     def _calc_points(self, context, output):
         output.set_value(self.points(self._depth.Eval(context).data[:, :, 0]))

@@ -11,6 +11,8 @@ port                                 dir   value
 ``baxter.position_measured``         out   7 joint positions (rad)
 ``baxter.velocity_measured``         out   7 joint velocities (rad/s)
 ``baxter.link_poses_in_camera``      out   (7, 4, 4) poses of links s0..w2 in the camera
+``object.pose_in_camera``            out   (4, 4) the box's pose in the camera (only with
+                                           an ``object:`` in the config)
 ``sensor.depth_image``               out   ImageDepth32F at the sensor's resolution, metres
                                            (0 near or dropped, inf far), noisy when noise is on
 ``sensor.label_image``               out   ImageLabel16I, render label = body index
@@ -19,9 +21,10 @@ port                                 dir   value
                                            the model's input, the area average of valid
                                            sensor points (``sim.resize``)
 ``camera.depth_image``               out   ImageDepth32F (h, w), z of those points, 0 = none
-``camera.part_image``                out   (h, w) uint8 majority part, 0 background, 1..7 links
+``camera.part_image``                out   (h, w) uint8 majority part, 0 background, 1..7 links,
+                                           8 the object (where there is one)
 ``camera.part_share``                out   (h, w) float32 the majority part's share
-``camera.part_moments``              out   (7, 4, h, w) float32 per-part shares and point
+``camera.part_moments``              out   (P, 4, h, w) float32 per-part shares and point
                                            sums, for exact flow at the model's resolution
 ``camera.pose``                      out   RigidTransform X_WC of the camera
 ``plant.body_poses``                 out   poses of every body in the world
@@ -60,7 +63,8 @@ from pydrake.systems.sensors import ImageLabel16I, RgbdSensor
 from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS, StationConfig, dump_yaml
 from .baxter_model import PART_NAMES, baxter_urdf
 from .camera import RENDERER, CameraGeometry, drake_camera_config, look_at
-from .ground_truth import part_ids_from_labels
+from . import object_scene
+from .ground_truth import NUM_PARTS, OBJECT_PART, part_ids_from_labels
 from .noise import NoisyCommandChannel, NoisyDepthImage, jittered_camera_pose
 from .resize import AreaResize
 from .se3 import from_rigid_transform, inverse
@@ -178,23 +182,27 @@ def jitter_camera(station, station_context, noise_config, rng) -> None:
 
 
 class LinkPosesInCamera(LeafSystem):
-    """Poses (7, 4, 4) of the right-arm links s0..w2 in the camera frame."""
+    """Poses (n, 4, 4) of bodies (the right-arm links s0..w2) in the camera frame; with
+    ``single`` one body's pose (4, 4) (the object's)."""
 
-    def __init__(self, link_body_indices):
+    def __init__(self, link_body_indices, output_name: str = "link_poses_in_camera",
+                 single: bool = False):
         super().__init__()
         self._indices = [int(i) for i in link_body_indices]
+        self._single = single
         self._body_poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()]))
         self._camera_pose = self.DeclareAbstractInputPort(
             "camera_pose", AbstractValue.Make(RigidTransform()))
+        shape = (4, 4) if single else (len(self._indices), 4, 4)
         self.DeclareAbstractOutputPort(
-            "link_poses_in_camera",
-            lambda: AbstractValue.Make(np.zeros((len(self._indices), 4, 4))), self._calc)
+            output_name, lambda: AbstractValue.Make(np.zeros(shape)), self._calc)
 
     def _calc(self, context, output):
         poses = self._body_poses.Eval(context)
         X_CW = inverse(from_rigid_transform(self._camera_pose.Eval(context)))
-        output.set_value(np.stack([X_CW @ poses[i].GetAsMatrix4() for i in self._indices]))
+        value = np.stack([X_CW @ poses[i].GetAsMatrix4() for i in self._indices])
+        output.set_value(value[0] if self._single else value)
 
 
 def arm_link_bodies(plant, instance):
@@ -224,7 +232,14 @@ def label_to_part_lookup(plant) -> np.ndarray:
                 lookup[b] = arm_joint_to_part[int(joint.index())]
                 break
             body = int(joint.parent_body().index())
+    if object_scene.has_object(plant):
+        lookup[int(object_scene.object_body(plant).index())] = OBJECT_PART
     return lookup
+
+
+def num_moving_parts(plant) -> int:
+    """The part ids above the background: 7 links, 8 with the object."""
+    return NUM_PARTS + (1 if object_scene.has_object(plant) else 0)
 
 
 def _add_room(plant, config: StationConfig) -> None:
@@ -266,8 +281,19 @@ def _add_arm(builder, config: StationConfig):
         actuator.set_controller_gains(PdControllerGains(p=config.arm.kp[j],
                                                         d=config.arm.kd[j]))
     _add_room(plant, config)
+    if config.object is not None:
+        object_scene.add_to_plant(plant, scene_graph, config.object,
+                                  _arm_part_bodies(plant))
     plant.Finalize()
+    if config.object is not None:
+        object_scene.filter_arm_collisions(plant, scene_graph, instance)
     return plant, scene_graph, instance
+
+
+def _arm_part_bodies(plant):
+    """The bodies that move with the right arm (part id > 0), before any object exists."""
+    part_of = label_to_part_lookup(plant)
+    return [plant.get_body(BodyIndex(b)) for b in range(plant.num_bodies()) if part_of[b] > 0]
 
 
 def _add_command_path(builder, config: StationConfig, plant, instance, noise_seed: int):
@@ -275,8 +301,7 @@ def _add_command_path(builder, config: StationConfig, plant, instance, noise_see
     desired state; exports the command input and the position command."""
     integrator = builder.AddNamedSystem(
         "velocity_integrator",
-        VelocityCommandIntegrator(plant.GetPositionLowerLimits(),
-                                  plant.GetPositionUpperLimits(), config.arm.command_period))
+        VelocityCommandIntegrator(*arm_limits(plant, instance), config.arm.command_period))
     builder.Connect(integrator.GetOutputPort("desired_state"),
                     plant.get_desired_state_input_port(instance))
     command_input = integrator.get_input_port()
@@ -320,7 +345,7 @@ def _add_camera_path(builder, config: StationConfig, plant, scene_graph, instanc
     builder.Connect(sensor.label_image_output_port(), to_parts.get_input_port())
     builder.ExportOutput(to_parts.get_output_port(), "sensor.part_image")
 
-    resize = builder.AddNamedSystem("resize", AreaResize(geometry))
+    resize = builder.AddNamedSystem("resize", AreaResize(geometry, num_moving_parts(plant)))
     builder.Connect(depth_port, resize.GetInputPort("depth_image"))
     builder.Connect(to_parts.get_output_port(), resize.GetInputPort("part_image"))
     for name in ("depth_image", "point_cloud_image", "part_image", "part_share",
@@ -333,6 +358,14 @@ def _add_camera_path(builder, config: StationConfig, plant, scene_graph, instanc
     builder.Connect(sensor.body_pose_in_world_output_port(),
                     link_poses.GetInputPort("camera_pose"))
     builder.ExportOutput(link_poses.get_output_port(), "baxter.link_poses_in_camera")
+    if object_scene.has_object(plant):
+        object_pose = builder.AddNamedSystem("object_pose", LinkPosesInCamera(
+            [object_scene.object_body(plant).index()], "pose_in_camera", single=True))
+        builder.Connect(plant.get_body_poses_output_port(),
+                        object_pose.GetInputPort("body_poses"))
+        builder.Connect(sensor.body_pose_in_world_output_port(),
+                        object_pose.GetInputPort("camera_pose"))
+        builder.ExportOutput(object_pose.get_output_port(), "object.pose_in_camera")
 
 
 def _visual_geometries(plant, body_index: int):
@@ -369,7 +402,8 @@ def hidden_fixed_bodies(station, config: StationConfig) -> list[int]:
     tucked left forearm, wrist and gripper behind the torso, the sonar ring, the head's
     collision shells."""
     key = tuple(dump_yaml(part) for part in (config.model, config.camera, config.room)) + (
-        config.noise.camera_position_sigma, config.noise.camera_rotation_sigma)
+        config.noise.camera_position_sigma, config.noise.camera_rotation_sigma) + (
+        (dump_yaml(config.object),) if config.object is not None else ())
     if key not in _HIDDEN_BODIES:
         _HIDDEN_BODIES[key] = _find_hidden_fixed_bodies(station, config)
     return list(_HIDDEN_BODIES[key])
@@ -413,6 +447,7 @@ def make_station(config: StationConfig | None = None, meshcat=None, noise_seed: 
     """
     config = config or StationConfig()
     config.validate()
+    object_scene.check_placement(config)
     builder = DiagramBuilder()
     plant, scene_graph, instance = _add_arm(builder, config)
     _add_command_path(builder, config, plant, instance, noise_seed)
@@ -448,7 +483,13 @@ def arm_instance(plant):
 
 def joint_limits(station) -> tuple[np.ndarray, np.ndarray]:
     plant = station_plant(station)
-    return plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    return arm_limits(plant, arm_instance(plant))
+
+
+def arm_limits(plant, instance) -> tuple[np.ndarray, np.ndarray]:
+    """The right arm's joint-position limits (the plant's, less any object's free body)."""
+    return (plant.GetPositionsFromArray(instance, plant.GetPositionLowerLimits()),
+            plant.GetPositionsFromArray(instance, plant.GetPositionUpperLimits()))
 
 
 def set_arm_positions(station, station_context, q) -> None:
