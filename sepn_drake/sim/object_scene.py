@@ -21,7 +21,6 @@ from pydrake.geometry import (
     Box,
     CollisionFilterDeclaration,
     Convex,
-    GeometrySet,
     Mesh,
 )
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix

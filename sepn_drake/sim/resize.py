@@ -10,8 +10,9 @@ Ground truth at the model's resolution:
 
 * ``points`` (3, h, w): the mean of the block's valid sensor points (0 where none);
 * ``parts`` (h, w): the majority part among the valid pixels, ``part_share`` its share;
-* ``part_moments`` (P, 4, h, w): per moving part k (1..P: the 7 links, and the object), ``w_k`` = its share of the valid
-  pixels and ``P_k`` = the sum of its points over the valid-pixel count. A pair's flow is
+* ``part_moments`` (P, 4, h, w): per moving part k (1..P: the 7 links, and the object
+  where there is one), ``w_k`` = its share of the valid pixels and ``P_k`` = the sum of
+  its points over the valid-pixel count. A pair's flow is
   then ``sum_k (R_k - I) P_k + w_k t_k`` (``flow_from_part_moments``): the block average
   of the sensor-resolution flow, exactly, whatever the parts a block mixes.
 

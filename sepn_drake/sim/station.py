@@ -61,9 +61,9 @@ from pydrake.systems.primitives import (
 from pydrake.systems.sensors import ImageLabel16I, RgbdSensor
 
 from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS, StationConfig, dump_yaml
+from . import object_scene
 from .baxter_model import PART_NAMES, baxter_urdf
 from .camera import RENDERER, CameraGeometry, drake_camera_config, look_at
-from . import object_scene
 from .ground_truth import NUM_PARTS, OBJECT_PART, part_ids_from_labels
 from .noise import NoisyCommandChannel, NoisyDepthImage, jittered_camera_pose
 from .resize import AreaResize
