@@ -16,3 +16,6 @@ object:
     top_z: -0.2
     thickness: 0.05
     friction: 0.4
+recording:
+  trajectory_frames: 300      # 10 s: the box is placed anew for each trajectory
+  trajectories_per_shard: 8

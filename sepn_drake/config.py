@@ -254,6 +254,12 @@ class ObjectConfig:
     # A frame pair counts as the object moving above either (m, rad per frame).
     moved_translation: float = 0.0005
     moved_rotation: float = 0.005
+    # Recording: this share of the motions are pushes (sepn_drake.data.motions: an approach
+    # above a contact point on a side, down, then a push), the rest today's motions.
+    push_fraction: float = 0.7
+    push_distance: list[float] = dataclasses.field(default_factory=lambda: [0.05, 0.15])
+    push_speed: float = 0.1         # m/s of the gripper while pushing
+    approach_speed: float = 0.3     # m/s of the gripper on its way to the pre-contact point
     table: TableConfig = dataclasses.field(default_factory=TableConfig)
 
     def validate(self) -> None:
@@ -268,6 +274,11 @@ class ObjectConfig:
                 raise ValueError(f"{name} must have {n} values, got {len(value)}.")
         if min(self.size) <= 0 or self.mass <= 0:
             raise ValueError("object.size and object.mass must be positive.")
+        if not 0.0 <= self.push_fraction <= 1.0 or len(self.push_distance) != 2:
+            raise ValueError("object.push_fraction must lie in [0, 1] and object.push_distance "
+                             "be a [low, high] pair (m).")
+        if self.push_speed <= 0 or self.approach_speed <= 0:
+            raise ValueError("object.push_speed and object.approach_speed must be positive.")
         if self.friction < 0 or self.table.friction < 0:
             raise ValueError("object.friction and object.table.friction must be >= 0.")
         if min(self.region_half_range) < 0 or self.yaw_range[0] > self.yaw_range[1]:

@@ -13,8 +13,9 @@ key                    shape, dtype     value
 ``flow``               (3,H,W) float32  ground-truth 3D flow t -> t+s (m), 0 on background
 ``visible``            (H,W) bool       pixels of t seen again at t+s
 ``parts``              (H,W) int64      majority part ids at t (0 background, 1..7 s0..w2)
-``poses``              (7,4,4) float32  link poses in the camera frame at t
-``next_poses``         (7,4,4) float32  link poses at t+s
+``poses``              (P,4,4) float32  link poses in the camera frame at t (P = 7, or 8
+                                       with the object's pose last in an object scene)
+``next_poses``         (P,4,4) float32  the same at t+s
 =====================  ===============  ==================================================
 
 Points are the model's area-resized images (``sepn_drake.sim.resize``). Flow is computed
@@ -259,6 +260,9 @@ class FramePairDataset(Dataset):
                 index, value, _ = sparse_part_moments(moments[t][None])
             q = np.array(group["position"][frames])
             poses = np.array(group["link_poses"][frames])
+            if "object_pose" in group:  # an object scene: the object is the last part
+                poses = np.concatenate([poses, np.array(group["object_pose"][frames])[:, None]],
+                                       axis=1)
         except OSError as e:
             raise ShardError(f"Reading {self._paths[s]} {name} frames {t},{u} failed ({e}): "
                              "the shard is corrupt. Run scripts/collect_data.py --verify, "

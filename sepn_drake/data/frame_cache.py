@@ -36,7 +36,8 @@ from .shards import ShardError, list_shards
 CACHE_DIR = "frame_cache"
 CACHE_FORMAT = 1
 # The arrays a training pair reads (FramePairDataset), the moments stored sparse.
-DENSE = ("points", "parts", "noisy_points", "noisy_parts", "position", "link_poses")
+DENSE = ("points", "parts", "noisy_points", "noisy_parts", "position", "link_poses",
+         "object_pose")  # the object's only in an object scene's shards
 SPARSE = ("part_moments", "noisy_part_moments")
 PAIR_ARRAYS = DENSE + SPARSE
 

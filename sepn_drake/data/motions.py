@@ -14,6 +14,11 @@ k, exactly as a visual servo sends its commands.
 * **Babbling**: a random subset of joints (or one joint), each picked with the configured
   weight, moves with a trapezoidal velocity profile (ramps of ``ramp_time``) at a random
   signed speed, reduced where the box leaves too little room.
+* **Push** (object scenes only, ``object.push_fraction`` of the motions): the gripper, its
+  fingers pointing down, lifts, moves above a contact point sampled on a side of the box,
+  comes down beside it and pushes it along a sampled direction
+  (``object_scene.push_waypoints``); the joints follow a smooth cubic spline through IK
+  solutions of the waypoints, timed by the approach and push speeds.
 """
 
 from __future__ import annotations
@@ -23,7 +28,9 @@ import dataclasses
 import numpy as np
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import Solve
+from pydrake.trajectories import PiecewisePolynomial
 
+from ..sim import object_scene
 from ..sim.camera import project
 from ..sim.se3 import inverse
 from .sampling import sample_configurations
@@ -33,7 +40,7 @@ END_EFFECTOR_BODY = "right_gripper"
 
 @dataclasses.dataclass
 class Motion:
-    """A planned joint motion: ``kind`` is "whole_arm" or "babble"."""
+    """A planned joint motion: ``kind`` is "whole_arm", "babble" or "push"."""
 
     kind: str
     start: np.ndarray          # (7,) configuration at t = 0
@@ -43,11 +50,17 @@ class Motion:
     goal: np.ndarray | None = None
     peak_velocity: np.ndarray | None = None
     ramp_time: float = 0.0
+    # Push: the joint spline through the waypoints' IK solutions.
+    spline: PiecewisePolynomial | None = None
 
     def position(self, t) -> np.ndarray:
         """Planned positions at times t (scalar or (n,)): (7,) or (n, 7)."""
         t = np.asarray(t, float)
         tt = np.clip(t, 0.0, self.duration)[..., None]
+        if self.kind == "push":
+            flat = np.atleast_1d(tt[..., 0])
+            q = np.stack([self.spline.value(float(x))[:, 0] for x in flat])
+            return q.reshape(*t.shape, -1)
         if self.kind == "whole_arm":
             s = tt / self.duration
             blend = 10 * s**3 - 15 * s**4 + 6 * s**5
@@ -97,8 +110,15 @@ class MotionGenerator:
     def sample_start(self, rng: np.random.Generator) -> np.ndarray:
         return sample_configurations(self._config.sampling, self._lower, self._upper, 1, rng)[0]
 
-    def next_motion(self, q: np.ndarray, rng: np.random.Generator) -> Motion:
+    def next_motion(self, q: np.ndarray, rng: np.random.Generator,
+                    object_pose: np.ndarray | None = None) -> Motion:
+        """The next motion from q; in an object scene (``object_pose``, the box's pose in
+        the world) a push with probability ``object.push_fraction``."""
         q = np.clip(np.asarray(q, float), *self._box)
+        if object_pose is not None and rng.random() < self._config.object.push_fraction:
+            motion = self.push(q, rng, object_pose)
+            if motion is not None:
+                return motion
         if rng.random() < self._motions.whole_arm_fraction:
             return self.whole_arm(q, rng)
         return self.babble(q, rng)
@@ -116,13 +136,18 @@ class MotionGenerator:
                     and m <= row <= self._K.height - 1 - m)
 
     def solve_ik(self, q_start: np.ndarray, p_target: np.ndarray,
-                 tolerance: float = 0.005) -> np.ndarray | None:
+                 tolerance: float = 0.005, fingers_down: float | None = None
+                 ) -> np.ndarray | None:
         """A configuration in the box that puts the gripper within ``tolerance`` of the
-        target, close to ``q_start``; None when the solver finds none."""
+        target, close to ``q_start``; None when the solver finds none. ``fingers_down``:
+        the fingers (the gripper frame's z) within this angle (rad) of straight down."""
         ik = InverseKinematics(self._plant, self._context, with_joint_limits=True)
         q = ik.q()
         ik.AddPositionConstraint(self._ee, np.zeros(3), self._plant.world_frame(),
                                  p_target - tolerance, p_target + tolerance)
+        if fingers_down is not None:
+            ik.AddAngleBetweenVectorsConstraint(self._plant.world_frame(), [0.0, 0.0, -1.0],
+                                                self._ee, [0.0, 0.0, 1.0], 0.0, fingers_down)
         prog = ik.get_mutable_prog()
         prog.AddBoundingBoxConstraint(self._box[0], self._box[1], q)
         prog.AddQuadraticErrorCost(np.eye(len(q_start)), q_start, q)
@@ -150,6 +175,44 @@ class MotionGenerator:
         duration = max(self._motions.whole_arm_min_duration,
                        float(np.max(1.875 * np.abs(goal - q) / speed)))
         return Motion("whole_arm", q.copy(), duration, np.arange(len(q)), goal=goal)
+
+    # Pushes ----------------------------------------------------------------------------
+    def push(self, q: np.ndarray, rng: np.random.Generator,
+             X_WO: np.ndarray) -> Motion | None:
+        """A push of the box at X_WO (world), or None where IK finds no way to it.
+
+        The direction is uniform, or within 90 degrees of the way back to the region's
+        centre once the box has left the middle half of the region, so that a trajectory's
+        pushes keep it on the table."""
+        o = self._config.object
+        centre = np.asarray(o.region_center, float)
+        away = centre - np.asarray(X_WO)[:2, 3]
+        if np.any(np.abs(away) > 0.5 * np.asarray(o.region_half_range)):
+            angle = np.arctan2(away[1], away[0]) + rng.uniform(-0.5, 0.5) * np.pi
+        else:
+            angle = rng.uniform(-np.pi, np.pi)
+        distance = rng.uniform(*o.push_distance)
+        offset = rng.uniform(-1.0, 1.0)
+        above, pre, end = object_scene.push_waypoints(
+            o, X_WO, [np.cos(angle), np.sin(angle)], offset, distance)
+        start = self.end_effector_position(q)
+        points = [np.array([*start[:2], max(start[2], above[2])]), above, pre]
+        points += [pre + (end - pre) * f for f in (1 / 3, 2 / 3, 1.0)]
+        speeds = [self._config.object.approach_speed] * 3 + [o.push_speed] * 3
+        qs, times = [q], [0.0]
+        for point, speed in zip(points, speeds, strict=True):
+            q_next = self.solve_ik(qs[-1], point, fingers_down=0.35)
+            if q_next is None:
+                return None
+            travel = np.linalg.norm(point - self.end_effector_position(qs[-1]))
+            # Cubic splines peak near 1.5x the mean speed: keep that within the limits.
+            joint_time = float(np.max(1.5 * np.abs(q_next - qs[-1]) / self._vmax))
+            times.append(times[-1] + max(travel / speed, joint_time, 0.1))
+            qs.append(q_next)
+        spline = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
+            np.array(times), np.stack(qs, axis=1), np.zeros(len(q)), np.zeros(len(q)))
+        return Motion("push", q.copy(), times[-1], np.arange(len(q)), goal=qs[-1],
+                      spline=spline)
 
     # Babbling --------------------------------------------------------------------------
     def babble(self, q: np.ndarray, rng: np.random.Generator) -> Motion:

@@ -18,19 +18,32 @@ from pydrake.systems.analysis import Simulator
 
 from ..config import NUM_JOINTS, StationConfig
 from ..files import fsync_dir, write_failure
-from ..sim.ground_truth import NUM_PARTS
+from ..sim import object_scene
 from ..sim.noise import noisy_depth
 from ..sim.resize import area_resize
 from ..sim.station import (
+    arm_instance,
+    arm_kinematics,
     camera_geometry,
     command_in_frame,
     jitter_camera,
     make_station,
+    num_moving_parts,
     set_arm_positions,
     set_noise_seeds,
 )
 from .motions import MotionGenerator, frame_commands
 from .shards import ShardError, ShardWriter, frames_per_shard, shard_metadata, shard_name
+
+
+def object_moved(poses: np.ndarray, config) -> np.ndarray:
+    """(T,) bool: whether the object moves from frame k to k + 1 (more than
+    ``object.moved_translation`` m or ``object.moved_rotation`` rad); the last frame False."""
+    moved = np.zeros(len(poses), bool)
+    for k in range(len(poses) - 1):
+        distance, angle = object_scene.planar_error(poses[k], poses[k + 1])
+        moved[k] = distance > config.moved_translation or angle > config.moved_rotation
+    return moved
 
 
 def shard_seed(config: StationConfig, index: int) -> np.random.SeedSequence:
@@ -64,14 +77,23 @@ class Recorder:
         self.geometry = camera_geometry(self.station)
         self.intrinsics, self.sensor_intrinsics = self.geometry.model, self.geometry.sensor
         self.dt = 1.0 / config.camera.fps
-        self.motions = MotionGenerator(config, self.plant, self.plant.GetVelocityUpperLimits(),
+        self.has_object = config.object is not None
+        self.num_parts = num_moving_parts(self.plant)
+        # IK plans on the arm's kinematics alone (the object's free body is not the arm's).
+        self._kinematics = arm_kinematics(config) if self.has_object else None
+        kinematic_plant = self._kinematics.GetSubsystemByName("plant") if self.has_object \
+            else self.plant
+        self.motions = MotionGenerator(config, kinematic_plant,
+                                       kinematic_plant.GetVelocityUpperLimits(),
                                        self.X_WC, self.intrinsics)
         port = self.station.GetOutputPort
         self._ports = {name: port(name) for name in (
             "baxter.position_measured", "baxter.velocity_measured", "baxter.position_commanded",
             "baxter.link_poses_in_camera", "camera.point_cloud_image", "camera.part_image",
             "camera.part_share", "camera.part_moments", "sensor.depth_image",
-            "sensor.part_image")}
+            "sensor.part_image") + (("object.pose_in_camera", "query_object")
+                                    if self.has_object else ())}
+        self._plant_context = self.plant.GetMyMutableContextFromRoot(self.context)
         self._depth_seed = None  # per trajectory: the noisy copy's depth-noise seed
         self._command = self.station.GetInputPort("baxter.velocity_command")
 
@@ -105,6 +127,8 @@ class Recorder:
         out["parts"][k] = self._eval("camera.part_image")
         out["part_share"][k] = self._eval("camera.part_share")
         out["part_moments"][k] = self._eval("camera.part_moments")
+        if self.has_object:
+            out["object_pose"][k] = self._eval("object.pose_in_camera")
         if self.config.recording.noisy_copy:
             # The noisy sensor's reading of the same frame, drawn as its NoisyDepthImage
             # draws it: noise at the sensor's resolution, then the resize.
@@ -112,7 +136,8 @@ class Recorder:
             depth = noisy_depth(self._eval("sensor.depth_image").data[:, :, 0],
                                 self.config.noise, rng)
             noisy = area_resize(depth, self._eval("sensor.part_image"),
-                                self.sensor_intrinsics, self.geometry.factor)
+                                self.sensor_intrinsics, self.geometry.factor,
+                                num_parts=self.num_parts)
             for name in ("points", "parts", "part_moments"):
                 out[f"noisy_{name}"][k] = noisy[name]
         return q_cmd
@@ -125,6 +150,10 @@ class Recorder:
         X_WC = self._reset(noise_seed)
         q0 = self.motions.sample_start(rng)
         set_arm_positions(self.station, self.context, q0)
+        placement = None
+        if self.has_object:
+            q0, placement = self._place_object(q0, np.random.default_rng(seed.spawn(1)[0]),
+                                               rng)
         self._command.FixValue(self.context, np.zeros(NUM_JOINTS))
         self.simulator.Initialize()
 
@@ -132,7 +161,7 @@ class Recorder:
         out = {"points": np.zeros((frames, 3, H, W), np.float32),
                "parts": np.zeros((frames, H, W), np.uint8),
                "part_share": np.zeros((frames, H, W), np.float32),
-               "part_moments": np.zeros((frames, NUM_PARTS, 4, H, W), np.float32),
+               "part_moments": np.zeros((frames, self.num_parts, 4, H, W), np.float32),
                "link_poses": np.zeros((frames, NUM_JOINTS, 4, 4)),
                "time": np.zeros(frames)}
         if self.config.recording.noisy_copy:
@@ -142,13 +171,17 @@ class Recorder:
         for name in ("position", "velocity", "position_commanded", "command",
                      "command_applied"):
             out[name] = np.zeros((frames, NUM_JOINTS))
+        if self.has_object:
+            out["object_pose"] = np.zeros((frames, 4, 4))
         motions, commands = [], np.zeros((0, NUM_JOINTS))
         for k in range(frames):
             if k > 0:
                 self.simulator.AdvanceTo(k * self.dt)
             q_cmd = self._read_frame(out, k)
             if len(commands) == 0:
-                motion = self.motions.next_motion(q_cmd, rng)
+                X_WO = object_scene.object_pose_in_world(self.plant, self._plant_context) \
+                    if self.has_object else None
+                motion = self.motions.next_motion(q_cmd, rng, X_WO)
                 commands = frame_commands(motion, self.dt)
                 motions.append({"kind": motion.kind, "start_frame": k,
                                 "frames": len(commands),
@@ -160,7 +193,30 @@ class Recorder:
             if progress is not None:
                 progress(1)
         attrs = {"camera_pose": X_WC, "start_positions": q0, "motions": json.dumps(motions)}
+        if self.has_object:
+            out["object_moved"] = object_moved(out["object_pose"], self.config.object)
+            attrs["object_start"] = np.array([*placement[0], placement[1]])
         return {"data": out, "attrs": attrs}
+
+    def _place_object(self, q0: np.ndarray, place_rng: np.random.Generator,
+                      motion_rng: np.random.Generator, attempts: int = 100):
+        """Places the box (seeded by ``place_rng``) where neither it nor the table touches
+        the arm at q0, drawing a new q0 (from the motions' generator) when 10 placements
+        fail. Returns (q0, (xy, yaw))."""
+        o = self.config.object
+        query = self._ports["query_object"]
+        for attempt in range(attempts):
+            if attempt and attempt % 10 == 0:
+                q0 = self.motions.sample_start(motion_rng)
+                set_arm_positions(self.station, self.context, q0)
+            xy, yaw = object_scene.sample_placement(o, place_rng)
+            object_scene.set_object_pose(self.plant, self._plant_context,
+                                         object_scene.rest_pose(o, xy, yaw))
+            if not object_scene.arm_contacts(self.plant, query.Eval(self.context),
+                                             arm_instance(self.plant)):
+                return q0, (xy, yaw)
+        raise RuntimeError(f"no placement of the object clear of the arm in {attempts} tries; "
+                           "check object.region_center against sampling.center.")
 
     def record_shard(self, index: int, out_dir: str | Path,
                      progress: Callable[[int], None] | None = None) -> dict:

@@ -18,13 +18,14 @@ import yaml
 
 from .. import __version__
 from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS, StationConfig, dump_yaml
-from ..sim.baxter_model import PART_NAMES
-from ..sim.ground_truth import NUM_PARTS
+from ..sim.ground_truth import part_names
 
 FORMAT_VERSION = 2  # 2: model-resolution points and part moments from a sensor-resolution render
 SHARD_GLOB = "shard-*.h5"
 FRAME_DATASETS = ("points", "parts", "part_share", "part_moments", "position", "velocity",
                   "position_commanded", "command", "command_applied", "link_poses", "time")
+# An object scene's shards also hold the object's pose in the camera and whether it moves.
+OBJECT_DATASETS = ("object_pose", "object_moved")
 
 
 class ShardError(RuntimeError):
@@ -63,7 +64,7 @@ def shard_metadata(config: StationConfig, intrinsics, X_WC: np.ndarray,
         "noisy_copy": bool(c.recording.noisy_copy),
         "camera_pose": X_WC,
         "fps": float(c.camera.fps),
-        "part_names": json.dumps(list(PART_NAMES)),
+        "part_names": json.dumps(list(part_names(c.object is not None))),
         "joint_names": json.dumps(list(RIGHT_ARM_JOINTS)),
         "noise_enabled": bool(c.noise.enabled),
         "trajectory_frames": int(c.recording.trajectory_frames),
@@ -144,7 +145,9 @@ def read_metadata(path: str | Path) -> dict:
             for name in f:
                 if name.startswith("trajectory_"):
                     group = f[name]
-                    missing = [d for d in FRAME_DATASETS if d not in group]
+                    wanted = FRAME_DATASETS + (OBJECT_DATASETS if "object" in json.loads(
+                        meta.get("part_names", "[]")) else ())
+                    missing = [d for d in wanted if d not in group]
                     if missing:
                         raise ShardError(f"Shard {path} is corrupt: {name} lacks {missing}. "
                                          "Delete it and rerun the collection to redo it.")
@@ -252,16 +255,20 @@ def verify_shard(path: str | Path) -> str | None:
     try:
         meta = read_metadata(path)
         H, W = (int(x) for x in meta["resolution"])
+        P = len(json.loads(meta["part_names"]))
+        has_object = "object" in json.loads(meta["part_names"])
         with h5py.File(path, "r") as f:
             for name, T in meta["trajectories"].items():
                 group = f[name]
                 shapes = {"points": (T, 3, H, W), "parts": (T, H, W), "part_share": (T, H, W),
-                          "part_moments": (T, NUM_PARTS, 4, H, W),
-                          "link_poses": (T, NUM_JOINTS, 4, 4), "time": (T,)}
+                          "part_moments": (T, P, 4, H, W),
+                          "link_poses": (T, NUM_JOINTS, 4, 4), "time": (T,),
+                          "object_pose": (T, 4, 4), "object_moved": (T,)}
                 noisy = ("noisy_points", "noisy_parts", "noisy_part_moments")
                 for name_, base in zip(noisy, ("points", "parts", "part_moments")):
                     shapes[name_] = shapes[base]
-                for d in FRAME_DATASETS + (noisy if meta.get("noisy_copy") else ()):
+                for d in FRAME_DATASETS + (noisy if meta.get("noisy_copy") else ()) + (
+                        OBJECT_DATASETS if has_object else ()):
                     data = group[d][()]  # decompresses and checks fletcher32
                     want = shapes.get(d, (T, NUM_JOINTS))
                     if data.shape != want:
@@ -272,8 +279,8 @@ def verify_shard(path: str | Path) -> str | None:
                         share = data[:, :, 0].sum(axis=1)  # arm share of each block
                         if share.min(initial=0) < -1e-4 or share.max(initial=0) > 1 + 1e-4:
                             return f"{name}/part_moments has part shares outside [0, 1]"
-                    if d == "parts" and data.max(initial=0) > NUM_PARTS:
-                        return f"{name}/parts holds part ids above {NUM_PARTS}"
+                    if d == "parts" and data.max(initial=0) > P:
+                        return f"{name}/parts holds part ids above {P}"
                     if d == "parts" and not data.any(axis=(1, 2)).all():
                         empty = np.flatnonzero(~data.any(axis=(1, 2)))
                         return (f"{name}: {len(empty)} of {T} frames hold no arm pixel (first: "

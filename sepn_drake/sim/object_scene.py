@@ -18,10 +18,13 @@ import functools
 
 import numpy as np
 from pydrake.geometry import (
+    AddCompliantHydroelasticProperties,
+    AddContactMaterial,
     Box,
     CollisionFilterDeclaration,
     Convex,
     Mesh,
+    ProximityProperties,
 )
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction
@@ -39,8 +42,22 @@ TABLE_COLOR = np.array([0.55, 0.4, 0.25, 1.0])
 DROP_HEIGHT = 0.0005
 
 
-def _friction(mu: float) -> CoulombFriction:
-    return CoulombFriction(static_friction=mu, dynamic_friction=mu)
+# Contact: the box and the table are compliant hydroelastic (a resting box is held by a
+# pressure field over its face; with point contact alone it rocked on one corner, sank
+# 9 mm and crept ~0.3 mm a frame); the arm's hulls meet the box by point contact.
+HYDROELASTIC_MODULUS = 5e6   # Pa
+RESOLUTION_HINT = 0.02       # m
+DISSIPATION = 3.0            # s/m, Hunt-Crossley
+POINT_STIFFNESS = 2e4        # N/m, the arm's point contacts
+
+
+def _properties(mu: float, compliant: bool) -> ProximityProperties:
+    props = ProximityProperties()
+    AddContactMaterial(DISSIPATION, POINT_STIFFNESS,
+                       CoulombFriction(static_friction=mu, dynamic_friction=mu), props)
+    if compliant:
+        AddCompliantHydroelasticProperties(RESOLUTION_HINT, HYDROELASTIC_MODULUS, props)
+    return props
 
 
 def add_to_plant(plant, scene_graph, config: ObjectConfig, arm_bodies) -> None:
@@ -51,7 +68,7 @@ def add_to_plant(plant, scene_graph, config: ObjectConfig, arm_bodies) -> None:
     world = plant.world_body()
     plant.RegisterVisualGeometry(world, RigidTransform(top), table_box, "table", TABLE_COLOR)
     plant.RegisterCollisionGeometry(world, RigidTransform(top), table_box, "table",
-                                    _friction(table.friction))
+                                    _properties(table.friction, compliant=True))
 
     instance = plant.AddModelInstance(OBJECT_NAME)
     lx, ly, lz = config.size
@@ -60,7 +77,7 @@ def add_to_plant(plant, scene_graph, config: ObjectConfig, arm_bodies) -> None:
     shape = Box(lx, ly, lz)
     plant.RegisterVisualGeometry(body, RigidTransform(), shape, OBJECT_NAME, OBJECT_COLOR)
     plant.RegisterCollisionGeometry(body, RigidTransform(), shape, OBJECT_NAME,
-                                    _friction(config.friction))
+                                    _properties(config.friction, compliant=True))
 
     inspector = scene_graph.model_inspector()
     for arm_body in arm_bodies:
@@ -70,7 +87,7 @@ def add_to_plant(plant, scene_graph, config: ObjectConfig, arm_bodies) -> None:
                 else visual
             plant.RegisterCollisionGeometry(
                 arm_body, inspector.GetPoseInFrame(gid), hull,
-                f"{arm_body.name()}_hull_{k}", _friction(config.friction))
+                f"{arm_body.name()}_hull_{k}", _properties(config.friction, compliant=False))
     plant.SetDefaultFloatingBaseBodyPose(body, rest_pose(config, config.region_center, 0.0))
 
 

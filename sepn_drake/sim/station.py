@@ -34,6 +34,8 @@ port                                 dir   value
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.common.value import AbstractValue
@@ -267,7 +269,9 @@ def _add_arm(builder, config: StationConfig):
     and the room; returns (plant, scene_graph, arm instance)."""
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=config.arm.time_step,
-                             discrete_contact_approximation="sap"), builder)
+                             discrete_contact_approximation="sap",
+                             **({"contact_model": "hydroelastic_with_fallback"}
+                                if config.object is not None else {})), builder)
     plant.set_name("plant")
     scene_graph.set_name("scene_graph")
     (instance,) = Parser(plant).AddModels(str(baxter_urdf(config.model)))
@@ -465,6 +469,15 @@ def make_station(config: StationConfig | None = None, meshcat=None, noise_seed: 
             for g in _visual_geometries(plant, b):
                 scene_graph.RemoveRole(plant.get_source_id(), g, Role.kPerception)
     return diagram
+
+
+def arm_kinematics(config: StationConfig):
+    """A diagram holding the arm's plant alone (the config's object left out): the
+    kinematics that motion planning (IK) needs in an object scene, whose plant also holds
+    the box's free body. Keep the diagram; its ``plant`` subsystem is the plant."""
+    builder = DiagramBuilder()
+    _add_arm(builder, dataclasses.replace(config, object=None))
+    return builder.Build()
 
 
 def station_plant(station):
