@@ -161,12 +161,18 @@ class Run:
 
     def _start_from(self, path: str) -> None:
         source = load_checkpoint(path)
-        if ({**dataclasses.asdict(ModelConfig()), **source["model_config"]}
-                != dataclasses.asdict(self.config.model)):
+        have = {**dataclasses.asdict(ModelConfig()), **source["model_config"]}
+        want = dataclasses.asdict(self.config.model)
+        grown = {**have, "num_parts": want["num_parts"]} == want \
+            and have["num_parts"] < want["num_parts"]
+        if have != want and not grown:
             raise CheckpointMismatch(
                 f"init_from {path} holds a {source['model_config']} model; this "
-                f"run trains {dataclasses.asdict(self.config.model)}: they must be equal")
-        self.model.load_state_dict(source["model"])
+                f"run trains {want}: they must be equal (or differ only in more num_parts)")
+        if grown:  # an object scene's model from the arm's: the new parts start untrained
+            load_grown_parts(self.model, source["model"])
+        else:
+            self.model.load_state_dict(source["model"])
         self.schedule_offset = int(source.get("iteration") or 0) + source.get("schedule_offset", 0)
         if self.lead:
             print(f"starting from the weights of {path} (iteration {source.get('iteration')})")
@@ -181,6 +187,27 @@ class Run:
     def result(self, iteration: int) -> TrainResult:
         return TrainResult(self.model, iteration, self.best_val, self.best_it, self.last_path,
                            self.best_path)
+
+
+def load_grown_parts(model, state: dict) -> None:
+    """Loads a model trained with fewer parts into ``model`` (more ``num_parts``): every
+    weight of the same shape as is; a weight with a part axis (mask channels, pose outputs,
+    the transition's pose inputs and outputs, parts outer-most in each flattened axis) gets
+    the source's leading entries, the new parts' entries keeping their initialisation."""
+    own = model.state_dict()
+    for name, target in own.items():
+        value = state.get(name)
+        if value is None or value.dim() != target.dim():
+            raise CheckpointMismatch(f"init_from lacks {name} (or it has another rank): it "
+                                     "is not this kind of model")
+        if value.shape == target.shape:
+            target.copy_(value)
+            continue
+        if any(v > t for v, t in zip(value.shape, target.shape)):
+            raise CheckpointMismatch(f"init_from's {name} {tuple(value.shape)} is larger than "
+                                     f"this model's {tuple(target.shape)}")
+        target[tuple(slice(0, v) for v in value.shape)].copy_(value)
+    model.load_state_dict(own)
 
 
 def save_last(run: Run, done: int) -> None:

@@ -147,7 +147,7 @@ def arm_contacts(plant, query_object, arm_instance) -> list[str]:
         a, b = pair.id_A.get_value(), pair.id_B.get_value()
         if (a in arm) != (b in arm):
             other = pair.id_B if a in arm else pair.id_A
-            hits.append(inspector.GetName(other))
+            hits.append(inspector.GetName(other).split("::")[-1])  # less its model's scope
     return hits
 
 
