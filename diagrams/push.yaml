@@ -10,6 +10,10 @@ object:
   region_center: [0.68, -0.3] # where each trajectory or task places it (x, y on the table)
   region_half_range: [0.14, 0.1]
   yaw_range: [-0.6, 0.6]      # rad
+  push_fraction: 0.85         # of the recorded motions, the rest today's (data.motions)
+  push_distance: [0.05, 0.15] # m past the contact
+  push_speed: 0.1             # m/s while pushing
+  approach_speed: 0.45        # m/s on the way to the contact
   table:
     center: [0.68, -0.3]
     size: [0.7, 0.6]

@@ -256,10 +256,10 @@ class ObjectConfig:
     moved_rotation: float = 0.005
     # Recording: this share of the motions are pushes (sepn_drake.data.motions: an approach
     # above a contact point on a side, down, then a push), the rest today's motions.
-    push_fraction: float = 0.7
+    push_fraction: float = 0.85
     push_distance: list[float] = dataclasses.field(default_factory=lambda: [0.05, 0.15])
     push_speed: float = 0.1         # m/s of the gripper while pushing
-    approach_speed: float = 0.3     # m/s of the gripper on its way to the pre-contact point
+    approach_speed: float = 0.45    # m/s of the gripper on its way to the pre-contact point
     table: TableConfig = dataclasses.field(default_factory=TableConfig)
 
     def validate(self) -> None:

@@ -36,6 +36,7 @@ from ..sim.se3 import inverse
 from .sampling import sample_configurations
 
 END_EFFECTOR_BODY = "right_gripper"
+PUSH_ATTEMPTS = 3  # sampled pushes tried before the motion falls back to today's kinds
 
 
 @dataclasses.dataclass
@@ -116,9 +117,10 @@ class MotionGenerator:
         the world) a push with probability ``object.push_fraction``."""
         q = np.clip(np.asarray(q, float), *self._box)
         if object_pose is not None and rng.random() < self._config.object.push_fraction:
-            motion = self.push(q, rng, object_pose)
-            if motion is not None:
-                return motion
+            for _ in range(PUSH_ATTEMPTS):  # IK finds no way to ~40% of the sampled pushes
+                motion = self.push(q, rng, object_pose)
+                if motion is not None:
+                    return motion
         if rng.random() < self._motions.whole_arm_fraction:
             return self.whole_arm(q, rng)
         return self.babble(q, rng)
