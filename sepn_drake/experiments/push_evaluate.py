@@ -173,7 +173,7 @@ def markdown(results: dict) -> str:
               "k-step prediction, a still object at the encoder's pose, at the true pose.", "",
               "| model | window | n | model | still (encoder) | still (true) |",
               "|---|---|---|---|---|---|"]
-    for path, r in results["models"].items():
+    for r in results["models"].values():
         for key, v in r["object_prediction"].items():
             if "model" not in v:
                 continue
