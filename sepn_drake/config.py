@@ -514,13 +514,16 @@ def load_station_config(path: str | Path = BASE_STATION_CONFIG) -> StationConfig
     config = load_yaml(path, StationConfig)
     try:
         config.validate()
-        if config.object is not None:  # the placements need the plant (a sim-layer check)
-            from .sim.object_scene import check_placement
-
-            check_placement(config)
+        for check in STATION_CHECKS:
+            check(config)
     except ValueError as e:  # a value that loads but cannot build a station
         raise ConfigError(f"Config file {path}: {e}") from e
     return config
+
+
+# Checks of a loaded station config that need a later stage (the object's placements need
+# the plant: sim.object_scene adds its check when imported, and make_station runs it too).
+STATION_CHECKS: list = []
 
 
 def station_config_from_yaml(text: str) -> StationConfig:

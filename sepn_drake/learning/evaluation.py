@@ -94,7 +94,8 @@ def prediction_metrics(model, dataset, pairs: int = 800, seed: int = 0) -> dict:
             K = out["masks"].shape[1]
             pred = out["masks"].argmax(1)[valid].numpy()
             true = batch["parts"][valid].numpy()
-            c = np.zeros((K, NUM_PARTS + 1), np.int64)
+            parts = len(dataset.metadata.get("part_names", ())) or NUM_PARTS  # 8: the object
+            c = np.zeros((K, parts + 1), np.int64)
             np.add.at(c, (pred, true), 1)
             confusion = c if confusion is None else confusion + c
     result = {"flow_error": err / max(moving, 1), "zero_flow_error": zero / max(moving, 1)}

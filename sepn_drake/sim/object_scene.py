@@ -30,7 +30,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction
 from pydrake.multibody.tree import SpatialInertia
 
-from ..config import ObjectConfig, StationConfig, dump_yaml
+from ..config import STATION_CHECKS, ObjectConfig, StationConfig, dump_yaml
 from .camera import CameraGeometry, look_at, project
 from .se3 import inverse
 
@@ -231,6 +231,9 @@ def check_placement(config: StationConfig) -> None:
     problem = placement_problem(config)
     if problem:
         raise ValueError(problem)
+
+
+STATION_CHECKS.append(check_placement)  # load_station_config names the file
 
 
 def yaw_of(X) -> float:

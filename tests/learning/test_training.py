@@ -272,7 +272,8 @@ def test_override_files_hold_only_what_they_change(folder, schema_of):
     from sepn_drake.config import StationConfig, load_yaml
 
     schema = StationConfig if schema_of == "station" else TrainConfig
-    variants = [p for p in (REPO / folder).glob("*.yaml") if not p.name.startswith("tasks")]
+    # Task sets (tasks*.yaml, push_tasks*.yaml) are lists of tasks, not overrides.
+    variants = [p for p in (REPO / folder).glob("*.yaml") if "tasks" not in p.name]
     assert variants
     for path in variants:
         document = yaml.safe_load(path.read_text()) or {}
