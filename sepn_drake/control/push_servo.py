@@ -62,7 +62,10 @@ class PushServoConfig:
     position_tolerance: float = 0.015
     angle_tolerance: float = 0.12
     controlled_joints: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2, 3, 4, 5])
-    seed: int = 0
+    seed: int = 0                 # MPPI's noise
+    # The rate rule's perturbation: Gaussian noise of this std on every encoded pose
+    # (servo_models.JitteredPoses), seeded by ``seed``.
+    pose_jitter: float = 0.0
 
     def servo_config(self) -> ServoConfig:
         """The arm servo's settings that ``mpc.mppi`` and its feasibility rules read."""
@@ -248,7 +251,7 @@ class PushServo(Diagram):
         super().__init__()
         from ..sim.camera import look_at
         from .encoder import PoseEncoder
-        from .servo_models import LearnedPoses, LearnedTransition
+        from .servo_models import JitteredPoses, LearnedPoses, LearnedTransition
 
         config = config or PushServoConfig()
         if net.config.family != "sepn" or net.config.num_parts != OBJECT_CHANNEL + 1:
@@ -262,6 +265,8 @@ class PushServo(Diagram):
         transition = LearnedTransition(net, pair_dt * config.rate_hz)
         poses = LearnedPoses(net, precision, threads=1)
         self.choice = poses.choice
+        if config.pose_jitter > 0:
+            poses = JitteredPoses(poses, config.pose_jitter, config.seed)
         X_WC = look_at(station_config.camera.position, station_config.camera.target,
                        station_config.camera.up)
         normal = X_WC[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the table's up, camera frame

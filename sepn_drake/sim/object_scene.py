@@ -14,8 +14,6 @@ Contact is the plant's own (discrete SAP, point contact). Nothing here exists wi
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 from pydrake.geometry import (
     AddCompliantHydroelasticProperties,
@@ -30,7 +28,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction
 from pydrake.multibody.tree import SpatialInertia
 
-from ..config import STATION_CHECKS, ObjectConfig, StationConfig, dump_yaml
+from ..config import ObjectConfig, StationConfig
 from .camera import CameraGeometry, look_at, project
 from .se3 import inverse
 
@@ -177,63 +175,6 @@ def region_placements(config: ObjectConfig) -> list[np.ndarray]:
             for sx in (-1, 1) for sy in (-1, 1) for yaw in config.yaw_range]
 
 
-@functools.lru_cache(maxsize=16)
-def _placement_problem(text: str) -> str:
-    from ..config import station_config_from_yaml
-
-    return _find_placement_problem(station_config_from_yaml(text))
-
-
-def placement_problem(config: StationConfig) -> str:
-    """'' when the object's configured placements are sound; otherwise what is wrong, with
-    the YAML key to change: the box out of the camera's view somewhere in its region, or
-    inside the arm (or the arm inside the table) at ``arm.initial_positions``. Off the table
-    is ``ObjectConfig.validate``'s."""
-    if config.object is None:
-        return ""
-    return _placement_problem(dump_yaml(config))
-
-
-def _find_placement_problem(config: StationConfig) -> str:
-    from pydrake.systems.framework import DiagramBuilder
-
-    from .station import _add_arm, arm_instance
-
-    for X in region_placements(config.object):
-        if not in_view(config, X):
-            xy, yaw = X[:2, 3], np.arctan2(X[1, 0], X[0, 0])
-            return (f"object.region_center / object.region_half_range / object.yaw_range put "
-                    f"the box out of the camera's view (at x {xy[0]:.3f}, y {xy[1]:.3f} m, yaw "
-                    f"{yaw:.2f} rad some corner leaves the image); move the region toward "
-                    "camera.target or shrink it.")
-    builder = DiagramBuilder()
-    plant, scene_graph, _ = _add_arm(builder, config)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    plant_context = plant.GetMyMutableContextFromRoot(context)
-    instance = arm_instance(plant)
-    plant.SetPositions(plant_context, instance, np.asarray(config.arm.initial_positions, float))
-    set_object_pose(plant, plant_context, rest_pose(config.object, config.object.region_center,
-                                                    0.0))
-    query = scene_graph.get_query_output_port().Eval(
-        scene_graph.GetMyContextFromRoot(context))
-    hits = arm_contacts(plant, query, instance)
-    if OBJECT_NAME in hits:
-        return ("object.region_center places the box inside the arm at arm.initial_positions; "
-                "move it away from the arm.")
-    if "table" in hits:
-        return ("object.table.top_z puts the table through the arm at arm.initial_positions; "
-                "lower the table or change arm.initial_positions.")
-    return ""
-
-
-def check_placement(config: StationConfig) -> None:
-    problem = placement_problem(config)
-    if problem:
-        raise ValueError(problem)
-
-
-STATION_CHECKS.append(check_placement)  # load_station_config names the file
 
 
 def yaw_of(X) -> float:

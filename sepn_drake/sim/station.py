@@ -35,6 +35,7 @@ port                                 dir   value
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis
@@ -62,7 +63,14 @@ from pydrake.systems.primitives import (
 )
 from pydrake.systems.sensors import ImageLabel16I, RgbdSensor
 
-from ..config import NUM_JOINTS, RIGHT_ARM_JOINTS, StationConfig, dump_yaml
+from ..config import (
+    NUM_JOINTS,
+    RIGHT_ARM_JOINTS,
+    STATION_CHECKS,
+    StationConfig,
+    dump_yaml,
+    station_config_from_yaml,
+)
 from . import object_scene
 from .baxter_model import PART_NAMES, baxter_urdf
 from .camera import RENDERER, CameraGeometry, drake_camera_config, look_at
@@ -451,7 +459,7 @@ def make_station(config: StationConfig | None = None, meshcat=None, noise_seed: 
     """
     config = config or StationConfig()
     config.validate()
-    object_scene.check_placement(config)
+    check_object_placement(config)
     builder = DiagramBuilder()
     plant, scene_graph, instance = _add_arm(builder, config)
     _add_command_path(builder, config, plant, instance, noise_seed)
@@ -563,3 +571,57 @@ WELL_IN_VIEW = 3 * MIN_LINK_PIXELS
 def well_in_view(station, station_context, q) -> bool:
     """Whether the camera sees every link s0..w2 with at least WELL_IN_VIEW pixels at q."""
     return bool((link_pixel_counts(station, station_context, q) >= WELL_IN_VIEW).all())
+
+
+# The object's placements (object_scene), checked with the arm's plant.
+@functools.lru_cache(maxsize=16)
+def _placement_problem(text: str) -> str:
+    return _find_placement_problem(station_config_from_yaml(text))
+
+
+def object_placement_problem(config: StationConfig) -> str:
+    """'' when the object's configured placements are sound; otherwise what is wrong, with
+    the YAML key to change: the box out of the camera's view somewhere in its region, or
+    inside the arm (or the arm inside the table) at ``arm.initial_positions``. Off the table
+    is ``ObjectConfig.validate``'s."""
+    if config.object is None:
+        return ""
+    return _placement_problem(dump_yaml(config))
+
+
+def _find_placement_problem(config: StationConfig) -> str:
+    for X in object_scene.region_placements(config.object):
+        if not object_scene.in_view(config, X):
+            xy, yaw = X[:2, 3], np.arctan2(X[1, 0], X[0, 0])
+            return (f"object.region_center / object.region_half_range / object.yaw_range put "
+                    f"the box out of the camera's view (at x {xy[0]:.3f}, y {xy[1]:.3f} m, yaw "
+                    f"{yaw:.2f} rad some corner leaves the image); move the region toward "
+                    "camera.target or shrink it.")
+    builder = DiagramBuilder()
+    plant, scene_graph, _ = _add_arm(builder, config)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    instance = arm_instance(plant)
+    plant.SetPositions(plant_context, instance, np.asarray(config.arm.initial_positions, float))
+    object_scene.set_object_pose(plant, plant_context, object_scene.rest_pose(
+        config.object, config.object.region_center, 0.0))
+    query = scene_graph.get_query_output_port().Eval(
+        scene_graph.GetMyContextFromRoot(context))
+    hits = object_scene.arm_contacts(plant, query, instance)
+    if object_scene.OBJECT_NAME in hits:
+        return ("object.region_center places the box inside the arm at arm.initial_positions; "
+                "move it away from the arm.")
+    if "table" in hits:
+        return ("object.table.top_z puts the table through the arm at arm.initial_positions; "
+                "lower the table or change arm.initial_positions.")
+    return ""
+
+
+def check_object_placement(config: StationConfig) -> None:
+    problem = object_placement_problem(config)
+    if problem:
+        raise ValueError(problem)
+
+
+STATION_CHECKS.append(check_object_placement)  # load_station_config names the file

@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 
 from sepn_drake.config import REPO_ROOT, StationConfig, load_station_config
+from sepn_drake.experiments.push_tasks import load_push_tasks
 from sepn_drake.learning.goal_relative import EstimatorConfig, load_estimator_settings
 from sepn_drake.learning.train_config import TrainConfig, load_train_config
 from sepn_drake.task_set import load_tasks
@@ -26,8 +27,8 @@ def _yaml_files() -> list[Path]:
 
 def kind_of(path: Path) -> str | None:
     """What a YAML file is, by where it lives: "train" (configs/, a study's configs/, a
-    checkpoint's *.train_config.yaml), "estimator" (*.estimator_config.yaml), "tasks"
-    (tasks*.yaml, a study's tasks/) or
+    checkpoint's *.train_config.yaml), "estimator" (*.estimator_config.yaml),
+    "push_tasks" (push_tasks*.yaml), "tasks" (tasks*.yaml, a study's tasks/) or
     "station" (diagrams/, a study's diagrams/); None when no rule says."""
     rel = path.relative_to(REPO_ROOT)
     folder = rel.parent.name
@@ -35,6 +36,8 @@ def kind_of(path: Path) -> str | None:
         return "estimator"
     if path.name.endswith(".train_config.yaml") or folder == "configs":
         return "train"
+    if path.name.startswith("push_tasks"):
+        return "push_tasks"
     if path.name.startswith("tasks") or folder == "tasks":
         return "tasks"
     if folder == "diagrams":
@@ -61,6 +64,9 @@ def test_every_yaml_file_loads_with_its_loader(path):
         assert isinstance(load_estimator_settings(path)[0], EstimatorConfig)
     elif kind == "station":
         assert isinstance(load_station_config(path), StationConfig)
+    elif kind == "push_tasks":
+        tasks = load_push_tasks(path)
+        assert tasks and all(len(t.arm_start) == len(t.arm_goal) == 7 for t in tasks)
     else:
         tasks = load_tasks(path)
         assert tasks and all(len(t.start) == len(t.goal) == 7 for t in tasks)
