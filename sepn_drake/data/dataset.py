@@ -180,6 +180,8 @@ class FramePairDataset(Dataset):
         self._trajectories = []  # (shard number, group name, frames)
         for s, (path, meta) in enumerate(metas.items()):
             for name, frames in meta["trajectories"].items():
+                # An object scene's trajectory ends, as data, where the box leaves the table.
+                frames = min(frames, meta.get("object_frames", {}).get(name, frames))
                 key = f"{path.stem}/{name}"
                 if split is None or trajectory_split(key, fractions, split_seed) == split:
                     self._trajectories.append((s, name, frames))

@@ -141,7 +141,7 @@ def read_metadata(path: str | Path) -> dict:
     try:
         with h5py.File(path, "r") as f:
             meta = {key: _attr(value) for key, value in f.attrs.items()}
-            trajectories = {}
+            trajectories, on_table = {}, {}
             for name in f:
                 if name.startswith("trajectory_"):
                     group = f[name]
@@ -152,6 +152,8 @@ def read_metadata(path: str | Path) -> dict:
                         raise ShardError(f"Shard {path} is corrupt: {name} lacks {missing}. "
                                          "Delete it and rerun the collection to redo it.")
                     trajectories[name] = int(group["time"].shape[0])
+                    if "object_pose" in group:
+                        on_table[name] = _frames_on_table(group, meta)
     except ShardError:
         raise
     except (OSError, KeyError, ValueError) as e:
@@ -168,7 +170,23 @@ def read_metadata(path: str | Path) -> dict:
         raise ShardError(f"Shard {path} holds {len(trajectories)} trajectories, its metadata "
                          f"says {meta['num_trajectories']}: it is corrupt. Delete it and rerun.")
     meta["trajectories"] = trajectories
+    if on_table:
+        meta["object_frames"] = on_table
     return meta
+
+
+# A box lower than this below the table top has left it (pushed off, it falls).
+OFF_TABLE = 0.02
+
+
+def _frames_on_table(group, meta: dict) -> int:
+    """The leading frames of an object-scene trajectory in which the box is on the table:
+    frame pairs past them (the box pushed off, falling) are not training data."""
+    top = yaml.safe_load(meta["config_yaml"])["object"]["table"]["top_z"]
+    X_WC = np.asarray(group.attrs["camera_pose"], float)
+    z = np.einsum("j,tjk->tk", X_WC[2], group["object_pose"][()])[:, 3]
+    off = np.flatnonzero(z < top - OFF_TABLE)
+    return int(off[0]) if len(off) else len(z)
 
 
 def _attr(value):

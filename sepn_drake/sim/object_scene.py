@@ -58,8 +58,11 @@ def _properties(mu: float, compliant: bool) -> ProximityProperties:
     return props
 
 
-def add_to_plant(plant, scene_graph, config: ObjectConfig, arm_bodies) -> None:
-    """Before ``Finalize``: the table, the box, and the arm's collision hulls."""
+def add_to_plant(plant, scene_graph, config: ObjectConfig, arm_bodies,
+                 floor_z: float | None = None) -> None:
+    """Before ``Finalize``: the table, the box, the arm's collision hulls, and where the
+    room has a floor (``floor_z``) its collision box, so a box pushed off the table lands
+    (out of view) instead of falling for ever."""
     table = config.table
     top = np.array([table.center[0], table.center[1], table.top_z - 0.5 * table.thickness])
     table_box = Box(table.size[0], table.size[1], table.thickness)
@@ -68,6 +71,10 @@ def add_to_plant(plant, scene_graph, config: ObjectConfig, arm_bodies) -> None:
     plant.RegisterCollisionGeometry(world, RigidTransform(top), table_box, "table",
                                     _properties(table.friction, compliant=True))
 
+    if floor_z is not None:
+        plant.RegisterCollisionGeometry(world, RigidTransform([0.5, 0.0, floor_z - 0.05]),
+                                        Box(12.0, 12.0, 0.1), "floor",
+                                        _properties(table.friction, compliant=True))
     instance = plant.AddModelInstance(OBJECT_NAME)
     lx, ly, lz = config.size
     body = plant.AddRigidBody(OBJECT_NAME, instance,

@@ -294,8 +294,8 @@ def _add_arm(builder, config: StationConfig):
                                                         d=config.arm.kd[j]))
     _add_room(plant, config)
     if config.object is not None:
-        object_scene.add_to_plant(plant, scene_graph, config.object,
-                                  _arm_part_bodies(plant))
+        object_scene.add_to_plant(plant, scene_graph, config.object, _arm_part_bodies(plant),
+                                  config.room.floor_z if config.room.include else None)
     plant.Finalize()
     if config.object is not None:
         object_scene.filter_arm_collisions(plant, scene_graph, instance)

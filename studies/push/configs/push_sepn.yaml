@@ -7,8 +7,8 @@
 base: ../../../configs/train_cpu.yaml
 model:
   num_parts: 9
-iterations: 6000
+iterations: 5000
 learning_rate: 0.0005
-lr_milestones: [4000, 5200]
+lr_milestones: [3300, 4300]
 depth_noise_fraction: 0.5
 init_from: models/checkpoints/table1_sensor/sepn.pt
