@@ -144,11 +144,13 @@ class PushLoop:
     """The station and a controller in one Diagram, and the parts a run reaches into."""
 
     def __init__(self, config: StationConfig, controller: str | ControllerBuilder,
-                 noise_seed: int = 0):
+                 noise_seed: int = 0, meshcat=None):
         builder = DiagramBuilder()
         self.config = config
+        self.meshcat = meshcat  # the replay's: the arm, the table and the box
         self.station = builder.AddNamedSystem(
-            "station", make_station(config, noise_seed=noise_seed, render_hidden_bodies=False))
+            "station", make_station(config, meshcat=meshcat, noise_seed=noise_seed,
+                                    render_hidden_bodies=False))
         self.controller = builder.AddNamedSystem(
             "controller", controller_builder(controller)(config, self.station))
         self.goal_inputs = []
@@ -207,14 +209,15 @@ def failure_class(record: dict) -> str:
 
 def run_push_task(config: StationConfig, task: PushTask,
                   controller: str | ControllerBuilder = "scripted",
-                  time_limit: float = TIME_LIMIT, loop: PushLoop | None = None) -> dict:
+                  time_limit: float = TIME_LIMIT, loop: PushLoop | None = None,
+                  meshcat=None) -> dict:
     """Runs ``task`` closed-loop for at most ``time_limit`` s (simulated) and returns its
     record (module docstring; ``failure_class``). ``loop``: a ``PushLoop`` to reuse (one
     per controller and config)."""
     name = controller if isinstance(controller, str) else getattr(controller, "__name__",
                                                                   "custom")
     seed = zlib.crc32(task.name.encode())  # each task its own, repeatable, sensor noise
-    loop = loop or PushLoop(config, controller, seed)
+    loop = loop or PushLoop(config, controller, seed, meshcat)
     check_push_task(config, loop.station, task)
     context = loop.diagram.CreateDefaultContext()
     station_context = loop.station.GetMyMutableContextFromRoot(context)
@@ -248,6 +251,8 @@ def run_push_task(config: StationConfig, task: PushTask,
         return X
 
     log(0.0)
+    if loop.meshcat is not None:
+        loop.meshcat.StartRecording(frames_per_second=30.0)
     while t < time_limit - 1e-9:
         t = min(t + LOG_PERIOD, time_limit)
         with compute_threads(1):  # a learned servo's matmuls: one BLAS thread (runtimes)
@@ -264,6 +269,9 @@ def run_push_task(config: StationConfig, task: PushTask,
         X = log(t)
         lost = object_lost(config, X)
     wall = time.perf_counter() - start
+    if loop.meshcat is not None:
+        loop.meshcat.StopRecording()
+        loop.meshcat.PublishRecording()
     X_final = object_pose_in_world(loop.plant, plant_context)
     distance, angle = planar_error(X_final, X_goal)
     distance0, angle0 = planar_error(X_start, X_goal)
@@ -316,7 +324,7 @@ def read_results(out: Path) -> list[dict]:
 
 def run_push_sweep(tasks_path, controller, config_path, out_dir,
                    time_limit: float = TIME_LIMIT, task_names=None, log=print,
-                   settings_extra: dict | None = None) -> list[dict]:
+                   settings_extra: dict | None = None, replays: bool = False) -> list[dict]:
     """Runs every task of ``tasks_path`` (or those named) that ``out_dir`` does not hold
     finished, appending each record to ``results.jsonl`` as it ends, then writes
     ``summary.md`` over them all. A folder holding runs of other settings is refused."""
@@ -346,7 +354,16 @@ def run_push_sweep(tasks_path, controller, config_path, out_dir,
                 continue
             # A loop of its own per task: a controller's state outside the Context (the
             # oracle's planner) starts afresh.
-            record = run_push_task(config, task, controller, time_limit)
+            meshcat = None
+            if replays:
+                from pydrake.geometry import StartMeshcat
+
+                meshcat = StartMeshcat()
+                meshcat.Delete()
+            record = run_push_task(config, task, controller, time_limit, meshcat=meshcat)
+            if meshcat is not None:
+                (out / "replays").mkdir(exist_ok=True)
+                write_atomically(out / "replays" / f"{task.name}.html", meshcat.StaticHtml())
             results.write(json.dumps(record) + "\n")
             results.flush()
             if log is not None:
@@ -354,10 +371,44 @@ def run_push_sweep(tasks_path, controller, config_path, out_dir,
                     f"cm, {record['angle_error_deg']:.1f} deg, {record['time_s']:.1f} s sim, "
                     f"{record['wall_s']:.1f} s wall")
     records = read_results(out)
+    convergence_figure(records, out / "convergence.png", name)
     write_atomically(out / "summary.md", summary_markdown(
         records, name, str(config_path), str(tasks_path),
         time.perf_counter() - start))
     return records
+
+
+def convergence_figure(records: list[dict], path: Path, controller: str) -> None:
+    """The box's distance (cm) and angle (degrees) to its goal against time, one line a
+    task, the tolerances dashed: the push analog of the arm sweeps' convergence.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..files import save_figure
+
+    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for r in records:
+        X_goal = np.array(r["goal_object"], float)
+        log = np.array(r["trajectory"], float)  # t, x, y, yaw
+        if not len(log):
+            continue
+        distance = 100 * np.linalg.norm(log[:, 1:3] - X_goal[:2], axis=1)
+        turn = np.degrees(np.abs((log[:, 3] - X_goal[2] + np.pi) % (2 * np.pi) - np.pi))
+        style = "-" if r["success"] else ":"
+        left.plot(log[:, 0], distance, style, lw=1)
+        right.plot(log[:, 0], turn, style, lw=1)
+    left.axhline(100 * POSITION_TOLERANCE, color="k", ls="--", lw=0.8)
+    right.axhline(np.degrees(ANGLE_TOLERANCE), color="k", ls="--", lw=0.8)
+    left.set(xlabel="time (s)", ylabel="box to goal (cm)")
+    right.set(xlabel="time (s)", ylabel="box's yaw to goal (deg)")
+    successes = sum(r["success"] for r in records)
+    figure.suptitle(f"{controller}: {successes}/{len(records)} pushed within tolerance "
+                    "(solid: success, dotted: failure)")
+    figure.tight_layout()
+    save_figure(figure, path)
+    plt.close(figure)
 
 
 def summary_markdown(records: list[dict], controller: str, config_path: str,
@@ -409,6 +460,8 @@ def main(argv=None) -> None:
     parser.add_argument("--task-names", nargs="*")
     parser.add_argument("--model", help="with --controller learned: an object-scene "
                         "SE3-Pose-Net checkpoint (models/checkpoints/push/*.pt)")
+    parser.add_argument("--replays", action="store_true",
+                        help="write a Meshcat replay (HTML) of every run into OUT/replays")
     parser.add_argument("--servo", nargs="*", default=[], metavar="KEY=VALUE",
                         help="PushServoConfig settings of the learned servo (seed=1 ...)")
     args = parser.parse_args(argv)
@@ -431,7 +484,8 @@ def main(argv=None) -> None:
                      f"{', '.join(sorted(CONTROLLERS))}")
     try:
         records = run_push_sweep(args.tasks, controller, args.config, args.out,
-                                 args.time_limit, args.task_names, settings_extra=extra)
+                                 args.time_limit, args.task_names, settings_extra=extra,
+                                 replays=args.replays)
     except (ConfigError, PushTaskError, ValueError) as e:
         parser.error(str(e))
     print(f"{sum(r['success'] for r in records)}/{len(records)} successes; "
