@@ -7,9 +7,11 @@ from pathlib import Path
 import numpy as np
 
 from ..config import DIAGRAMS_DIR, RIGHT_ARM_JOINTS, ConfigError, dump_yaml, load_station_config
+from ..sim import object_scene
 from ..sim.baxter_model import PART_NAMES
 from ..sim.station import (
     MIN_LINK_PIXELS,
+    arm_instance,
     joint_limits,
     link_pixel_counts,
     make_station,
@@ -55,14 +57,31 @@ def _sampling_box(station, sampling_config) -> tuple:
     return np.maximum(center - half, lower), np.minimum(center + half, upper), center
 
 
+def _clear_of_the_scene(station, context, ends, samples: int = 10) -> bool:
+    """In an object scene: the arm touches neither the table nor the box (at its default
+    pose) anywhere on the straight joint-space line between the task's ends; always True
+    in the arm-only scene."""
+    plant = station_plant(station)
+    if not object_scene.has_object(plant):
+        return True
+    query = station.GetOutputPort("query_object")
+    for f in np.linspace(0.0, 1.0, samples):
+        set_arm_positions(station, context, (1 - f) * ends[0] + f * ends[1])
+        if object_scene.arm_contacts(plant, query.Eval(context), arm_instance(plant)):
+            return False
+    return True
+
+
 def _task_set(station, n: int, seed: int, draw) -> TaskSet:
     """n tasks from ``draw()`` -> (start, goal) or None, kept where every link is well in
-    view at both ends."""
+    view at both ends (and, in an object scene, the arm clear of the table and the box
+    between them)."""
     context = station.CreateDefaultContext()
     tasks = []
     while len(tasks) < n:
         ends = draw()
-        if ends is not None and all(well_in_view(station, context, q) for q in ends):
+        if ends is not None and all(well_in_view(station, context, q) for q in ends) \
+                and _clear_of_the_scene(station, context, ends):
             tasks.append(ServoTask(name=f"task{len(tasks)}",
                                    start=np.round(ends[0], 4).tolist(),
                                    goal=np.round(ends[1], 4).tolist()))
