@@ -121,6 +121,12 @@ def _station_rows(quick: bool) -> dict[str, Row]:
     frames = 300 if quick else 2400
     table["collect_fps_1worker_60x80"] = Row(lambda: collect.collect_fps(1, SIM, frames))
     table["collect_fps_2workers_60x80"] = Row(lambda: collect.collect_fps(2, SIM, frames))
+    # The object scene's recording (pushes, contact, the box's pose): per CPU-second of one
+    # recorder, beside the arm-only scene's, in the same run.
+    table["collect_cpu_fps_60x80"] = Row(
+        lambda: collect.collect_stats(1, SIM, frames)["cpu_fps"])
+    table["collect_cpu_fps_60x80_push"] = Row(
+        lambda: collect.collect_stats(1, DIAGRAMS_DIR / "push.yaml", frames)["cpu_fps"])
     return table
 
 
