@@ -10,8 +10,9 @@ transition, with a cost on the planned poses:
   table's normal), over the current error, as PoseMPC's arm cost is;
 * a reach term, the only use of the arm's poses: the fingertips (a fixed point of the w2
   link, from Baxter's kinematics) kept at the contact point behind the box (as predicted at
-  each planned step) on the line to the goal, reached over the top first: without it no
-  plan of a short horizon touches the box, and the box's error gives no signal;
+  each planned step) on the line to the goal, reached over the top first, and while
+  pushing a little past it (``push_lead``): without it no plan of a short horizon touches
+  the box, and the box's error gives no signal;
 * smoothness of the controls, as PoseMPC's.
 
 No ground truth: the box's pose, the goal's and the hand's are the encoder's; the table's
@@ -30,11 +31,12 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from ..config import NUM_JOINTS
 from ..sim.object_scene import APPROACH_HEIGHT, PUSH_CLEARANCE
-from .mpc import Rollouts, mppi
+from .mpc import Rollouts, limit_controls, mppi
 from .servo_config import MPCConfig, ServoConfig
 
 HAND_CHANNEL = 7  # the w2 link's pose channel (0 background, 1..7 links, 8 the object)
 OBJECT_CHANNEL = 8
+REACH_TIME = 0.4  # s: the reach seed closes the fingertips' gap over this
 
 
 @dataclasses.dataclass
@@ -54,6 +56,10 @@ class PushServoConfig:
     terminal: float = 2.0
     rotation_weight: float = 0.3  # m per rad of the box's yaw error in its pose error
     reach_weight: float = 1.0
+    # While pushing, the fingertips' target leads the predicted contact point by this (m)
+    # along the push: the hand pushes through where a transition that under-predicts the
+    # box's motion would hold it still.
+    push_lead: float = 0.03
     reach_scale: float = 0.03     # m: a reach error of this counts as the full box error
     # Stages of the reach target, from the estimated hand and pre-contact point: over the
     # top while farther than ``beside`` (m, in the table plane) from it, then down.
@@ -123,6 +129,8 @@ class PushCost:
         contact = X[..., OBJECT_CHANNEL, :, 3] - self.offset * self.direction
         if self.stage == "approach":
             return contact + APPROACH_HEIGHT * self.normal
+        if self.stage == "push":
+            return contact + self.c.push_lead * self.direction
         return contact
 
     def hand(self, X: np.ndarray) -> np.ndarray:
@@ -184,6 +192,22 @@ class PushMPC(LeafSystem):
             return 0
         return 1 if height > 0.02 else 2
 
+    def _reach_seed(self, poses, cost: PushCost) -> np.ndarray:
+        """A plan that moves the fingertips straight at their target: a damped
+        least-squares step through the transition's finite-difference Jacobian of the
+        fingertips (one batched call), closing the gap over ``REACH_TIME``, held over the
+        horizon. Without it MPPI's noisy plans rarely beat standing still near the box."""
+        c = self._c
+        n, eps = len(c.controlled_joints), 0.05
+        U = np.vstack([np.zeros(n), eps * np.eye(n)])
+        X = self._rollouts.step(poses, U)[:, None]  # (n + 1, 1, K, 3, 4)
+        tips = cost.hand(X)[:, 0]
+        J = (tips[1:] - tips[0]).T / eps  # (3, n): fingertip motion per rad/s, one step
+        gap = cost.targets(poses[None, None])[0, 0] - tips[0]
+        step_time = c.step / c.rate_hz
+        u = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), gap) * step_time / REACH_TIME
+        return np.tile(limit_controls(u, c.u_max, "joint"), (c.horizon, 1))
+
     def step_seconds(self, context) -> list[float]:
         """Wall time of each planning step so far (s)."""
         return list(context.get_abstract_state(self._state).get_value()["steps"])
@@ -214,7 +238,7 @@ class PushMPC(LeafSystem):
         cost = PushCost(self._c, poses, goal, previous, self._normal, self._tip, self._half,
                         ("approach", "descend", "push")[stage])
         shifted = np.concatenate([s["plan"][1:], s["plan"][-1:]])
-        seeds = np.stack([shifted, np.zeros_like(shifted)])
+        seeds = np.stack([shifted, np.zeros_like(shifted), self._reach_seed(poses, cost)])
         plan = mppi(self._rollouts, poses, cost, shifted, seeds, self._servo,
                     self._c.noise * self._c.u_max, s["rng"])
         command = np.zeros(NUM_JOINTS)

@@ -43,9 +43,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 import torch
+import yaml
 from torch.utils.data import Dataset
 
-from ..sim import se3
+from ..config import ObjectConfig
+from ..sim import object_scene, se3
 from ..sim.camera import Intrinsics
 from ..sim.ground_truth import visibility_mask
 from ..sim.noise import jittered_camera_pose
@@ -168,6 +170,10 @@ class FramePairDataset(Dataset):
             "fractions": tuple(fractions),
         }
         self._paths = list(metas)
+        # An object scene's box: its pose labels among its symmetric equivalents.
+        scene = yaml.safe_load(first["config_yaml"]).get("object")
+        self._object_turns = 0 if scene is None else object_scene.symmetric_turns(
+            ObjectConfig(size=list(scene.get("size", ObjectConfig().size))))
         # The frame cache (frame_cache.py): the same values, read without inflating them.
         self.cache = cache
         if cache:
@@ -276,6 +282,10 @@ class FramePairDataset(Dataset):
         flow = flow_from_sparse_moments(index, value, self.resolution, poses[0], poses[1])
         visible = visibility_mask(points[0], parts[0], flow, points[1], parts[1],
                                   self.intrinsics)
+        if self._object_turns:  # the box's pose label as its image tells it (after the flow)
+            poses = poses.copy()
+            for k in range(2):
+                poses[k, -1] = object_scene.canonical_pose(poses[k, -1], self._object_turns)
         return {
             "points": torch.from_numpy(points[0]),
             "next_points": torch.from_numpy(points[1]),

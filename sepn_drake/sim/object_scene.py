@@ -235,3 +235,29 @@ def push_waypoints(config: ObjectConfig, X_WO, direction, offset: float = 0.0,
     above = pre + np.array([0.0, 0.0, APPROACH_HEIGHT])
     end = np.array([*(contact + d * distance), z])
     return np.stack([above, pre, end])
+
+
+def symmetric_turns(config: ObjectConfig) -> int:
+    """How many turns about its up axis map the box onto itself: 4 for a square footprint,
+    else 2."""
+    return 4 if abs(config.size[0] - config.size[1]) < 1e-9 else 2
+
+
+def canonical_pose(X, turns: int, reference=(1.0, 0.0, 0.0)) -> np.ndarray:
+    """The box pose X (4x4 or 3x4) among its ``turns`` symmetric equivalents (turned about
+    its own z, the up axis while it rests) whose x axis lies nearest ``reference`` (a
+    direction in X's frame of reference): what its image can tell, a label a network can
+    learn (a square box's yaw is otherwise defined only modulo 90 degrees)."""
+    X = np.array(X, float, copy=True)
+    R = X[:3, :3]
+    best, best_dot = R, -np.inf
+    for k in range(turns):
+        a = 2 * np.pi * k / turns
+        Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0],
+                       [0.0, 0.0, 1.0]])
+        candidate = R @ Rz
+        dot = float(candidate[:, 0] @ np.asarray(reference, float))
+        if dot > best_dot:
+            best, best_dot = candidate, dot
+    X[:3, :3] = best
+    return X

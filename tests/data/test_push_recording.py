@@ -48,9 +48,13 @@ def test_frame_pairs_carry_the_box_as_the_last_part(push_shard):
     item = dataset[len(dataset) // 2]
     assert item["poses"].shape == (OBJECT_PART, 4, 4)
     with h5py.File(out / "shard-00000.h5") as f:
-        t = len(dataset) // 2
-        np.testing.assert_allclose(item["poses"][-1].numpy(),
-                                   f["trajectory_0000"]["object_pose"][t], atol=1e-6)
+        t = len(dataset) // 2  # the one trajectory's frame t
+        stored = f["trajectory_0000"]["object_pose"][t]
+    # The label is the stored pose among the square box's four turns, its x axis nearest
+    # the camera's.
+    label = item["poses"][-1].numpy()
+    np.testing.assert_allclose(label, object_scene.canonical_pose(stored, 4), atol=1e-6)
+    assert label[0, 0] >= np.cos(np.pi / 4) - 1e-6
     # Where the box moves, its pixels' flow is the box's motion (non-zero).
     moving = [i for i in range(len(dataset)) if
               (dataset[i]["flow"][:, dataset[i]["parts"] == OBJECT_PART].abs().sum() > 0)]
