@@ -7,7 +7,8 @@ For each checkpoint, on the test split of an object-scene recording (``diagrams/
 - the object's pose prediction: the encoder's poses of frame t rolled through the learned
   transition with the recorded commands 1 and 10 steps (a step: the training pairs'
   ``frame_step`` frames), the object channel's translation (cm) and rotation (degrees)
-  against the true object pose then; beside a still object (the encoder's own object pose
+  against the true object pose then (the angle to the nearest of the square box's four
+  turns: its image tells its yaw modulo 90 degrees); beside a still object (the encoder's own object pose
   at t, held) and the true pose at t held; split into windows in which the object is
   pushed (it moves in some frame of the window) and windows in which it rests.
 
@@ -69,12 +70,18 @@ def _test_trajectories(dataset: FramePairDataset, split: str = "test"):
                                                  "object_moved")}
 
 
-def _pose_errors(predicted: np.ndarray, true: np.ndarray) -> tuple[float, float]:
-    """(cm, degrees) between a (3, 4) pose and a (4, 4) one."""
+def _pose_errors(predicted: np.ndarray, true: np.ndarray, turns: int = 4
+                 ) -> tuple[float, float]:
+    """(cm, degrees) between a (3, 4) pose and a (4, 4) one, the angle to the nearest of
+    the box's ``turns`` symmetric equivalents (the image tells no more)."""
     t = 100 * float(np.linalg.norm(predicted[:3, 3] - true[:3, 3]))
-    R = predicted[:3, :3].T @ true[:3, :3]
-    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
-    return t, float(angle)
+    angles = []
+    for k in range(turns):
+        a = 2 * np.pi * k / turns
+        Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        R = predicted[:3, :3].T @ true[:3, :3] @ Rz
+        angles.append(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    return t, float(min(angles))
 
 
 def object_prediction(model, dataset: FramePairDataset, starts: int = 400, seed: int = 0,
