@@ -8,8 +8,9 @@ For each checkpoint, on the test split of an object-scene recording (``diagrams/
   transition with the recorded commands 1 and 10 steps (a step: the training pairs'
   ``frame_step`` frames), the object channel's translation (cm) and rotation (degrees)
   against the true object pose then (the angle to the nearest of the square box's four
-  turns: its image tells its yaw modulo 90 degrees); beside a still object (the encoder's own object pose
-  at t, held) and the true pose at t held; split into windows in which the object is
+  turns: its image tells its yaw modulo 90 degrees); beside a still object (the encoder's
+  own object pose at t, held) and the true pose at t held; split into windows in which the
+  object is
   pushed (it moves in some frame of the window) and windows in which it rests.
 
     python -m sepn_drake.experiments.push_evaluate runs/push_sepn/best.pt \
