@@ -1,0 +1,68 @@
+model:
+  kind: sepn_ja
+  channels: narrow
+  num_parts: 9
+  height: 60
+  width: 80
+  num_joints: 7
+  masks: power
+  noise_rate: 8.0e-06
+  noise_max: 0.1
+  power_rate: 0.002
+  power_max: 100.0
+  pose_head: fc
+  keypoints: 32
+  control_fusion: bottleneck
+iterations: 5000
+batch_size: 16
+learning_rate: 0.0005
+weight_decay: 0.0001
+optimizer: adamw
+lr_milestones: [3300, 4300]
+lr_decay: 0.3
+grad_clip: 0.0
+consistency_weight: 1000.0
+grounding_weight: 0.0
+link_pose_weight: 1.0
+link_pose_length: 0.1
+pose_difference_weight: 0.0
+link_relative_weight: 0.0
+link_metric_weight: 0.0
+link_metric_share: 0.5
+mask_label_weight: 0.0
+consistency_trains_transition: true
+depth_noise_fraction: 0.5
+depth_noise:
+  enabled: true
+  depth_sigma_base: 0.0012
+  depth_sigma_quadratic: 0.0019
+  depth_sigma_offset: 0.4
+  edge_threshold: 0.03
+  edge_dropout: 0.5
+  random_dropout: 0.01
+  camera_position_sigma: 0.005
+  camera_rotation_sigma: 0.005
+  command_latency_frames: 0
+  velocity_noise_sigma: 0.0
+init_from: models/checkpoints/table1_sensor/sepn_ja.pt
+loss_alpha: 0.5
+loss_beta: 0.01
+motion_threshold: 0.0025
+min_moving: 100
+frame_step: 2
+num_workers: 1
+data_cache: true
+val_every: 1000
+val_batches: 20
+select_by: val_loss
+select_from: 0
+resolution_tasks: diagrams/tasks_dev_seed8.yaml
+resolution_goals: 8
+resolution_samples: 16
+checkpoint_every: 1000
+log_every: 50
+seed: 0
+precision: auto
+channels_last: false
+threads: 1
+device: auto
