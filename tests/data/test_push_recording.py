@@ -18,7 +18,7 @@ from sepn_drake.sim.ground_truth import OBJECT_PART
 @pytest.fixture(scope="module")
 def push_shard(tmp_path_factory):
     config = tiny_config(load_station_config(DIAGRAMS_DIR / "push.yaml"), frames=90,
-                         trajectories=1, seed=1, sensor=True)
+                         trajectories=1, seed=1)
     config.object.push_fraction = 1.0  # every motion a push, where IK finds one
     out = tmp_path_factory.mktemp("push")
     Recorder(config).record_shard(0, out)
