@@ -233,3 +233,25 @@ def test_the_oracle_reaches_a_goal(push_config):
     task = load_push_tasks(TASK_FILES[0])[1]
     record = run_push_task(push_config, task, "oracle", time_limit=20.0)
     assert record["success"] and max(record["model_evaluations"]) <= 20
+
+
+def test_a_sweep_with_replays_shows_the_box_and_plots_its_error(tmp_path):
+    out = tmp_path / "replayed"
+    run_push_sweep(TASK_FILES[0], "scripted", DIAGRAMS_DIR / "push.yaml", out,
+                   time_limit=0.5, task_names=["task2"], log=None, replays=True)
+    html = (out / "replays" / "task2.html").read_text()
+    assert "object" in html and "table" in html  # the box and its table are in the scene
+    assert (out / "convergence.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("model", ["push_sepn", "push_sepn_ja"])
+def test_the_learned_push_servo_runs_in_the_loop(model):
+    from sepn_drake.config import MODELS_DIR
+    from sepn_drake.experiments.push_loop import learned_controller
+
+    config = load_station_config(DIAGRAMS_DIR / "push.yaml")
+    task = load_push_tasks(TASK_FILES[0])[0]
+    build = learned_controller(MODELS_DIR / "checkpoints" / "push" / f"{model}.pt")
+    record = run_push_task(config, task, build, time_limit=0.5)
+    assert record["controller"] == f"learned:{model}.pt"
+    assert record["steps"] >= 7 and np.isfinite(record["control_hz"])  # 15 Hz for 0.5 s
