@@ -37,6 +37,17 @@ def station(sim_config):
 
 
 @pytest.fixture(scope="session")
+def push_config():
+    """The object scene (a table and a box beside the arm)."""
+    return load_station_config(DIAGRAMS_DIR / "push.yaml")
+
+
+@pytest.fixture(scope="session")
+def push_station(push_config):
+    return make_station(push_config)
+
+
+@pytest.fixture(scope="session")
 def station_240x320(sim_config_240x320):
     return make_station(sim_config_240x320)
 

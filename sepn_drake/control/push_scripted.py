@@ -529,3 +529,14 @@ class ScriptedPush(PushController):
                          rate_hz, settings)
         self.executor.planner = straight_push_planner(
             reachable=self.executor.reachable_push, **planner_options)
+
+
+def close_push_loop(builder, station, controller) -> None:
+    """Wires a ``PushController`` to a station's ports in ``builder``: the box's pose in the
+    camera and the arm's positions in, the velocity command out."""
+    builder.Connect(station.GetOutputPort("object.pose_in_camera"),
+                    controller.GetInputPort("object_pose_in_camera"))
+    builder.Connect(station.GetOutputPort("baxter.position_measured"),
+                    controller.GetInputPort("position_measured"))
+    builder.Connect(controller.GetOutputPort("velocity_command"),
+                    station.GetInputPort("baxter.velocity_command"))

@@ -225,8 +225,6 @@ class PushMPC(LeafSystem):
             return
         joints = self._c.controlled_joints
         previous = s["command"][joints]
-        probe = PushCost(self._c, poses, goal, previous, self._normal, self._tip, self._half,
-                         "approach")
         distance = np.linalg.norm(poses[OBJECT_CHANNEL, :, 3] - goal[OBJECT_CHANNEL, :, 3])
         yaw = abs(float(_yaw_error(poses[OBJECT_CHANNEL, :, :3], goal[OBJECT_CHANNEL, :, :3],
                                    self._normal)))
@@ -234,9 +232,10 @@ class PushMPC(LeafSystem):
             s["command"], s["done"] = np.zeros(NUM_JOINTS), True
             state.get_mutable_abstract_state(self._state).set_value(s)
             return
-        stage = self._stage(poses, probe)
         cost = PushCost(self._c, poses, goal, previous, self._normal, self._tip, self._half,
-                        ("approach", "descend", "push")[stage])
+                        "approach")
+        stage = self._stage(poses, cost)
+        cost.stage = ("approach", "descend", "push")[stage]
         shifted = np.concatenate([s["plan"][1:], s["plan"][-1:]])
         seeds = np.stack([shifted, np.zeros_like(shifted), self._reach_seed(poses, cost)])
         plan = mppi(self._rollouts, poses, cost, shifted, seeds, self._servo,
@@ -273,7 +272,7 @@ class PushServo(Diagram):
     def __init__(self, net, checkpoint: dict, station_config, plant,
                  config: PushServoConfig | None = None, precision: str = "auto"):
         super().__init__()
-        from ..sim.camera import look_at
+        from ..sim.camera import configured_camera_pose
         from .encoder import PoseEncoder
         from .servo_models import JitteredPoses, LearnedPoses, LearnedTransition
 
@@ -291,8 +290,7 @@ class PushServo(Diagram):
         self.choice = poses.choice
         if config.pose_jitter > 0:
             poses = JitteredPoses(poses, config.pose_jitter, config.seed)
-        X_WC = look_at(station_config.camera.position, station_config.camera.target,
-                       station_config.camera.up)
+        X_WC = configured_camera_pose(station_config.camera)
         normal = X_WC[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the table's up, camera frame
         half = 0.5 * float(station_config.object.size[0])
         b = DiagramBuilder()

@@ -59,8 +59,7 @@ class Motion:
         t = np.asarray(t, float)
         tt = np.clip(t, 0.0, self.duration)[..., None]
         if self.kind == "push":
-            flat = np.atleast_1d(tt[..., 0])
-            q = np.stack([self.spline.value(float(x))[:, 0] for x in flat])
+            q = self.spline.vector_values(np.atleast_1d(tt[..., 0]).tolist()).T
             return q.reshape(*t.shape, -1)
         if self.kind == "whole_arm":
             s = tt / self.duration

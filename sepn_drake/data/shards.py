@@ -141,7 +141,7 @@ def read_metadata(path: str | Path) -> dict:
     try:
         with h5py.File(path, "r") as f:
             meta = {key: _attr(value) for key, value in f.attrs.items()}
-            trajectories, on_table = {}, {}
+            trajectories, on_table, top = {}, {}, None
             for name in f:
                 if name.startswith("trajectory_"):
                     group = f[name]
@@ -153,7 +153,10 @@ def read_metadata(path: str | Path) -> dict:
                                          "Delete it and rerun the collection to redo it.")
                     trajectories[name] = int(group["time"].shape[0])
                     if "object_pose" in group:
-                        on_table[name] = _frames_on_table(group, meta)
+                        if top is None:  # the table's height, read once a shard
+                            top = yaml.safe_load(meta["config_yaml"])["object"]["table"][
+                                "top_z"]
+                        on_table[name] = _frames_on_table(group, top)
     except ShardError:
         raise
     except (OSError, KeyError, ValueError) as e:
@@ -179,10 +182,10 @@ def read_metadata(path: str | Path) -> dict:
 OFF_TABLE = 0.02
 
 
-def _frames_on_table(group, meta: dict) -> int:
-    """The leading frames of an object-scene trajectory in which the box is on the table:
-    frame pairs past them (the box pushed off, falling) are not training data."""
-    top = yaml.safe_load(meta["config_yaml"])["object"]["table"]["top_z"]
+def _frames_on_table(group, top: float) -> int:
+    """The leading frames of an object-scene trajectory in which the box is on the table
+    (its top at ``top``, world z): frame pairs past them (the box pushed off, falling) are
+    not training data."""
     X_WC = np.asarray(group.attrs["camera_pose"], float)
     z = np.einsum("j,tjk->tk", X_WC[2], group["object_pose"][()])[:, 3]
     off = np.flatnonzero(z < top - OFF_TABLE)

@@ -33,6 +33,7 @@ from ..learning import losses
 from ..learning.checkpoints import load_model
 from ..sim import se3_torch
 from ..sim.ground_truth import NUM_PARTS, OBJECT_PART
+from ..sim.object_scene import symmetric_turns_about_z
 
 STEPS = (1, 10)
 
@@ -76,13 +77,9 @@ def _pose_errors(predicted: np.ndarray, true: np.ndarray, turns: int = 4
     """(cm, degrees) between a (3, 4) pose and a (4, 4) one, the angle to the nearest of
     the box's ``turns`` symmetric equivalents (the image tells no more)."""
     t = 100 * float(np.linalg.norm(predicted[:3, 3] - true[:3, 3]))
-    angles = []
-    for k in range(turns):
-        a = 2 * np.pi * k / turns
-        Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        R = predicted[:3, :3].T @ true[:3, :3] @ Rz
-        angles.append(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
-    return t, float(min(angles))
+    R = predicted[:3, :3].T @ true[:3, :3] @ symmetric_turns_about_z(turns)
+    cosine = (np.trace(R, axis1=1, axis2=2) - 1) / 2
+    return t, float(np.degrees(np.arccos(np.clip(cosine, -1, 1))).min())
 
 
 def object_prediction(model, dataset: FramePairDataset, starts: int = 400, seed: int = 0,

@@ -46,7 +46,7 @@ from ..control.push_scripted import ANGLE_TOLERANCE, POSITION_TOLERANCE, Scripte
 from ..control.push_servo import PushServo, PushServoConfig
 from ..control.runtimes import compute_threads
 from ..files import write_atomically
-from ..sim.camera import look_at
+from ..sim.camera import configured_camera_pose
 from ..sim.object_scene import in_view, object_pose_in_world, planar_error, set_object_pose
 from ..sim.station import (
     arm_instance,
@@ -89,16 +89,10 @@ GOAL_INPUTS = ("goal_point_cloud", "goal_joint_angles")
 ControllerBuilder = Callable[[StationConfig, object], object]
 
 
-def nominal_camera_pose(config: StationConfig) -> np.ndarray:
-    """X_WC as configured: what a controller believes (the noisy station jitters the real
-    one)."""
-    return look_at(config.camera.position, config.camera.target, config.camera.up)
-
-
 def scripted_controller(config: StationConfig, station):
     plant = station_plant(station)
     return ScriptedPush(plant, arm_instance(plant), joint_limits(station), config.object,
-                        nominal_camera_pose(config), config.camera.fps)
+                        configured_camera_pose(config.camera), config.camera.fps)
 
 
 def _oracle_controller(config: StationConfig, station):

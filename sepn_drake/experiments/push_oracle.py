@@ -38,16 +38,18 @@ from ..control.push_scripted import (
     PushController,
     PushPrimitive,
     PushState,
+    close_push_loop,
     straight_push_planner,
 )
 from ..sim import object_scene
-from ..sim.camera import look_at
+from ..sim.camera import configured_camera_pose
 from ..sim.object_scene import in_view, planar_error
 from ..sim.station import (
     LinkPosesInCamera,
     _add_arm,
     _add_command_path,
     arm_instance,
+    arm_limits,
     joint_limits,
     station_plant,
 )
@@ -88,7 +90,7 @@ class PlantModel:
         config = dataclasses.replace(config, noise=dataclasses.replace(config.noise,
                                                                        enabled=False))
         self.config = config
-        self.X_WC = look_at(config.camera.position, config.camera.target, config.camera.up)
+        self.X_WC = configured_camera_pose(config.camera)
         inner = DiagramBuilder()
         # The station's own builders (sim.station): the same plant and command dynamics,
         # and the station's port names.
@@ -102,8 +104,7 @@ class PlantModel:
         inner.Connect(camera.get_output_port(), pose.GetInputPort("camera_pose"))
         inner.ExportOutput(pose.get_output_port(), "object.pose_in_camera")
         self.plant, self.instance = plant, instance
-        self.limits = (plant.GetPositionsFromArray(instance, plant.GetPositionLowerLimits()),
-                       plant.GetPositionsFromArray(instance, plant.GetPositionUpperLimits()))
+        self.limits = arm_limits(plant, instance)
         self.station = inner.Build()
         self.station.set_name("plant_model")
         self.integrator = self.station.GetSubsystemByName("velocity_integrator")
@@ -112,12 +113,7 @@ class PlantModel:
         self.controller = builder.AddSystem(PushController(
             plant, instance, self.limits, config.object, lambda *_: None, self.X_WC,
             config.camera.fps))
-        builder.Connect(self.station.GetOutputPort("object.pose_in_camera"),
-                        self.controller.GetInputPort("object_pose_in_camera"))
-        builder.Connect(self.station.GetOutputPort("baxter.position_measured"),
-                        self.controller.GetInputPort("position_measured"))
-        builder.Connect(self.controller.GetOutputPort("velocity_command"),
-                        self.station.GetInputPort("baxter.velocity_command"))
+        close_push_loop(builder, self.station, self.controller)
         self.diagram = builder.Build()
         self.executor = self.controller.executor
         self.follower = self.executor.follower
@@ -255,7 +251,7 @@ def oracle_controller(config: StationConfig, station, settings: OracleSettings |
     """The oracle as a ``PushController`` (its ports) for ``experiments.push_loop``; its
     planner is the controller's ``planner`` (the run records its evaluations)."""
     plant = station_plant(station)
-    X_WC = look_at(config.camera.position, config.camera.target, config.camera.up)
+    X_WC = configured_camera_pose(config.camera)
     planner = OraclePlanner(config, settings)
     controller = PushController(plant, arm_instance(plant), joint_limits(station),
                                 config.object, planner, X_WC, config.camera.fps)

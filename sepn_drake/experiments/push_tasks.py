@@ -35,10 +35,10 @@ from ..config import (
     load_station_config,
     load_yaml,
 )
-from ..control.push_scripted import HAND_FRAME, PushController, PushPrimitive
+from ..control.push_scripted import HAND_FRAME, PushController, PushPrimitive, close_push_loop
 from ..data.motions import in_view_box
 from ..files import write_atomically
-from ..sim.camera import look_at
+from ..sim.camera import configured_camera_pose
 from ..sim.object_scene import (
     arm_contacts,
     in_view,
@@ -239,16 +239,11 @@ class PushTaskGenerator:
         self.limits = joint_limits(self.station)
         self.box = in_view_box(config, *self.limits)
         self.sequence = _Sequence([])
-        X_WC = look_at(config.camera.position, config.camera.target, config.camera.up)
+        X_WC = configured_camera_pose(config.camera)
         self.controller = builder.AddNamedSystem("push", PushController(
             plant, self.instance, self.limits, config.object, self.sequence, X_WC,
             config.camera.fps))
-        builder.Connect(self.station.GetOutputPort("object.pose_in_camera"),
-                        self.controller.GetInputPort("object_pose_in_camera"))
-        builder.Connect(self.station.GetOutputPort("baxter.position_measured"),
-                        self.controller.GetInputPort("position_measured"))
-        builder.Connect(self.controller.GetOutputPort("velocity_command"),
-                        self.station.GetInputPort("baxter.velocity_command"))
+        close_push_loop(builder, self.station, self.controller)
         self.diagram = builder.Build()
         self._ik_context = plant.CreateDefaultContext()
 

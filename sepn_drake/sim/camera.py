@@ -97,6 +97,13 @@ def look_at(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return X
 
 
+def configured_camera_pose(camera_config) -> np.ndarray:
+    """X_WC of the camera as ``camera`` configures it (position, target, up): the pose a
+    controller believes (the noisy station jitters the real one)."""
+    c = camera_config
+    return look_at(c.position, c.target, c.up)
+
+
 def valid_depth(depth: np.ndarray) -> np.ndarray:
     """Pixels with a measured depth (Drake writes 0 for too near and inf for too far)."""
     return np.isfinite(depth) & (depth > 0)

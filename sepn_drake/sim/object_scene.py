@@ -25,11 +25,12 @@ from pydrake.geometry import (
     ProximityProperties,
 )
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.math import SpatialVelocity
 from pydrake.multibody.plant import CoulombFriction
 from pydrake.multibody.tree import SpatialInertia
 
 from ..config import ObjectConfig, StationConfig
-from .camera import CameraGeometry, look_at, project
+from .camera import CameraGeometry, configured_camera_pose, project
 from .se3 import inverse
 
 OBJECT_NAME = "object"  # its model instance and body
@@ -129,13 +130,8 @@ def set_object_pose(plant, plant_context, X_WO) -> None:
     body = object_body(plant)
     X = X_WO if isinstance(X_WO, RigidTransform) else RigidTransform(np.asarray(X_WO))
     plant.SetFreeBodyPose(plant_context, body, X)
-    plant.SetFreeBodySpatialVelocity(plant_context, body, _zero_velocity())
-
-
-def _zero_velocity():
-    from pydrake.multibody.math import SpatialVelocity
-
-    return SpatialVelocity(np.zeros(3), np.zeros(3))
+    plant.SetFreeBodySpatialVelocity(plant_context, body,
+                                     SpatialVelocity(np.zeros(3), np.zeros(3)))
 
 
 def object_pose_in_world(plant, plant_context) -> np.ndarray:
@@ -167,7 +163,7 @@ def box_corners(config: ObjectConfig, X_WO) -> np.ndarray:
 def in_view(config: StationConfig, X_WO, margin_px: float = 0.0) -> bool:
     """Whether every corner of the box at X_WO projects inside the model's image."""
     K = CameraGeometry.from_config(config.camera).model
-    X_CW = inverse(look_at(config.camera.position, config.camera.target, config.camera.up))
+    X_CW = inverse(configured_camera_pose(config.camera))
     p_C = box_corners(config.object, X_WO) @ X_CW[:3, :3].T + X_CW[:3, 3]
     col, row = project(p_C.T, K)
     return bool(np.all(p_C[:, 2] > 0) and np.all(col >= margin_px)
@@ -249,15 +245,14 @@ def canonical_pose(X, turns: int, reference=(1.0, 0.0, 0.0)) -> np.ndarray:
     direction in X's frame of reference): what its image can tell, a label a network can
     learn (a square box's yaw is otherwise defined only modulo 90 degrees)."""
     X = np.array(X, float, copy=True)
-    R = X[:3, :3]
-    best, best_dot = R, -np.inf
-    for k in range(turns):
-        a = 2 * np.pi * k / turns
-        Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0],
-                       [0.0, 0.0, 1.0]])
-        candidate = R @ Rz
-        dot = float(candidate[:, 0] @ np.asarray(reference, float))
-        if dot > best_dot:
-            best, best_dot = candidate, dot
-    X[:3, :3] = best
+    candidates = X[:3, :3] @ symmetric_turns_about_z(turns)
+    X[:3, :3] = candidates[int(np.argmax(candidates[:, :, 0] @ np.asarray(reference, float)))]
     return X
+
+
+def symmetric_turns_about_z(turns: int) -> np.ndarray:
+    """(turns, 3, 3): the rotations by k / turns of a full turn about z, k = 0, 1, ..."""
+    a = 2 * np.pi * np.arange(turns) / turns
+    c, s, z, o = np.cos(a), np.sin(a), np.zeros(turns), np.ones(turns)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1),
+                     np.stack([z, z, o], -1)], 1)

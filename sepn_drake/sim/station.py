@@ -73,7 +73,7 @@ from ..config import (
 )
 from . import object_scene
 from .baxter_model import PART_NAMES, baxter_urdf
-from .camera import RENDERER, CameraGeometry, drake_camera_config, look_at
+from .camera import RENDERER, CameraGeometry, configured_camera_pose, drake_camera_config
 from .ground_truth import NUM_PARTS, OBJECT_PART, part_ids_from_labels
 from .noise import NoisyCommandChannel, NoisyDepthImage, jittered_camera_pose
 from .resize import AreaResize
@@ -267,7 +267,7 @@ def _add_room(plant, config: StationConfig) -> None:
 def _camera(config: StationConfig, geometry: CameraGeometry, scene_graph) -> RgbdSensor:
     c = config.camera
     color_camera, depth_camera = drake_camera_config(c, geometry.sensor).MakeCameras()
-    X_WC = RigidTransform(look_at(c.position, c.target, c.up))
+    X_WC = RigidTransform(configured_camera_pose(c))
     return RgbdSensor(parent_id=scene_graph.world_frame_id(), X_PB=X_WC,
                       color_camera=color_camera, depth_camera=depth_camera)
 

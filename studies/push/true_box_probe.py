@@ -23,9 +23,10 @@ from sepn_drake.control.push_servo import (
     fingertip_in_hand,
 )
 from sepn_drake.control.servo_models import LearnedPoses, LearnedTransition
-from sepn_drake.experiments.push_loop import nominal_camera_pose, run_push_task
+from sepn_drake.experiments.push_loop import run_push_task
 from sepn_drake.experiments.push_tasks import load_push_tasks
 from sepn_drake.learning.checkpoints import load_model
+from sepn_drake.sim.camera import configured_camera_pose
 from sepn_drake.sim.object_scene import canonical_pose
 from sepn_drake.sim.station import station_plant
 
@@ -55,7 +56,7 @@ class ProbeServo(Diagram):
     def __init__(self, net, checkpoint, config, plant):
         super().__init__()
         c = PushServoConfig()
-        self._X_WC = nominal_camera_pose(config)
+        self._X_WC = configured_camera_pose(config.camera)
         poses = LearnedPoses(net, "fp32", threads=1)
         transition = LearnedTransition(net, float(checkpoint["data"]["dt"]) * c.rate_hz)
         normal = self._X_WC[:3, :3].T @ np.array([0.0, 0.0, 1.0])

@@ -29,19 +29,9 @@ from sepn_drake.experiments.push_tasks import (
     write_push_tasks,
 )
 from sepn_drake.sim.object_scene import in_view, planar_error
-from sepn_drake.sim.station import joint_limits, make_station
+from sepn_drake.sim.station import joint_limits
 
 TASK_FILES = [DIAGRAMS_DIR / "push_tasks.yaml", DIAGRAMS_DIR / "push_tasks_dev_seed8.yaml"]
-
-
-@pytest.fixture(scope="module")
-def push_config():
-    return load_station_config(DIAGRAMS_DIR / "push.yaml")
-
-
-@pytest.fixture(scope="module")
-def push_station(push_config):
-    return make_station(push_config)
 
 
 def _rule_problems(config, station, task) -> list[str]:

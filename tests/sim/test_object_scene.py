@@ -10,20 +10,10 @@ from pydrake.systems.analysis import Simulator
 from sepn_drake.config import DIAGRAMS_DIR, ConfigError, load_station_config
 from sepn_drake.sim import object_scene
 from sepn_drake.sim.ground_truth import OBJECT_PART, flow_from_link_poses
-from sepn_drake.sim.station import make_station, set_arm_positions, station_plant
+from sepn_drake.sim.station import set_arm_positions, station_plant
 
 PUSH = DIAGRAMS_DIR / "push.yaml"
 FINGERPRINT = Path(__file__).parents[1] / "data" / "arm_only_fingerprint.json"
-
-
-@pytest.fixture(scope="module")
-def push_config():
-    return load_station_config(PUSH)
-
-
-@pytest.fixture(scope="module")
-def push_station(push_config):
-    return make_station(push_config)
 
 
 def test_arm_only_recording_is_bit_for_bit_what_it_was_before_the_object():
