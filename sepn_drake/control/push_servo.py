@@ -11,8 +11,8 @@ transition, with a cost on the planned poses:
 * a reach term, the only use of the arm's poses: the fingertips (a fixed point of the w2
   link, from Baxter's kinematics) kept at the contact point behind the box (as predicted at
   each planned step) on the line to the goal, reached over the top first, and while
-  pushing a little past it (``push_lead``): without it no plan of a short horizon touches
-  the box, and the box's error gives no signal;
+  pushing a little past it (``push_lead``): the box's error alone cannot change before the
+  hand touches the box, which a plan of a short horizon from afar does not;
 * smoothness of the controls, as PoseMPC's.
 
 No ground truth: the box's pose, the goal's and the hand's are the encoder's; the table's
@@ -196,7 +196,8 @@ class PushMPC(LeafSystem):
         """A plan that moves the fingertips straight at their target: a damped
         least-squares step through the transition's finite-difference Jacobian of the
         fingertips (one batched call), closing the gap over ``REACH_TIME``, held over the
-        horizon. Without it MPPI's noisy plans rarely beat standing still near the box."""
+        horizon. (Seen in a traced run of an early checkpoint: without it MPPI's noisy plans
+        did not beat standing still near the box.)"""
         c = self._c
         n, eps = len(c.controlled_joints), 0.05
         U = np.vstack([np.zeros(n), eps * np.eye(n)])

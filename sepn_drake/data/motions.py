@@ -116,7 +116,7 @@ class MotionGenerator:
         the world) a push with probability ``object.push_fraction``."""
         q = np.clip(np.asarray(q, float), *self._box)
         if object_pose is not None and rng.random() < self._config.object.push_fraction:
-            for _ in range(PUSH_ATTEMPTS):  # IK finds no way to ~40% of the sampled pushes
+            for _ in range(PUSH_ATTEMPTS):  # IK often finds no way to a sampled push
                 motion = self.push(q, rng, object_pose)
                 if motion is not None:
                     return motion

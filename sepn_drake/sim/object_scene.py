@@ -41,9 +41,9 @@ TABLE_COLOR = np.array([0.55, 0.4, 0.25, 1.0])
 DROP_HEIGHT = 0.0005
 
 
-# Contact: the box and the table are compliant hydroelastic (a resting box is held by a
-# pressure field over its face; with point contact alone it rocked on one corner, sank
-# 9 mm and crept ~0.3 mm a frame); the arm's hulls meet the box by point contact.
+# Contact: the box and the table are compliant hydroelastic (measured: with point contact
+# alone a resting box sank 9 mm, crept ~0.3 mm and turned up to 0.5 degrees a frame); the
+# arm's hulls meet the box by point contact.
 HYDROELASTIC_MODULUS = 5e6   # Pa
 RESOLUTION_HINT = 0.02       # m
 DISSIPATION = 3.0            # s/m, Hunt-Crossley
