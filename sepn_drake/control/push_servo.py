@@ -33,6 +33,7 @@ from ..config import NUM_JOINTS
 from ..sim.object_scene import APPROACH_HEIGHT, PUSH_CLEARANCE
 from .mpc import Rollouts, limit_controls, mppi
 from .servo_config import MPCConfig, ServoConfig
+from .steps import gauss_newton_step
 
 HAND_CHANNEL = 7  # the w2 link's pose channel (0 background, 1..7 links, 8 the object)
 OBJECT_CHANNEL = 8
@@ -206,7 +207,7 @@ class PushMPC(LeafSystem):
         J = (tips[1:] - tips[0]).T / eps  # (3, n): fingertip motion per rad/s, one step
         gap = cost.targets(poses[None, None])[0, 0] - tips[0]
         step_time = c.step / c.rate_hz
-        u = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), gap) * step_time / REACH_TIME
+        u = gauss_newton_step(-gap, J.T, 1e-4) * step_time / REACH_TIME
         return np.tile(limit_controls(u, c.u_max, "joint"), (c.horizon, 1))
 
     def step_seconds(self, context) -> list[float]:
