@@ -10,11 +10,14 @@ by default) with its ``ServoState`` in their Context:
 The loop's bookkeeping is ``servo_logic``'s, its settings ``servo_config``'s.
 """
 
+import dataclasses
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from ..config import NUM_JOINTS
+from .own_moves import OwnMovesLogic
 from .servo_config import ServoConfig
 from .servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
 from .servo_models import WeightedResidual, point_cloud_problem
@@ -63,11 +66,13 @@ class _Controller(LeafSystem):
         current = self.state(context)
         if current.done:
             return  # latched: the state (and its zero command) stays as it is
+        state.get_mutable_abstract_state(int(self._state)).set_value(self._next(context, current))
+
+    def _next(self, context, current: ServoState) -> ServoState:
         try:
-            new = self._logic.step(current, self._residuals(context))
+            return self._logic.step(current, self._residuals(context))
         except BadObservation as e:
-            new = self._logic.stop(current, f"bad observation: {e}", failed=True)
-        state.get_mutable_abstract_state(int(self._state)).set_value(new)
+            return self._logic.stop(current, f"bad observation: {e}", failed=True)
 
     def _residuals(self, context):
         raise NotImplementedError
@@ -86,7 +91,7 @@ class PoseController(_Controller):
     and the backprop method takes the finite-difference gradient of it."""
 
     def __init__(self, transition, config: ServoConfig, logic: ServoLogic | None = None,
-                 metric=None):
+                 metric=None, image_shape=None):
         super().__init__(config, logic)
         self._transition = transition
         self._metric = metric
@@ -94,6 +99,42 @@ class PoseController(_Controller):
         blank = AbstractValue.Make(np.zeros(self._shape))
         self._poses = self.DeclareAbstractInputPort("poses", blank)
         self._goal = self.DeclareAbstractInputPort("goal_poses", blank)
+        # The finisher (config.own_moves) reads the model image and the goal image itself.
+        self._own_moves = None
+        if config.own_moves.enabled:
+            if image_shape is None:
+                raise ValueError("servo own_moves reads the model image: give the "
+                                 "PoseController its image_shape (H, W), or servo with "
+                                 "own_moves.enabled=false.")
+            self._own_moves = OwnMovesLogic(config.own_moves, config.controlled_joints,
+                                            config.u_max, config.rate_hz)
+            cloud = AbstractValue.Make(np.zeros((3, *image_shape), np.float32))
+            self._cloud = self.DeclareAbstractInputPort("point_cloud", cloud)
+            self._goal_cloud = self.DeclareAbstractInputPort("goal_point_cloud", cloud)
+            self._pixels = int(np.prod(image_shape))
+
+    def _next(self, context, current: ServoState) -> ServoState:
+        """The pose step until it hands over (``ServoLogic.hands_over``), the finisher's
+        small moves from there (``own_moves``)."""
+        if current.own_moves is None:
+            new = super()._next(context, current)
+            if self._own_moves is None or not ServoLogic.hands_over(new):
+                return new
+            current = dataclasses.replace(new, done=False, failed=False,
+                                          reason=f"pose step: {new.reason}",
+                                          own_moves=self._own_moves.start(self._pixels))
+        images = [port.Eval(context) for port in (self._cloud, self._goal_cloud)]
+        problem = next(filter(None, map(point_cloud_problem, images)), "")
+        if problem:
+            return self._logic.stop(current, f"bad observation: {problem}", failed=True)
+        own, u, done, reason = self._own_moves.step(
+            current.own_moves, images[0][2].ravel(), images[1][2].ravel())
+        command = np.zeros(NUM_JOINTS)
+        command[self._logic.joints] = u
+        new = dataclasses.replace(current, own_moves=own, command=command)
+        if done:
+            return self._logic.stop(new, f"{current.reason.split('; ')[0]}; {reason}")
+        return new
 
     def _residuals(self, context):
         poses, goal = self._inputs(context)
@@ -128,12 +169,12 @@ class PoseMPC(PoseController):
     Gauss-Newton plan see is weighted (``PoseController``); the planner's rollout cost is
     not."""
 
-    def __init__(self, transition, config: ServoConfig, metric=None):
+    def __init__(self, transition, config: ServoConfig, metric=None, image_shape=None):
         if not hasattr(transition, "rollout"):
             raise TypeError(f"PoseMPC plans by rolling its transition forward: "
                             f"{type(transition).__name__} has no rollout(poses, "
                             "controls); use a LearnedTransition or KinematicTransition.")
-        super().__init__(transition, config, MPCLogic(config, transition), metric)
+        super().__init__(transition, config, MPCLogic(config, transition), metric, image_shape)
 
     def _residuals(self, context):
         poses, goal = self._inputs(context)

@@ -26,9 +26,13 @@ class PoseEncoder(LeafSystem):
     hold what they are made from: ``goal_image_poses`` (the goal image's own poses, cached
     until the goal image changes) and ``goal_estimate`` ((goal poses, share), computed once
     per new pair of images).
+
+    With ``goal_image`` (and no estimator) it reads the goal image the same way and gives
+    its poses as ``goal_poses`` (and ``goal_image_poses``): the goal arrives as an image,
+    for a controller that reads the goal image itself (the finisher, ``own_moves``).
     """
 
-    def __init__(self, pose_path, goal_relative=None):
+    def __init__(self, pose_path, goal_relative=None, goal_image: bool = False):
         super().__init__()
         self._pose_path = pose_path
         self._goal_relative = goal_relative
@@ -44,7 +48,7 @@ class PoseEncoder(LeafSystem):
         self._poses = self.DeclareAbstractOutputPort(
             "poses", lambda: AbstractValue.Make(self._blank), self._calc,
             prerequisites_of_calc=inputs)
-        if goal_relative is not None:
+        if goal_relative is not None or goal_image:
             self._goal_cloud = self.DeclareAbstractInputPort(
                 "goal_point_cloud", AbstractValue.Make(np.zeros((3, h, w), np.float32)))
             goal_inputs = {self.input_port_ticket(self._goal_cloud.get_index())}
@@ -54,6 +58,12 @@ class PoseEncoder(LeafSystem):
             self._goal_image_poses = self.DeclareAbstractOutputPort(
                 "goal_image_poses", lambda: AbstractValue.Make(self._blank),
                 self._calc_goal_image, prerequisites_of_calc=goal_inputs)
+        if goal_relative is None and goal_image:
+            self.DeclareAbstractOutputPort(
+                "goal_poses", lambda: AbstractValue.Make(self._blank),
+                lambda context, out: out.set_value(self._goal_image_poses.Eval(context)),
+                prerequisites_of_calc={self._goal_image_poses.cache_entry().ticket()})
+        if goal_relative is not None:
             goal_inputs = goal_inputs | inputs | {self._goal_image_poses.cache_entry().ticket()}
             # goal_estimate: (goal poses, share), computed once per new pair of clouds;
             # goal_poses and goal_relative_share read it.

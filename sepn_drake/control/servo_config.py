@@ -7,6 +7,8 @@
 - ``mpc``: PoseMPC's planner (``MPCConfig``; the planners: ``mpc``);
 - ``goal_relative``: the goal-relative estimator near the goal (``GoalRelativeConfig``);
 - ``metric``: a state-dependent weighting of the pose residual (``MetricConfig``);
+- ``own_moves``: the finisher that reads the last degrees from the servo's own small moves,
+  and its far-stall recovery (``own_moves.OwnMovesConfig``);
 
 and the step's own constants at the top. Overrides (a sweep's ``--servo KEY=VALUE``) name
 a setting by its dotted key, ``monitor.window`` or ``u_max`` (``setting_keys``,
@@ -23,6 +25,7 @@ import numpy as np
 from ..config import NUM_JOINTS, ConfigError
 from ..learning.precision import check_precision
 from .monitor import MonitorConfig
+from .own_moves import OwnMovesConfig
 from .runtimes import RUNTIMES
 
 # Algorithm 1's two steps, Gauss-Newton and the gradient of the error, and the
@@ -227,6 +230,7 @@ class ServoConfig:
     mpc: MPCConfig = dataclasses.field(default_factory=MPCConfig)
     goal_relative: GoalRelativeConfig = dataclasses.field(default_factory=GoalRelativeConfig)
     metric: MetricConfig = dataclasses.field(default_factory=MetricConfig)
+    own_moves: OwnMovesConfig = dataclasses.field(default_factory=OwnMovesConfig)
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -238,6 +242,7 @@ class ServoConfig:
         self.mpc.validate()  # for every method: a sweep's overrides are shared
         self.goal_relative.validate()
         self.metric.validate()
+        self.own_moves.validate()
         for i, box in enumerate(self.keepout_boxes):
             if len(box) != 6 or not np.all(np.isfinite(box)) or \
                     not np.all(np.less(box[:3], box[3:])):

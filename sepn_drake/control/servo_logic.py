@@ -44,6 +44,11 @@ class ServoState:
     plan: object = None
     # Milliseconds the latest step took to compute its command (planning included).
     compute_ms: float = float("nan")
+    # The pose step's best error so far and the step it came (the hand-over's stall rule).
+    best_error: float = float("inf")
+    best_at: int = 0
+    # The finisher's state once the pose step has handed over (own_moves), else None.
+    own_moves: object = None
     done: bool = False
     failed: bool = False
     reason: str = ""
@@ -75,6 +80,8 @@ class ServoLogic:
             s.rises = 0
         s.iterations += 1
         s.error = error
+        if error < s.best_error:
+            s.best_error, s.best_at = error, s.iterations
         if s.iterations == 1:
             s.first_error = error
         stop = self._stop_rule(s, r0)
@@ -105,6 +112,10 @@ class ServoLogic:
             return wrong, True
         if s.iterations > c.max_steps:
             return "maximum steps", False
+        own = self.config.own_moves
+        if own.enabled and own.stall_steps and s.iterations - s.best_at >= own.stall_steps \
+                and s.error < own.handoff_below * e0:
+            return f"stalled ({own.stall_steps} steps without a new best error)", False
         return None
 
     def _linearise(self, residuals) -> tuple:
@@ -131,6 +142,14 @@ class ServoLogic:
         if norm > 0 and np.isfinite(norm):
             u[self.joints] = speed * direction / norm
         return u
+
+    # The stop rules after which the finisher takes over (own_moves): the pose step has done
+    # what it can; a broken observation or a collapsed pose space is no hand-over.
+    HANDS_OVER = ("converged", "maximum steps", "error rose", "stalled")
+
+    @classmethod
+    def hands_over(cls, s: ServoState) -> bool:
+        return s.done and s.reason.startswith(cls.HANDS_OVER)
 
     @staticmethod
     def stop(s: ServoState, reason: str, failed: bool = False) -> ServoState:

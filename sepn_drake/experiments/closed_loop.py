@@ -34,6 +34,7 @@ from ..config import NUM_JOINTS
 from ..control.controller import PointSpaceController, PoseController, PoseMPC
 from ..control.encoder import PoseEncoder, TruePoses
 from ..control.mpc import box_depth
+from ..control.own_moves import OwnMovesLogic
 from ..control.runtimes import calibration_points, compute_threads
 from ..control.servo_config import ServoConfig, apply_overrides
 from ..control.servo_models import (
@@ -151,6 +152,7 @@ def servo_config_for(model: ServoModel, method: str,
     config = ServoConfig(method=method, controlled_joints=joints)
     if model.net is not None and model.net.config.family == "sepn" and not model.joint_angles:
         config.monitor.window = 0
+        config.own_moves.enabled = True
     return apply_overrides(config, overrides)
 
 
@@ -209,6 +211,9 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
     if model.net is None and config.goal_relative.checkpoint:
         raise CheckpointMismatch("goal_relative.checkpoint serves a depth-only SE3-Pose-Net; "
                                  "the oracle reads the true poses: servo it without one.")
+    if model.net is None and config.own_moves.enabled:
+        raise CheckpointMismatch("own_moves reads the model image; the oracle reads the true "
+                                 "poses: servo it with own_moves.enabled=false.")
     if model.net is None:
         source = builder.AddNamedSystem("true_poses", TruePoses())
         builder.Connect(out("baxter.link_poses_in_camera"), source.get_input_port())
@@ -224,7 +229,8 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
     goal_relative = None
     if config.goal_relative.checkpoint:
         goal_relative = _goal_relative(model, poses, config)
-    source = builder.AddNamedSystem("encoder", PoseEncoder(poses, goal_relative))
+    source = builder.AddNamedSystem("encoder", PoseEncoder(
+        poses, goal_relative, goal_image=config.own_moves.enabled))
     builder.Connect(out("camera.point_cloud_image"), source.GetInputPort("point_cloud"))
     if model.joint_angles:
         builder.Connect(out("baxter.position_measured"), source.GetInputPort("joint_angles"))
@@ -274,23 +280,30 @@ def _goal_relative(model: ServoModel, poses, config: ServoConfig) -> GoalRelativ
 
 def _controller(builder, station, model: ServoModel, config: ServoConfig):
     """The model's controller (and pose source) wired to the station; returns it, its goal
-    input, the output port whose value at the goal is the goal (the goal image's point
-    cloud where the goal-relative estimator reads it), the poses the controller reads, and
-    the net's precision choice (None: the oracle)."""
+    inputs (the first exported, the others fed from it), the output port whose value at
+    the goal is the goal (the goal image's point cloud where the goal-relative estimator or
+    the finisher reads it), the poses the controller reads, and the net's precision choice
+    (None: the oracle)."""
     out = station.GetOutputPort
     if model.net is None or model.net.config.family == "sepn":
         source, transition, choice = _pose_source(builder, station, model, config)
         system = PoseMPC if config.method == "mpc" else PoseController
+        image_shape = out("camera.point_cloud_image").Allocate().get_value().shape[1:]
         controller = builder.AddNamedSystem(
-            "controller", system(transition, config, metric=_pose_metric(model, config)))
+            "controller", system(transition, config, metric=_pose_metric(model, config),
+                                 image_shape=image_shape))
         poses = source.GetOutputPort("poses")
         builder.Connect(poses, controller.GetInputPort("poses"))
-        if source.HasInputPort("goal_point_cloud"):  # the goal is an image: the estimator's
-            builder.Connect(source.GetOutputPort("goal_poses"),
-                            controller.GetInputPort("goal_poses"))
-            return (controller, source.GetInputPort("goal_point_cloud"),
-                    out("camera.point_cloud_image"), poses, choice)
-        return controller, controller.GetInputPort("goal_poses"), poses, poses, choice
+        if not source.HasInputPort("goal_point_cloud"):
+            return controller, [controller.GetInputPort("goal_poses")], poses, poses, choice
+        # The goal is an image: the encoder's goal path (the estimator's, or the goal
+        # image's own poses) gives the goal poses, and the finisher reads the image too.
+        builder.Connect(source.GetOutputPort("goal_poses"), controller.GetInputPort("goal_poses"))
+        goals = [source.GetInputPort("goal_point_cloud")]
+        if controller.HasInputPort("goal_point_cloud"):
+            builder.Connect(out("camera.point_cloud_image"), controller.GetInputPort("point_cloud"))
+            goals.append(controller.GetInputPort("goal_point_cloud"))
+        return controller, goals, out("camera.point_cloud_image"), poses, choice
     if config.goal_relative.checkpoint:
         raise CheckpointMismatch(f"goal_relative.checkpoint serves a depth-only SE3-Pose-Net; "
                                  f"{model.name} is a point-space {model.net.config.family} "
@@ -307,7 +320,11 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
         builder.Connect(out(port), controller.GetInputPort(name))
     if model.joint_angles:
         builder.Connect(out("baxter.position_measured"), controller.GetInputPort("joint_angles"))
-    return (controller, controller.GetInputPort("goal_link_poses"),
+    if config.own_moves.enabled:
+        raise ValueError(f"servo own_moves serves an SE3-Pose-Net's pose servo; {model.name} is "
+                         f"a point-space {model.net.config.family} model: servo it with "
+                         "own_moves.enabled=false.")
+    return (controller, [controller.GetInputPort("goal_link_poses")],
             out("baxter.link_poses_in_camera"), None, point_model.choice)
 
 
@@ -329,11 +346,14 @@ def build_servo_diagram(station_config, model: ServoModel, servo_config: ServoCo
         station_config, meshcat=meshcat, noise_seed=noise_seed))
     if model.checkpoint is not None:
         _check_camera_placement(model, station)
-    controller, goal, goal_source, pose_output, choice = _controller(builder, station, model,
-                                                                     servo_config)
+    controller, goals, goal_source, pose_output, choice = _controller(builder, station, model,
+                                                                      servo_config)
     builder.Connect(controller.GetOutputPort("joint_velocities"),
                     station.GetInputPort("baxter.velocity_command"))
+    goal = goals[0]
     builder.ExportInput(goal, f"servo.{goal.get_name()}")
+    for other in goals[1:]:  # one goal input, read by each system that needs it
+        builder.ConnectInput(f"servo.{goal.get_name()}", other)
     for name in ("error", "done", "failed"):
         builder.ExportOutput(controller.GetOutputPort(name), f"servo.{name}")
     # Published at the controller's update times, before the updates: what each step read.
@@ -477,6 +497,9 @@ def _record(run: ServoRun, model: ServoModel, method: str, task: ServoTask,
         "max_joint_speed": float(np.abs(commands).max(initial=0.0)),
         "max_speed_change": float(np.abs(np.diff(commands, axis=0)).max(initial=0.0)),
         "iterations": state.iterations, "stop_reason": state.reason,
+        # Every controller period the run took (pose steps and the finisher's moves).
+        "steps": run.steps, "sim_time_s": run.steps * run.period,
+        **OwnMovesLogic.record(state.own_moves),
         "servo_failed": bool(state.failed),
         "model_surprise": [list(x) for x in run.surprise],
         "final_joint_error_deg": final.round(3).tolist(),
@@ -492,6 +515,13 @@ def _record(run: ServoRun, model: ServoModel, method: str, task: ServoTask,
         "control_hz": state.iterations / wall if wall > 0 else float("nan"),
         "wall_s": wall,
     }
+
+
+def step_budget(config: ServoConfig) -> int:
+    """The most controller periods a run may take: the pose step's, and the finisher's
+    (own_moves.max_steps) where it is on."""
+    return config.stop.max_steps + 1 + (config.own_moves.max_steps if config.own_moves.enabled
+                                        else 0)
 
 
 def run_task(station_config, model_name: str, method: str, task: ServoTask,
@@ -523,7 +553,7 @@ def run_task(station_config, model_name: str, method: str, task: ServoTask,
         start = time.perf_counter()
         if meshcat is not None:
             meshcat.StartRecording(frames_per_second=30.0)
-        while not run.state.done and run.steps <= config.stop.max_steps + 1:
+        while not run.state.done and run.steps <= step_budget(config):
             run.advance()
             if progress is not None:
                 progress(run)
