@@ -208,39 +208,89 @@ def run_push_task(config: StationConfig, task: PushTask,
     """Runs ``task`` closed-loop for at most ``time_limit`` s (simulated) and returns its
     record (module docstring; ``failure_class``). ``loop``: a ``PushLoop`` to reuse (one
     per controller and config)."""
-    name = controller if isinstance(controller, str) else getattr(controller, "__name__",
-                                                                  "custom")
     seed = zlib.crc32(task.name.encode())  # each task its own, repeatable, sensor noise
     loop = loop or PushLoop(config, controller, seed, meshcat)
     check_push_task(config, loop.station, task)
-    context = loop.diagram.CreateDefaultContext()
-    station_context = loop.station.GetMyMutableContextFromRoot(context)
-    controller_context = loop.controller.GetMyMutableContextFromRoot(context)
-    plant_context = loop.plant.GetMyMutableContextFromRoot(context)
+    run = _PushRun(loop, loop.diagram.CreateDefaultContext())
+    # In this order: the jittered camera renders the goal's image, which poses the scene at
+    # the goal; the start then resets it.
     if config.noise.enabled:
-        set_noise_seeds(loop.station, station_context, seed, seed + 1)
-        jitter_camera(loop.station, station_context, config.noise,
-                      np.random.default_rng(seed))
+        _seed_the_noisy_sensor(run, config, seed)
+    X_goal = _give_the_goal(run, config, task)
+    X_start = _place_at_the_start(run, config, task)
+    outcome = _simulate(run, config, time_limit)
+    record = _push_record(run, config, task, controller, time_limit, outcome, X_start, X_goal)
+    record["failure"] = failure_class(record)
+    return record
+
+
+class _PushRun:
+    """One run of a ``PushLoop``: its diagram's Context and the station's, controller's and
+    plant's Contexts inside it."""
+
+    def __init__(self, loop: PushLoop, context):
+        self.loop, self.context = loop, context
+        self.station_context = loop.station.GetMyMutableContextFromRoot(context)
+        self.controller_context = loop.controller.GetMyMutableContextFromRoot(context)
+        self.plant_context = loop.plant.GetMyMutableContextFromRoot(context)
+
+
+@dataclasses.dataclass
+class _PushOutcome:
+    """What the simulation of a run ended with."""
+
+    trajectory: list  # [t (s), x, y, yaw] of the box every LOG_PERIOD (world, m and rad)
+    time: float       # s simulated
+    lost: str         # object_lost's verdict at the end ('' while the box is fine)
+    done: bool        # the controller said it was done
+    wall: float       # s of wall clock the simulation took
+
+
+def _seed_the_noisy_sensor(run: _PushRun, config: StationConfig, seed: int) -> None:
+    """The task's own depth and command noise, and its camera jitter."""
+    set_noise_seeds(run.loop.station, run.station_context, seed, seed + 1)
+    jitter_camera(run.loop.station, run.station_context, config.noise,
+                  np.random.default_rng(seed))
+
+
+def _give_the_goal(run: _PushRun, config: StationConfig, task: PushTask) -> np.ndarray:
+    """Fixes the controller's goal inputs (the goal scene's point cloud, the arm's goal)
+    and hands it the box's goal pose where it takes one; returns that pose (world)."""
+    loop, context = run.loop, run.context
     X_goal = object_pose(config, task.object_goal)
     if loop.goal_inputs:
-        cloud, _ = goal_depth_image(loop.station, station_context, task, config)
+        # Rendered before the start is placed: goal_depth_image poses the scene at the goal.
+        cloud, _ = goal_depth_image(loop.station, run.station_context, task, config)
         for port in loop.goal_inputs:
             port = loop.diagram.get_input_port(port)
             port.FixValue(context, cloud if port.get_name() == "goal_point_cloud"
                           else np.asarray(task.arm_goal, float))
     if hasattr(loop.controller, "set_goal"):
-        loop.controller.set_goal(controller_context, X_goal)
-    set_arm_positions(loop.station, station_context, task.arm_start)
+        loop.controller.set_goal(run.controller_context, X_goal)
+    return X_goal
+
+
+def _place_at_the_start(run: _PushRun, config: StationConfig, task: PushTask) -> np.ndarray:
+    """The arm at rest at the task's start, the box at its start pose; returns that pose."""
+    set_arm_positions(run.loop.station, run.station_context, task.arm_start)
     X_start = object_pose(config, task.object_start)
-    set_object_pose(loop.plant, plant_context, X_start)
-    simulator = Simulator(loop.diagram, context)
+    set_object_pose(run.loop.plant, run.plant_context, X_start)
+    return X_start
+
+
+def _simulate(run: _PushRun, config: StationConfig, time_limit: float) -> _PushOutcome:
+    """Advances the loop ``LOG_PERIOD`` at a time, logging the box's pose, until the time
+    limit, the box is lost or the controller is done (then ``SETTLE_TIME`` more, for the
+    box to come to rest); into a Meshcat replay where the loop has a Meshcat."""
+    loop = run.loop
+    simulator = Simulator(loop.diagram, run.context)
     simulator.Initialize()
     trajectory, lost, done = [], "", False
     t = 0.0
     start = time.perf_counter()
 
     def log(t):
-        X = object_pose_in_world(loop.plant, plant_context)
+        X = object_pose_in_world(loop.plant, run.plant_context)
         trajectory.append([round(t, 3), *np.round(table_pose(X), 5).tolist()])
         return X
 
@@ -254,7 +304,7 @@ def run_push_task(config: StationConfig, task: PushTask,
         X = log(t)
         lost = object_lost(config, X)
         done = loop.has_done and loop.controller.GetOutputPort("done").Eval(
-            controller_context)[0] > 0.5
+            run.controller_context)[0] > 0.5
         if lost or done:
             break
     if done:
@@ -266,7 +316,19 @@ def run_push_task(config: StationConfig, task: PushTask,
     if loop.meshcat is not None:
         loop.meshcat.StopRecording()
         loop.meshcat.PublishRecording()
-    X_final = object_pose_in_world(loop.plant, plant_context)
+    return _PushOutcome(trajectory, t, lost, done, wall)
+
+
+def _push_record(run: _PushRun, config: StationConfig, task: PushTask,
+                 controller: str | ControllerBuilder, time_limit: float,
+                 outcome: _PushOutcome, X_start, X_goal) -> dict:
+    """The run's record (module docstring), all but its ``failure`` class: the box's errors
+    at the end and at the start, and what the controller reports of itself."""
+    loop, controller_context = run.loop, run.controller_context
+    name = controller if isinstance(controller, str) else getattr(controller, "__name__",
+                                                                  "custom")
+    t, lost, done = outcome.time, outcome.lost, outcome.done
+    X_final = object_pose_in_world(loop.plant, run.plant_context)
     distance, angle = planar_error(X_final, X_goal)
     distance0, angle0 = planar_error(X_start, X_goal)
     steps = loop.controller.step_seconds(controller_context) \
@@ -289,18 +351,17 @@ def run_push_task(config: StationConfig, task: PushTask,
         "step_ms_mean": float(1e3 * np.mean(steps)) if steps else float("nan"),
         "step_ms_max": float(1e3 * np.max(steps)) if steps else float("nan"),
         "steps": len(steps),
-        "wall_s": wall,
+        "wall_s": outcome.wall,
         "final_object": np.round(table_pose(X_final), 5).tolist(),
         "goal_object": list(task.object_goal),
         # [t (s), x, y, yaw] of the box every LOG_PERIOD (world, m and rad)
-        "trajectory": trajectory,
+        "trajectory": outcome.trajectory,
     }
     planner = getattr(loop.controller, "planner", None)
     if planner is not None and hasattr(planner, "evaluations"):
         record["model_evaluations"] = list(planner.evaluations)
         # (cost before the push, the cost the model predicted after it), m + 0.1 rad
         record["model_costs"] = [list(c) for c in planner.costs]
-    record["failure"] = failure_class(record)
     return record
 
 
