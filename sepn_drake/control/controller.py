@@ -34,10 +34,11 @@ class _Controller(LeafSystem):
     Once done, the state is latched: zero velocity, the inputs no longer read. A subclass
     declares its inputs and forms the residual from them (``_residuals``)."""
 
-    def __init__(self, config: ServoConfig, logic: ServoLogic | None = None):
+    def __init__(self, config: ServoConfig, logic: ServoLogic | None = None,
+                 initial: ServoState | None = None):
         super().__init__()
         self._logic = logic or ServoLogic(config)
-        self._state = self.DeclareAbstractState(AbstractValue.Make(ServoState()))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(initial or ServoState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
         outputs = {"joint_velocities": (NUM_JOINTS, lambda s: s.command),
                    "error": (1, lambda s: [s.error]),
@@ -92,7 +93,19 @@ class PoseController(_Controller):
 
     def __init__(self, transition, config: ServoConfig, logic: ServoLogic | None = None,
                  metric=None, image_shape=None):
-        super().__init__(config, logic)
+        own_moves = initial = None
+        if config.own_moves.enabled:
+            if image_shape is None:
+                raise ValueError("servo own_moves reads the model image: give the "
+                                 "PoseController its image_shape (H, W), or servo with "
+                                 "own_moves.enabled=false.")
+            own_moves = OwnMovesLogic(config.own_moves, config.controlled_joints,
+                                      config.u_max, config.rate_hz)
+            if config.own_moves.first:  # the finisher alone, from where the arm starts
+                initial = ServoState(own_moves=own_moves.start(int(np.prod(image_shape))),
+                                     reason="pose step: skipped (own_moves.first)")
+        super().__init__(config, logic, initial)
+        self._own_moves = own_moves
         self._transition = transition
         self._metric = metric
         self._shape = (transition.num_poses, 3, 4)
@@ -100,14 +113,7 @@ class PoseController(_Controller):
         self._poses = self.DeclareAbstractInputPort("poses", blank)
         self._goal = self.DeclareAbstractInputPort("goal_poses", blank)
         # The finisher (config.own_moves) reads the model image and the goal image itself.
-        self._own_moves = None
-        if config.own_moves.enabled:
-            if image_shape is None:
-                raise ValueError("servo own_moves reads the model image: give the "
-                                 "PoseController its image_shape (H, W), or servo with "
-                                 "own_moves.enabled=false.")
-            self._own_moves = OwnMovesLogic(config.own_moves, config.controlled_joints,
-                                            config.u_max, config.rate_hz)
+        if own_moves is not None:
             cloud = AbstractValue.Make(np.zeros((3, *image_shape), np.float32))
             self._cloud = self.DeclareAbstractInputPort("point_cloud", cloud)
             self._goal_cloud = self.DeclareAbstractInputPort("goal_point_cloud", cloud)

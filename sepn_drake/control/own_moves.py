@@ -32,6 +32,9 @@ class OwnMovesConfig:
     # On for depth-only SE3-Pose-Nets (closed_loop.servo_config_for); false: the pose
     # step alone, as before.
     enabled: bool = False
+    # Start with the finisher, the pose step skipped: the finisher measured alone
+    # (scripts/evaluate.py --own-moves), never a servo's setting.
+    first: bool = False
     # The pose step hands over when one of its stop rules fires (converged, maximum
     # steps, rises; not a failed observation), or when its error has made no new best for
     # stall_steps steps while below handoff_below x the initial error (0: stop rules only).
@@ -52,27 +55,32 @@ class OwnMovesConfig:
     # controlled joint); no round moves the centre more than max_round_step_deg.
     stop_deg: float = 0.2
     max_round_step_deg: float = 3.0
-    # Periods the finisher and the recovery may use together (30 Hz: 45 s).
-    max_steps: int = 1350
-    # The far-stall recovery: fires when the first round's forward-model residual on the
-    # goal image is more than far_ratio times that on its own samples.
+    # Periods the finisher and the recovery may use together (30 Hz: 80 s).
+    max_steps: int = 2400
+    # Rounds before the finisher may stop on its estimate (one round's read-out can be off).
+    min_rounds: int = 2
+    # The far-stall recovery: fires when the forward-model residual on the goal image is
+    # more than far_ratio times that on the round's own samples after the first round, or
+    # more than end_ratio times where the finisher would stop: the goal image is not
+    # explained where it stands.
     recover: bool = True
     far_ratio: float = 4.0
+    end_ratio: float = 2.0
     # Anchors along each of anchor_joints (0-based, s0..w2; w0 then w1), spacing and
     # span (+-) in degrees; at each, anchor_moves moves of up to anchor_radius_deg.
     anchor_joints: list[int] = dataclasses.field(default_factory=lambda: [4])
     anchor_spacing_deg: list[float] = dataclasses.field(default_factory=lambda: [15.0])
     anchor_span_deg: list[float] = dataclasses.field(default_factory=lambda: [90.0])
-    anchor_moves: int = 20
+    anchor_moves: int = 12
     anchor_radius_deg: float = 2.0
     seed: int = 0
 
     def validate(self) -> None:
-        for name in ("moves", "rounds", "anchor_moves", "max_steps"):
+        for name in ("moves", "rounds", "min_rounds", "anchor_moves", "max_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"servo own_moves.{name} ({getattr(self, name)}) must be >= 1.")
         for name in ("radius_deg", "window_deg", "stop_deg", "max_round_step_deg",
-                     "far_ratio", "anchor_radius_deg"):
+                     "far_ratio", "end_ratio", "anchor_radius_deg"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"servo own_moves.{name} ({getattr(self, name)}) must be > 0.")
         if self.settle_steps < 0 or self.stall_steps < 0:
@@ -105,7 +113,8 @@ class OwnMovesState:
     steps: int = 0  # periods used
     rounds: int = 0
     # The far-stall test (first round) and the recovery's anchors.
-    far_ratio: float = float("nan")
+    far_ratio: float = float("nan")  # after the first round
+    end_ratio: float = float("nan")  # after the latest round
     recovered: bool = False
     anchors: np.ndarray = None  # (A, J) rad
     anchor_scores: np.ndarray = None  # (A,)
@@ -237,16 +246,22 @@ class OwnMovesLogic:
             return s
         X, Y = self._samples(s, c.window_deg)
         s.rounds += 1
-        if s.rounds == 1 and c.recover and not s.recovered:
-            goal_residual, own = forward_residuals(X, Y - s.centre, goal)
-            s.far_ratio = goal_residual / max(own, 1e-12)
-            if s.far_ratio > c.far_ratio:
-                return self._start_anchors(s, 0)
+        goal_residual, own = forward_residuals(X, Y - s.centre, goal)
+        s.end_ratio = goal_residual / max(own, 1e-12)
+        if s.rounds == 1:
+            s.far_ratio = s.end_ratio
+        far = c.recover and not s.recovered
+        if far and s.rounds == 1 and s.far_ratio > c.far_ratio:
+            return self._start_anchors(s, 0)
         estimate = ridge_readout(X, Y, goal, c.ridges)
         step = estimate - s.centre
         s.estimate_deg = float(np.degrees(np.max(np.abs(step))))
         limit = np.radians(c.max_round_step_deg)
-        if s.estimate_deg < c.stop_deg or s.rounds >= c.rounds:
+        stopping = (s.estimate_deg < c.stop_deg and s.rounds >= c.min_rounds) \
+            or s.rounds >= c.rounds
+        if stopping and far and s.end_ratio > c.end_ratio:
+            return self._start_anchors(s, 0)
+        if stopping:
             s.mode, s.target = "final", s.centre + np.clip(step, -limit, limit)
             s.sample_pending = False
             return s
@@ -299,5 +314,6 @@ class OwnMovesLogic:
             return {"own_moves_fired": False}
         return {"own_moves_fired": True, "own_moves_steps": s.steps,
                 "own_moves_rounds": s.rounds, "own_moves_samples": s.draws,
-                "own_moves_far_ratio": s.far_ratio, "own_moves_recovered": s.recovered,
+                "own_moves_far_ratio": s.far_ratio, "own_moves_end_ratio": s.end_ratio,
+                "own_moves_recovered": s.recovered,
                 "own_moves_estimate_deg": s.estimate_deg}

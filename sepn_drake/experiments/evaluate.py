@@ -9,6 +9,9 @@ the servo's own: the pose resolution of the encoder near a development set's goa
 Without ``--data`` only the pose resolution near the goals of ``--resolution-tasks`` (a
 development task set, never diagrams/tasks.yaml) is measured; ``--resolution-tasks ''``
 skips it.
+
+``--own-moves TASKS`` measures the finisher and its far-stall recovery alone at the goals
+of a task file, clean and noisy (``own_moves_eval``: ``own_moves.md`` in ``--out``/<checkpoint>).
 """
 
 import argparse
@@ -22,6 +25,21 @@ from ..learning.checkpoints import CheckpointError
 from ..learning.evaluation import evaluate
 from ..task_set import TaskError
 from .encoder_resolution import write_resolution
+
+
+def _own_moves(args) -> None:
+    from ..sim.station import joint_limits, make_station
+    from .own_moves_eval import write_own_moves
+
+    try:
+        limits = joint_limits(make_station(load_station_config(args.config)))
+        for checkpoint in args.checkpoints:
+            out = Path(args.out) / Path(checkpoint).stem
+            write_own_moves(checkpoint, args.own_moves, out, args.own_moves_conditions,
+                            workers=args.workers, limits=limits)
+            print(f"wrote own_moves.md, own_moves.json in {out}")
+    except (CheckpointError, ConfigError, TaskError) as e:
+        sys.exit(f"evaluate.py: error: {e}")
 
 
 def main(argv=None) -> None:
@@ -42,7 +60,16 @@ def main(argv=None) -> None:
                         "encoders (python -m sepn_drake.learning.goal_relative)")
     parser.add_argument("--readout-samples", type=int, default=120,
                         help="renders a goal for the read-out and the slopes")
+    parser.add_argument("--own-moves", default="",
+                        help="a task file: measure the finisher from starts U(+-2, 5, 10 deg) "
+                        "about its goals, and the recovery from far stalls (own_moves_eval)")
+    parser.add_argument("--own-moves-conditions", nargs="+", default=["sim", "noisy"],
+                        help="station configs in diagrams/ (sim, noisy) or files")
+    parser.add_argument("--workers", type=int, default=1, help="processes for --own-moves")
     args = parser.parse_args(argv)
+    if args.own_moves:
+        _own_moves(args)
+        return
     test_sets = {"clean": args.data} if args.data else {}
     if args.noisy_data:
         test_sets["noisy"] = args.noisy_data
