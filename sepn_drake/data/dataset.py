@@ -115,6 +115,21 @@ def batches(dataset, indices, batch_size: int = 16):
         yield collate([dataset[int(j)] for j in indices[i:i + batch_size]])
 
 
+def _check_split_and_step(split: str | None, step: int) -> None:
+    if split is not None and split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS} or None, got {split!r}.")
+    if step < 1:
+        raise ValueError(f"step must be >= 1 frame, got {step}.")
+
+
+def _object_turns(first: dict) -> int:
+    """An object scene's box: the turns its pose labels are taken among (its symmetric
+    equivalents); 0 without an object."""
+    scene = yaml.safe_load(first["config_yaml"]).get("object")
+    return 0 if scene is None else object_scene.symmetric_turns(
+        ObjectConfig(size=list(scene.get("size", ObjectConfig().size))))
+
+
 class FramePairDataset(Dataset):
     """Frame pairs (t, t+step) of the shards in ``root`` (a directory or one shard file).
 
@@ -127,10 +142,7 @@ class FramePairDataset(Dataset):
                  fractions=DEFAULT_FRACTIONS, split_seed: int = 0, skip_bad: bool = False,
                  depth_noise=None, noise_fraction: float = 1.0, noise_seed: int = 0,
                  cache: bool = False):
-        if split is not None and split not in SPLITS:
-            raise ValueError(f"split must be one of {SPLITS} or None, got {split!r}.")
-        if step < 1:
-            raise ValueError(f"step must be >= 1 frame, got {step}.")
+        _check_split_and_step(split, step)
         self.root = Path(root)
         self.split = split
         self.step = step
@@ -141,22 +153,44 @@ class FramePairDataset(Dataset):
             depth_noise, noise_fraction, noise_seed
         metas = _readable_metadata(self.root, skip_bad)
         first = next(iter(metas.values()))
+        self._read_camera(first)
+        if depth_noise is not None and noise_fraction > 0:
+            self._check_noisy_copies(metas)
+        self.dt = step / self._fps
+        self.metadata = self._describe(metas, first, fractions)
+        self._paths = list(metas)
+        self._object_turns = _object_turns(first)
+        # The frame cache (frame_cache.py): the same values, read without inflating them.
+        self.cache = cache
+        if cache:
+            self._check_frame_caches()
+        self._index_pairs(metas, fractions, split_seed)
+        self._files = {}
+        self._groups = {}  # trajectory number -> its open datasets
+        self._pid = os.getpid()
+
+    def _read_camera(self, first: dict) -> None:
+        """The model's and the sensor's intrinsics and the frame rate the shards hold."""
         self.intrinsics = Intrinsics(**json.loads(first["intrinsics"]))
         self.resolution = (self.intrinsics.height, self.intrinsics.width)
         self._fps = float(first["fps"])
         self.sensor_intrinsics = Intrinsics(**json.loads(first["sensor_intrinsics"]))
-        if depth_noise is not None and noise_fraction > 0 and not all(
-                m.get("noisy_copy", False) for m in metas.values()):
+
+    def _check_noisy_copies(self, metas: dict[Path, dict]) -> None:
+        if not all(m.get("noisy_copy", False) for m in metas.values()):
             raise ShardError(
-                f"Noise augmentation (depth_noise_fraction {noise_fraction}) reads the noisy "
-                f"copy that shards recorded with recording.noisy_copy: true hold, and the "
-                f"shards in {self.root} have none. Recollect them with that setting (as "
+                f"Noise augmentation (depth_noise_fraction {self.noise_fraction}) reads the "
+                f"noisy copy that shards recorded with recording.noisy_copy: true hold, and "
+                f"the shards in {self.root} have none. Recollect them with that setting (as "
                 "diagrams/sim.yaml has it), or set depth_noise_fraction: 0.")
-        self.dt = step / self._fps
-        self.metadata = {
+
+    def _describe(self, metas: dict[Path, dict], first: dict, fractions) -> dict:
+        """``metadata``: what the shards were recorded with and what this dataset takes of
+        them (its trajectory and pair counts are added once the pairs are indexed)."""
+        return {
             "shards": [str(p) for p in metas],
             "fps": self._fps,
-            "step": step,
+            "step": self.step,
             "dt": self.dt,
             "sensor_resolution": (self.sensor_intrinsics.height, self.sensor_intrinsics.width),
             "camera_pose": np.asarray(first["camera_pose"], float),
@@ -166,23 +200,22 @@ class FramePairDataset(Dataset):
             "config_yaml": first["config_yaml"],
             "package_version": first["package_version"],
             "seeds": sorted({int(m["seed"]) for m in metas.values()}),
-            "split": split,
+            "split": self.split,
             "fractions": tuple(fractions),
         }
-        self._paths = list(metas)
-        # An object scene's box: its pose labels among its symmetric equivalents.
-        scene = yaml.safe_load(first["config_yaml"]).get("object")
-        self._object_turns = 0 if scene is None else object_scene.symmetric_turns(
-            ObjectConfig(size=list(scene.get("size", ObjectConfig().size))))
-        # The frame cache (frame_cache.py): the same values, read without inflating them.
-        self.cache = cache
-        if cache:
-            stale = [p for p in self._paths if not frame_cache.is_current(p)]
-            if stale:
-                raise ShardError(
-                    f"{len(stale)} of the {len(self._paths)} shards in {self.root} have no "
-                    f"current frame cache (first: {stale[0].name}): build it with python -m "
-                    f"sepn_drake.data.frame_cache {self.root}, or train without data_cache.")
+
+    def _check_frame_caches(self) -> None:
+        stale = [p for p in self._paths if not frame_cache.is_current(p)]
+        if stale:
+            raise ShardError(
+                f"{len(stale)} of the {len(self._paths)} shards in {self.root} have no "
+                f"current frame cache (first: {stale[0].name}): build it with python -m "
+                f"sepn_drake.data.frame_cache {self.root}, or train without data_cache.")
+
+    def _index_pairs(self, metas: dict[Path, dict], fractions, split_seed: int) -> None:
+        """The split's trajectories and the index of each one's first pair; a split without
+        pairs is an error."""
+        split, step = self.split, self.step
         self._trajectories = []  # (shard number, group name, frames)
         for s, (path, meta) in enumerate(metas.items()):
             for name, frames in meta["trajectories"].items():
@@ -202,9 +235,6 @@ class FramePairDataset(Dataset):
                 "trajectories (the split is by trajectory), or choose other fractions.")
         self.metadata["trajectories"] = len(self._trajectories)
         self.metadata["pairs"] = int(self._offsets[-1])
-        self._files = {}
-        self._groups = {}  # trajectory number -> its open datasets
-        self._pid = os.getpid()
 
     def __len__(self) -> int:
         return int(self._offsets[-1])
