@@ -1,5 +1,6 @@
 """The object scene: a box on a table in the arm's plant (sepn_drake.sim.object_scene)."""
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -16,17 +17,78 @@ PUSH = DIAGRAMS_DIR / "push.yaml"
 FINGERPRINT = Path(__file__).parents[1] / "data" / "arm_only_fingerprint.json"
 
 
-def test_arm_only_recording_is_bit_for_bit_what_it_was_before_the_object():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("fp", FINGERPRINT.with_suffix(".py"))
+def _fingerprint_module():
+    spec = importlib.util.spec_from_file_location("arm_only_fingerprint",
+                                                  FINGERPRINT.with_suffix(".py"))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    now = module.fingerprint()
-    before = json.loads(FINGERPRINT.read_text())
-    assert sorted(now) == sorted(before)
-    changed = [k for k in before if now[k] != before[k]]
-    assert not changed, f"arm-only recording changed in {changed}"
+    return module
+
+
+FP = _fingerprint_module()
+
+
+@pytest.fixture(scope="module")
+def arm_only():
+    """The fingerprint's 8 frames, recorded by today's code; and the stored fingerprint."""
+    return FP.record(), json.loads(FINGERPRINT.read_text())
+
+
+def test_arm_only_recording_is_what_it_was_before_the_object(arm_only):
+    """Labels, integers and metadata bit for bit; floats within 8 float32 ulps of their
+    size (tests/data/arm_only_fingerprint.py says why: the mesh cache a CPU builds)."""
+    recording, stored = arm_only
+    assert FP.differences(recording, stored) == {}
+
+
+def _moved_further(recording, metres):
+    """The points of the recording's least-seen link moved ``metres`` further along their
+    rays: what that link's surface moved as far back from the camera would record."""
+    parts = recording["parts"]
+    counts = np.bincount(parts.ravel(), minlength=8)[1:8]
+    link = 1 + int(np.argmin(np.where(counts > 0, counts, counts.max() + 1)))
+    points = recording["points"].copy()
+    for t in range(len(points)):
+        on = (parts[t] == link) & (points[t, 2] > 0)
+        points[t][:, on] *= (points[t, 2, on] + metres) / points[t, 2, on]
+    return {**recording, "points": points}
+
+
+def _label_flipped(recording):
+    parts = recording["parts"].copy()
+    parts[3, 30, 40] = (parts[3, 30, 40] + 1) % 8
+    return {**recording, "parts": parts}
+
+
+def _link_moved(recording, metres):
+    poses = recording["link_poses"].copy()
+    poses[:, 6, 0, 3] += metres
+    return {**recording, "link_poses": poses}
+
+
+def _rounded(recording, ulps):
+    """Every float32 value moved ``ulps`` float32 spacings up: the size of what another
+    CPU's mesh cache changes (1 or 2 ulps, on a few values)."""
+    out = dict(recording)
+    for name, value in recording.items():
+        if isinstance(value, np.ndarray) and value.dtype == np.float32:
+            for _ in range(ulps):
+                value = np.nextafter(value, np.float32(np.inf))
+            out[name] = value
+    return out
+
+
+def test_a_real_change_fails_the_check(arm_only):
+    """1e-4 m on the least-seen link's points, one label, or 1e-4 m in a link's pose
+    fails; every float32 value 2 ulps off (the rounding another CPU gives) passes."""
+    recording, stored = arm_only
+    further = FP.differences(_moved_further(recording, 1e-4), stored)
+    assert list(further) == ["points"]
+    # ... by far: its per-label sums are off by tens of tolerances.
+    assert FP.measure(_moved_further(recording, 1e-4), stored)["points"]["sums"] > 30
+    assert "parts" in FP.differences(_label_flipped(recording), stored)
+    assert list(FP.differences(_link_moved(recording, 1e-4), stored)) == ["link_poses"]
+    assert FP.differences(_rounded(recording, 2), stored) == {}
 
 
 def test_the_station_shows_the_object_as_its_own_part(push_config, push_station):
