@@ -61,13 +61,13 @@ def without_wall_clock(record):
 
 
 def jsonl_digest(path: Path) -> str:
+    # Keys in the file's order: a record's field order is part of its bytes.
     records = [without_wall_clock(json.loads(line)) for line in path.read_text().splitlines()]
-    return sha(json.dumps(records, sort_keys=True).encode())
+    return sha(json.dumps(records).encode())
 
 
 def json_digest(path: Path) -> str:
-    return sha(json.dumps(without_wall_clock(json.loads(path.read_text())),
-                          sort_keys=True).encode())
+    return sha(json.dumps(without_wall_clock(json.loads(path.read_text()))).encode())
 
 
 def csv_digest(path: Path) -> str:
