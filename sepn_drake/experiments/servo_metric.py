@@ -3,8 +3,8 @@ its measure.
 
 Near a goal an SE3-Pose-Net's pose map is bumpy at the scale of a degree; weighting the
 residual by the inverse of the encoder's local residual covariance there resolves the
-joints far better than plain least squares (``../shared/notes/local-readout.md``, "A
-metric for the pose error"), but that covariance depends on where the arm is. So:
+joints far better than plain least squares (``studies/servo_metric/README.md``, "Why a
+metric: whitening at the goal"), but that covariance depends on where the arm is. So:
 
 - ``build``: at B bank configurations drawn from the station's data distribution
   (``sampling``; every link in view as ``tasks._task_set`` keeps them; a seed of its own,

@@ -3,8 +3,9 @@ gives how far the links are from the goal, where the servo needs it most precise
 
 An SE3-Pose-Net's encoder maps each image to poses on its own; near a goal the servo's
 error is the difference of two such maps, and the map is bumpy at the scale of a degree
-(``../shared/notes/local-readout.md``). The depth holds the last degrees (a linear
-read-out per goal gets w0 to ~0.2 degrees), but which pixels hold them depends on the goal,
+(``studies/goal_relative/README.md``, "The method behind it: the local read-out"). The
+depth holds the last degrees (a linear read-out per goal gets w0 to ~0.2 degrees, and no
+single map does it for every goal), but which pixels hold them depends on the goal,
 so this net reads both images and combines them nonlinearly:
 
     input   goal depth, current depth, (current - goal) x diff_scale    (3, H, W)

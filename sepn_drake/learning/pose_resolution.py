@@ -143,10 +143,10 @@ def local_readout(dq: np.ndarray, features: np.ndarray, ridges=RIDGES) -> dict:
     the goal; pixels or poses) gives the joints' moves ``dq`` (G, N, j): at each goal a
     ridge regression from the features' change (centred, one global scale) to dq, fit on
     one half of the moves and tested on the other, the best of ``ridges`` per joint (the
-    method of ``../shared/notes/local-readout.md``). ``rms_deg`` and ``worst_rms_deg``:
-    per joint, the median and the worst over the goals. As in the note, the ridge is the
-    best of seven on the test half itself: a slightly optimistic bound, the same for every
-    row it is compared with."""
+    method and its numbers: ``studies/goal_relative/README.md``, "The method behind it:
+    the local read-out"). ``rms_deg`` and ``worst_rms_deg``: per joint, the median and
+    the worst over the goals. As there, the ridge is the best of seven on the test half
+    itself: a slightly optimistic bound, the same for every row it is compared with."""
     per_goal = []
     for d, f in zip(dq, features):
         x = (f[1:] - f[0]).astype(np.float64).reshape(len(d), -1)

@@ -36,3 +36,16 @@ def test_every_file_a_page_names_exists(page):
         if target and not any((base / target).exists() for base in bases):
             missing.append(target)
     assert not missing, f"{page.relative_to(REPO)} names files that do not exist: {missing}"
+
+
+def test_nothing_cites_files_outside_the_repository():
+    """A user's clone has only the repository: no page, module, script or config may send
+    its reader to the notes in a shared folder beside it."""
+    outside = re.compile(r"\.\./shared\b|(?<![\w/.])shared/note[s]\b")  # not matching itself
+    files = [p for top in ("README.md", "docs", "sepn_drake", "scripts", "examples",
+                           "studies", "tests", "configs", "diagrams", "models", ".ci")
+             for p in ([REPO / top] if (REPO / top).is_file() else (REPO / top).rglob("*"))
+             if p.is_file() and p.suffix in {".md", ".py", ".yaml", ".sh", ".toml", ""}]
+    citing = [str(p.relative_to(REPO)) for p in files
+              if outside.search(p.read_text(errors="ignore"))]
+    assert not citing, f"these cite files outside the repository: {citing}"
