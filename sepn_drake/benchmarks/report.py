@@ -23,6 +23,8 @@ GOALS = {
     # The servo with the goal-relative estimator beside the encoder (issue 33).
     "control_hz_sepn_60x80_goal_relative": ">= 300",
     "loop_hz_240x320_to_60x80_goal_relative": ">= 60",
+    # The loop while the finisher moves (issue 39).
+    "loop_hz_240x320_to_60x80_own_moves": ">= 60",
     "servo_resize_ms_240x320_to_60x80": "<= 0.5",
     "servo_resize_ms_240x320_to_120x160": "<= 1",
 }

@@ -275,6 +275,16 @@ def _loop_rows(quick: bool) -> dict[str, Row]:
             table[f"{name}_{res}"] = Row(lambda h=h, w=w, k=key, e=extra: 1000 / parts(h, w, e)[k],
                                          "auto", "eager")
         table[f"loop_hz_{res}"].note = lambda h=h, w=w, e=extra: bound(h, w, e)
+    # The loop while the finisher (own_moves) moves: its rate, the finisher's share of a
+    # period, and the ms of a period that fits the read-out.
+    own = functools.cache(lambda: loop_timing.own_moves_parts(
+        SIM, 60, 80, (240, 320), 60 if quick else 300))
+    for part in (*loop_timing.OWN_MOVES_PARTS, "total", "fit"):
+        table[f"loop_ms_{part}_240x320_to_60x80_own_moves"] = Row(
+            lambda p=part: own()[p], "-", "-")
+    table["loop_hz_240x320_to_60x80_own_moves"] = Row(lambda: 1000 / own()["total"], "-", "-")
+    table["loop_hz_240x320_to_60x80_own_moves"].note = lambda: (
+        f"the finisher's step {own()['share']:.0%} of the mean period")
     return table
 
 

@@ -129,12 +129,17 @@ class PoseController(_Controller):
             current = dataclasses.replace(new, done=False, failed=False,
                                           reason=f"pose step: {new.reason}",
                                           own_moves=self._own_moves.start(self._pixels))
-        images = [port.Eval(context) for port in (self._cloud, self._goal_cloud)]
-        problem = next(filter(None, map(point_cloud_problem, images)), "")
-        if problem:
-            return self._logic.stop(current, f"bad observation: {problem}", failed=True)
-        own, u, done, reason = self._own_moves.step(
-            current.own_moves, images[0][2].ravel(), images[1][2].ravel())
+        def images():  # read (and rendered) only in the periods that take an image
+            clouds = [port.Eval(context) for port in (self._cloud, self._goal_cloud)]
+            problem = next(filter(None, map(point_cloud_problem, clouds)), "")
+            if problem:
+                raise BadObservation(problem)
+            return clouds[0][2].ravel(), clouds[1][2].ravel()
+
+        try:
+            own, u, done, reason = self._own_moves.step(current.own_moves, images)
+        except BadObservation as e:
+            return self._logic.stop(current, f"bad observation: {e}", failed=True)
         command = np.zeros(NUM_JOINTS)
         command[self._logic.joints] = u
         new = dataclasses.replace(current, own_moves=own, command=command)

@@ -45,6 +45,9 @@ class OwnMovesConfig:
     moves: int = 20
     radius_deg: float = 1.0
     window_deg: float = 2.0
+    # The read-out fits the samples of the last memory_rounds rounds only: under late and
+    # noisy commands the arm drifts from the summed commands, and older labels drift most.
+    memory_rounds: int = 1
     rounds: int = 10
     # Periods at zero velocity after a move before its image is read (the arm settles; a
     # noisy station delivers the command a frame late).
@@ -76,7 +79,8 @@ class OwnMovesConfig:
     seed: int = 0
 
     def validate(self) -> None:
-        for name in ("moves", "rounds", "min_rounds", "anchor_moves", "max_steps"):
+        for name in ("moves", "rounds", "min_rounds", "memory_rounds", "anchor_moves",
+                     "max_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"servo own_moves.{name} ({getattr(self, name)}) must be >= 1.")
         for name in ("radius_deg", "window_deg", "stop_deg", "max_round_step_deg",
@@ -107,6 +111,7 @@ class OwnMovesState:
     sample_pending: bool = False
     X: np.ndarray = None  # (capacity, pixels) float32: the kept images' depth
     Y: np.ndarray = None  # (capacity, J) float64: their relative commanded positions
+    R: np.ndarray = None  # (capacity,) int: the round each was taken in
     n: int = 0  # samples kept (a ring over capacity)
     moves_left: int = 0
     draws: int = 0  # moves drawn so far (each its own seeded draw)
@@ -163,15 +168,17 @@ def forward_residuals(X: np.ndarray, D: np.ndarray, x_goal: np.ndarray) -> tuple
 
 
 class OwnMovesLogic:
-    """One period of the finisher: ``step(state, image, goal_image)`` -> (state, the
-    controlled joints' velocities (rad/s), done, reason)."""
+    """One period of the finisher: ``step(state, images)`` -> (state, the controlled
+    joints' velocities (rad/s), done, reason); ``images()`` gives (the model image's depth,
+    the goal image's), flattened, and is called only in the periods that read them (a
+    moving or settling period renders nothing)."""
 
     def __init__(self, config: OwnMovesConfig, joints, u_max: float, rate_hz: float):
         config.validate()
         self.config, self.joints = config, np.asarray(joints)
         self.u_max, self.dt = u_max, 1.0 / rate_hz
         # A round's samples, the recovery's anchor samples and the arrival at each centre.
-        self.capacity = max(2 * config.moves + 2, config.anchor_moves + 1)
+        self.capacity = max(config.memory_rounds * (config.moves + 2), config.anchor_moves + 1)
         self.anchor_axes = []
         for joint in config.anchor_joints:
             if joint not in set(self.joints.tolist()):
@@ -184,12 +191,13 @@ class OwnMovesLogic:
         J = len(self.joints)
         s = OwnMovesState(rel=np.zeros(J), target=np.zeros(J), centre=np.zeros(J),
                           X=np.zeros((self.capacity, pixels), np.float32),
-                          Y=np.zeros((self.capacity, J)), sample_pending=True,
+                          Y=np.zeros((self.capacity, J)), R=np.zeros(self.capacity, int),
+                          sample_pending=True,
                           moves_left=self.config.moves,
                           settle_left=self.config.settle_steps)  # the last step's move ends
         return s
 
-    def step(self, state: OwnMovesState, image: np.ndarray, goal: np.ndarray) -> tuple:
+    def step(self, state: OwnMovesState, images) -> tuple:
         c = self.config
         s = dataclasses.replace(state, rel=state.rel.copy(), target=state.target.copy(),
                                 centre=state.centre.copy())
@@ -210,23 +218,25 @@ class OwnMovesLogic:
             return s, zero, False, ""
         if s.mode == "final":
             return s, zero, True, f"own moves: finished ({s.estimate_deg:.2f} deg estimated)"
+        image, goal = images()
         if s.sample_pending:
             self._keep(s, image)
         return self._next(s, np.asarray(goal, np.float64)), zero, False, ""
 
     def _keep(self, s: OwnMovesState, image) -> None:
         i = s.n % self.capacity
-        s.X = s.X.copy()
-        s.Y = s.Y.copy()
-        s.X[i], s.Y[i] = image, s.rel
+        s.X, s.Y, s.R = s.X.copy(), s.Y.copy(), s.R.copy()
+        s.X[i], s.Y[i], s.R[i] = image, s.rel, s.rounds
         s.n += 1
         s.sample_pending = False
 
     def _samples(self, s: OwnMovesState, radius_deg: float) -> tuple:
-        """The kept samples within ``radius_deg`` (every joint) of the centre."""
+        """The kept samples of the last memory_rounds rounds within ``radius_deg`` (every
+        joint) of the centre."""
         n = min(s.n, self.capacity)
         X, Y = s.X[:n], s.Y[:n]
-        near = np.max(np.abs(Y - s.centre), axis=1) <= np.radians(radius_deg) + 1e-9
+        near = (np.max(np.abs(Y - s.centre), axis=1) <= np.radians(radius_deg) + 1e-9) \
+            & (s.R[:n] > s.rounds - self.config.memory_rounds)
         return X[near], Y[near]
 
     def _move(self, s: OwnMovesState, radius_deg: float) -> None:

@@ -408,6 +408,8 @@ class ServoRun:
             if not state.done:  # a step that computed a command
                 self.compute_ms.append(state.compute_ms)
                 self.commands.append(state.command)
+        elif state.own_moves is not None and not state.done:  # the finisher's move
+            self.commands.append(state.command)
         if state.surprise_count > len(self.surprise):
             self.surprise.append(state.surprise)
 

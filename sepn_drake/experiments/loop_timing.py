@@ -102,3 +102,73 @@ def bounding_part(parts: dict) -> str:
     largest median ms."""
     return max((p for p in (*LOOP_PARTS, "goal_relative") if p in parts),
                key=lambda p: parts[p])
+
+
+OWN_MOVES_PARTS = ("simulate", "render", "resize", "own_moves")
+
+
+def own_moves_parts(config_path, height: int = 60, width: int = 80, sensor=(240, 320),
+                    frames: int = 150, threads: int = 1) -> dict:
+    """The closed loop while the finisher (``own_moves``) moves, per servo period: mean ms
+    of ``simulate``, ``render`` and ``resize`` (only in the periods that read an image:
+    moving and settling periods render nothing) and ``own_moves`` (its step: a sample kept,
+    the next move drawn, at a round's end the read-out fitted and the goal image read),
+    over ``frames`` periods of its default rounds from 1 degree off a goal; ``total`` the
+    mean period (what sets the loop's rate), ``share`` the finisher's part of it, and
+    ``fit`` the median ms of the periods that fitted the read-out."""
+    from ..control.own_moves import OwnMovesConfig, OwnMovesLogic
+
+    config = load_station_config(config_path)
+    config.camera.height, config.camera.width = height, width
+    config.camera.sensor_height, config.camera.sensor_width = sensor or (0, 0)
+    station = make_servo_station(config)
+    simulator = Simulator(station)
+    context = simulator.get_mutable_context()
+    q0 = np.asarray(config.arm.initial_positions, float)
+    set_arm_positions(station, context, q0 + np.radians(1.0))
+    goal = observe(station, context)["point_cloud"][2].ravel()
+    set_arm_positions(station, context, q0)
+    servo = ServoConfig()
+    logic = OwnMovesLogic(OwnMovesConfig(enabled=True, recover=False, max_steps=10 ** 6),
+                          servo.controlled_joints, servo.u_max, servo.rate_hz)
+    state = logic.start(height * width)
+    command = station.GetInputPort("baxter.velocity_command")
+    depth = station.GetOutputPort("sensor.depth_image")
+    cloud = station.GetOutputPort("camera.point_cloud_image")
+    u7 = np.zeros(len(q0))
+    times = {p: [] for p in OWN_MOVES_PARTS}
+    fits = []
+    with compute_threads(threads):
+        for _ in range(frames):
+            period = dict.fromkeys(OWN_MOVES_PARTS, 0.0)
+            start = time.perf_counter()
+            command.FixValue(context, u7)
+            simulator.AdvanceTo(context.get_time() + 1.0 / servo.rate_hz)
+            period["simulate"] = 1000 * (time.perf_counter() - start)
+
+            def images(period=period):
+                a = time.perf_counter()
+                depth.Eval(context)
+                b = time.perf_counter()
+                points = cloud.Eval(context)
+                period["render"], period["resize"] = 1000 * (b - a), \
+                    1000 * (time.perf_counter() - b)
+                return points[2].ravel(), goal
+
+            rounds = state.rounds
+            start = time.perf_counter()
+            state, u, done, _ = logic.step(state, images)
+            period["own_moves"] = 1000 * (time.perf_counter() - start) - period["render"] \
+                - period["resize"]
+            if state.rounds != rounds:
+                fits.append(period["own_moves"])
+            u7[servo.controlled_joints] = u
+            for p in OWN_MOVES_PARTS:
+                times[p].append(period[p])
+            if done:
+                state = logic.start(height * width)
+    out = {p: float(np.mean(t)) for p, t in times.items()}
+    out["total"] = float(sum(out[p] for p in OWN_MOVES_PARTS))
+    out["share"] = out["own_moves"] / out["total"]
+    out["fit"] = float(np.median(fits)) if fits else float("nan")
+    return out

@@ -58,7 +58,8 @@ SUMMARY_FIELDS = ["model", "method", "task", "success", "failure", "success_orig
                   "iterations", "stop_reason",
                   "servo_failed", "initial_mean_error_deg", "final_mean_error_deg",
                   "final_joint_error_deg", "keepout_violations", "compute_ms_mean",
-                  "control_hz", "wall_s", "pose_error_stop", "pose_error_probe", "precision"]
+                  "control_hz", "wall_s", "pose_error_stop", "pose_error_probe", "precision",
+                  "steps", "own_moves_fired", "own_moves_recovered"]
 
 
 def model_label(spec: str) -> str:
@@ -233,7 +234,9 @@ def write_summary(out: Path, wall_s: float = 0.0) -> list[dict]:
                    "mean_compute_ms": mean_compute_ms(v["records"]),
                    "success_original": sum(r.get("success_original", False)
                                            for r in v["records"]),
-                   "failures": failure_counts(v["records"])}
+                   "failures": failure_counts(v["records"]),
+                   "own_moves": own_moves_counts(v["records"]),
+                   "time_to_success": time_to_success(v["records"])}
                for k, v in totals.items()}
     summary["wall_s"] = wall_s
     write_atomically(out / "summary.json", json.dumps(summary, indent=1), unique=True)
@@ -291,7 +294,9 @@ def summary_markdown(results: list[dict]) -> str:
     lines = ["| model | method | success | original test | failures: near miss / blind / "
              "stopped early | mean iterations | final mean error (deg) | "
              "final error per joint s0..w2 (deg) | runs into a keep-out box | "
-             "step compute (ms) |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "step compute (ms) | finisher fired / home; recovery fired / home | "
+             "time to success, median / worst (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     groups = {}
     for r in results:
         groups.setdefault((r["model"], r["method"]), []).append(r)
@@ -306,8 +311,41 @@ def summary_markdown(results: list[dict]) -> str:
             f"{np.mean([r['iterations'] for r in rs]):.1f} | "
             f"{np.mean([r['final_mean_error_deg'] for r in rs]):.1f} | {joints} | "
             f"{sum(r.get('keepout_violations', 0) > 0 for r in rs)} | "
-            f"{_format_ms(mean_compute_ms(rs))} |")
+            f"{_format_ms(mean_compute_ms(rs))} | {_own_moves_cell(rs)} | {_time_cell(rs)} |")
     return "\n".join(lines) + "\n"
+
+
+def own_moves_counts(records) -> dict:
+    """How often the finisher (own_moves) took over and how often that run ended a success;
+    the same for its far-stall recovery."""
+    fired = [r for r in records if r.get("own_moves_fired")]
+    recovered = [r for r in fired if r.get("own_moves_recovered")]
+    return {"fired": len(fired), "home": sum(r["success"] for r in fired),
+            "recovery_fired": len(recovered), "recovery_home": sum(r["success"] for r in recovered)}
+
+
+def time_to_success(records) -> dict:
+    """The successes' controller periods (all of them, the finisher's included): median and
+    worst, in periods and simulated seconds. Records from before periods were counted
+    have none."""
+    done = [r for r in records if r["success"] and "steps" in r]
+    if not done:
+        return {"runs": 0}
+    steps = np.array([r["steps"] for r in done])
+    period = np.array([r["sim_time_s"] / max(r["steps"], 1) for r in done])
+    return {"runs": len(done), "median_steps": float(np.median(steps)),
+            "max_steps": int(steps.max()), "median_s": float(np.median(steps * period)),
+            "max_s": float((steps * period).max())}
+
+
+def _own_moves_cell(records) -> str:
+    c = own_moves_counts(records)
+    return f"{c['fired']} / {c['home']}; {c['recovery_fired']} / {c['recovery_home']}"
+
+
+def _time_cell(records) -> str:
+    t = time_to_success(records)
+    return f"{t['median_s']:.1f} / {t['max_s']:.1f}" if t["runs"] else "-"
 
 
 def failure_counts(records) -> dict:

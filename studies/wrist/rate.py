@@ -40,20 +40,35 @@ def rate(records_by_variant: dict) -> dict:
             "original_mean": float(np.mean(original)),
             "failures": sweep.failure_counts(every),
             "blind_joints": sweep.blind_joints(every),
-            "mean_final_error_deg": float(np.mean([r["final_mean_error_deg"] for r in every]))}
+            "mean_final_error_deg": float(np.mean([r["final_mean_error_deg"] for r in every])),
+            "own_moves": sweep.own_moves_counts(every),
+            "time_to_success": sweep.time_to_success(every)}
+
+
+def _own_moves(row: dict) -> str:
+    c = row.get("own_moves") or {}
+    return f"{c['fired']} / {c['home']}; {c['recovery_fired']} / {c['recovery_home']}" \
+        if c else "-"
+
+
+def _time(row: dict) -> str:
+    t = row.get("time_to_success") or {}
+    return f"{t['median_s']:.1f} / {t['max_s']:.1f}" if t.get("runs") else "-"
 
 
 def markdown(rows: list[dict]) -> str:
     lines = ["| task set | condition | sweeps | successes: mean (range) | original test: "
              "mean | failures over the sweeps: near miss / blind / stopped early | "
-             "mean final error (deg) |", "|---|---|---|---|---|---|---|"]
+             "mean final error (deg) | finisher fired / home; recovery fired / home | "
+             "time to success, median / worst (s) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         f = r["failures"]
         blind = f" ({', '.join(r['blind_joints'])})" if r["blind_joints"] else ""
         lines.append(f"| {r['tasks_file']} | {r['condition']} | {r['sweeps']} | "
                      f"{r['mean']:.2f}/{r['tasks']} ({r['min']}-{r['max']}) | "
                      f"{r['original_mean']:.2f} | {f['near miss']} / {f['blind']}{blind} / "
-                     f"{f['stopped early']} | {r['mean_final_error_deg']:.2f} |")
+                     f"{f['stopped early']} | {r['mean_final_error_deg']:.2f} | "
+                     f"{_own_moves(r)} | {_time(r)} |")
     return "\n".join(lines) + "\n"
 
 

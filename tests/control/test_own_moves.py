@@ -65,7 +65,7 @@ def run(logic: OwnMovesLogic, camera, q0, steps=4000):
     q, commands = np.asarray(q0, float).copy(), []
     goal_image = camera(camera.goal)
     for _ in range(steps):
-        state, u, done, reason = logic.step(state, camera(q), goal_image)
+        state, u, done, reason = logic.step(state, lambda q=q: (camera(q), goal_image))
         commands.append(u)
         q = q + u / RATE
         if done:

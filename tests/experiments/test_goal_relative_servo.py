@@ -40,9 +40,11 @@ def test_the_servo_reads_the_goal_image_through_the_estimator(estimator):
 
 
 def test_off_the_goal_is_the_goal_images_poses():
+    """With neither the estimator nor the finisher (own_moves), the goal is poses."""
     config = load_station_config(DIAGRAMS_DIR / "sim.yaml")
     model = closed_loop.load_servo_model(DEPTH_ONLY, config)
-    loop = closed_loop.build_servo_diagram(config, model, closed_loop.servo_config_for(model, "gn"))
+    loop = closed_loop.build_servo_diagram(config, model, closed_loop.servo_config_for(
+        model, "gn", {"own_moves.enabled": False}))
     assert loop.goal_input.get_name() == "servo.goal_poses"
     assert not loop.diagram.GetSubsystemByName("encoder").HasInputPort("goal_point_cloud")
 
