@@ -66,3 +66,15 @@ def small_disk(tmp_path):
     disk = mount_small_disk(tmp_path / "disk")
     yield disk
     unmount(disk)
+
+
+def pytest_report_header(config):
+    """The CPU the suite runs on, in its header, so that a failure names the machine (float
+    results may differ in the last bits between CPU kinds: docs/install.md)."""
+    from sepn_drake.learning.precision import cpu_info
+
+    model, flags = cpu_info()
+    wanted = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+    return (f"cpu: {model or 'unknown'}, {os.cpu_count()} cores; has: "
+            f"{' '.join(f for f in wanted if f in flags) or 'none'}; lacks: "
+            f"{' '.join(f for f in wanted if f not in flags) or 'none'}")

@@ -32,19 +32,21 @@ term may be off by ``ULPS * EPS`` of itself). Why 8:
   (``sepn_drake.sim.baxter_model``, built once on each machine) differs. trimesh's
   ``fix_normals`` turns each closed piece of a mesh outward by the sign of its volume, and
   one flat four-face piece of ``upper_shoulder/S0.obj`` has a volume that is zero up to
-  rounding; numpy sums it in another order on AVX-512 than on AVX2, so the piece is wound
-  the other way. Built with numpy's AVX-512 kernels switched off
-  (``NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL"``), the EPYC builds the AVX2 machine's
-  cache and records every array bit for bit as the first fingerprint hashed it; swapping
-  those four faces alone in its own cache does the same.
+  rounding (2.8e-22 m^3 summed one way); with numpy's AVX-512 kernels that rounding falls
+  to the other sign than on AVX2, so the piece is wound the other way (the vertices are
+  identical; four faces of S0 and the signs of a few zero normals differ). Built with
+  numpy's AVX-512 kernels switched off (``NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL"``),
+  the EPYC builds the AVX2 machine's cache and records every array bit for bit as the
+  first fingerprint hashed it; swapping those four faces alone in its own cache does the
+  same.
 * The recordings of the two caches differ in 62 of the 115 200 point values and 26 of the
   1 075 200 moment values (and 96 / 28 of the noisy copies), each by 1 or 2 float32 ulps
   (at most 1.2e-7 m, 1.3e-7 of the value); labels, shares, joint states and poses are
-  identical. That is what a reordered float32 sum of a few terms gives: the rasteriser's
-  depth at a pixel is a sum of the triangle's three vertex terms taken in its vertex
-  order, and reordering a float32 sum of N terms moves it by up to about
-  (N - 1) * EPS * sum|terms|, here 2 ulps. 8 ulps is four times the observed difference,
-  and room for a sum of up to 9 terms reordered.
+  identical. That is the size of a reordered float32 sum of a few terms, which is our
+  reading of it (not traced inside Mesa): a pixel's depth interpolates the triangle's
+  three vertices in their order, which the winding sets, and reordering a float32 sum of
+  N terms moves it by up to about (N - 1) * EPS * sum|terms|, 2 ulps for 3. 8 ulps is four
+  times the observed difference, and room for a sum of up to 9 terms reordered.
 * Still small: 8 float32 ulps of the largest point (2.3 m) is 2.2e-6 m, and a per-label
   sum allows 8 * EPS * |z| (1.4e-6 m at the arm's 1.5 m) for each of its pixels. Measured
   on these frames (``test_a_real_change_fails_the_check``): the least-seen link's (w2,
