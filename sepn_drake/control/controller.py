@@ -17,6 +17,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from ..config import NUM_JOINTS
+from .mpc import box_depth
 from .own_moves import OwnMovesLogic
 from .servo_config import ServoConfig
 from .servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
@@ -92,7 +93,7 @@ class PoseController(_Controller):
     and the backprop method takes the finite-difference gradient of it."""
 
     def __init__(self, transition, config: ServoConfig, logic: ServoLogic | None = None,
-                 metric=None, image_shape=None):
+                 metric=None, image_shape=None, kinematics=None):
         own_moves = initial = None
         if config.own_moves.enabled:
             if image_shape is None:
@@ -106,6 +107,15 @@ class PoseController(_Controller):
                                      reason="pose step: skipped (own_moves.first)")
         super().__init__(config, logic, initial)
         self._own_moves = own_moves
+        # Keep-out boxes hold during the finisher's moves too: the arm's kinematics
+        # (a KinematicTransition) predicts the links from the poses where it started.
+        self._boxes = np.asarray(config.keepout_boxes, float).reshape(-1, 6)
+        self._margin = config.mpc.keepout_margin
+        if own_moves is not None and len(self._boxes) and kinematics is None:
+            raise ValueError("servo own_moves with keep-out boxes needs the arm's kinematics "
+                             "(kinematics=KinematicTransition(plant, dt)) to keep its moves "
+                             "out of them.")
+        self._kinematics = kinematics
         self._transition = transition
         self._metric = metric
         self._shape = (transition.num_poses, 3, 4)
@@ -136,8 +146,11 @@ class PoseController(_Controller):
                 raise BadObservation(problem)
             return clouds[0][2].ravel(), clouds[1][2].ravel()
 
+        own = current.own_moves
+        if len(self._boxes) and own.poses is None:  # where the finisher started
+            own = dataclasses.replace(own, poses=np.asarray(self._poses.Eval(context), float))
         try:
-            own, u, done, reason = self._own_moves.step(current.own_moves, images)
+            own, u, done, reason = self._own_moves.step(own, images, self._clear_of_boxes(own))
         except BadObservation as e:
             return self._logic.stop(current, f"bad observation: {e}", failed=True)
         command = np.zeros(NUM_JOINTS)
@@ -146,6 +159,22 @@ class PoseController(_Controller):
         if done:
             return self._logic.stop(new, f"{current.reason.split('; ')[0]}; {reason}")
         return new
+
+    def _clear_of_boxes(self, own):
+        """The finisher's keep-out check: offsets (B, J) from where it started -> (B,) True
+        where no link's predicted origin comes within the margin of a box; None (all
+        clear) without boxes."""
+        if not len(self._boxes):
+            return None
+        links = own.poses[-NUM_JOINTS:]
+
+        def clear(offsets):
+            angles = np.zeros((len(offsets), NUM_JOINTS))
+            angles[:, self._logic.joints] = offsets
+            moved = self._kinematics.turn_batch(np.repeat(links[None], len(offsets), 0), angles)
+            return (box_depth(moved[..., 3], self._boxes, self._margin) <= 0).all(axis=(1, 2))
+
+        return clear
 
     def _residuals(self, context):
         poses, goal = self._inputs(context)
@@ -180,12 +209,14 @@ class PoseMPC(PoseController):
     Gauss-Newton plan see is weighted (``PoseController``); the planner's rollout cost is
     not."""
 
-    def __init__(self, transition, config: ServoConfig, metric=None, image_shape=None):
+    def __init__(self, transition, config: ServoConfig, metric=None, image_shape=None,
+                 kinematics=None):
         if not hasattr(transition, "rollout"):
             raise TypeError(f"PoseMPC plans by rolling its transition forward: "
                             f"{type(transition).__name__} has no rollout(poses, "
                             "controls); use a LearnedTransition or KinematicTransition.")
-        super().__init__(transition, config, MPCLogic(config, transition), metric, image_shape)
+        super().__init__(transition, config, MPCLogic(config, transition), metric, image_shape,
+                         kinematics)
 
     def _residuals(self, context):
         poses, goal = self._inputs(context)

@@ -47,7 +47,7 @@ class OwnMovesConfig:
     window_deg: float = 2.0
     # The read-out fits the samples of the last memory_rounds rounds only: under late and
     # noisy commands the arm drifts from the summed commands, and older labels drift most.
-    memory_rounds: int = 1
+    memory_rounds: int = 3
     rounds: int = 10
     # Periods at zero velocity after a move before its image is read (the arm settles; a
     # noisy station delivers the command a frame late).
@@ -74,7 +74,7 @@ class OwnMovesConfig:
     anchor_joints: list[int] = dataclasses.field(default_factory=lambda: [4])
     anchor_spacing_deg: list[float] = dataclasses.field(default_factory=lambda: [15.0])
     anchor_span_deg: list[float] = dataclasses.field(default_factory=lambda: [90.0])
-    anchor_moves: int = 12
+    anchor_moves: int = 20
     anchor_radius_deg: float = 2.0
     seed: int = 0
 
@@ -126,6 +126,9 @@ class OwnMovesState:
     anchor_index: int = 0
     anchor_stage: int = 0  # which of anchor_joints
     estimate_deg: float = float("nan")  # the last read-out's remaining offset, max over joints
+    # The pose source's poses where the finisher started: the keep-out check predicts the
+    # links from them (None without keep-out boxes).
+    poses: np.ndarray = None
 
 
 def _ridge(X: np.ndarray, Y: np.ndarray, ridge: float, scale: float):
@@ -176,6 +179,7 @@ class OwnMovesLogic:
     def __init__(self, config: OwnMovesConfig, joints, u_max: float, rate_hz: float):
         config.validate()
         self.config, self.joints = config, np.asarray(joints)
+        self._allowed = None
         self.u_max, self.dt = u_max, 1.0 / rate_hz
         # A round's samples, the recovery's anchor samples and the arrival at each centre.
         self.capacity = max(config.memory_rounds * (config.moves + 2), config.anchor_moves + 1)
@@ -197,8 +201,11 @@ class OwnMovesLogic:
                           settle_left=self.config.settle_steps)  # the last step's move ends
         return s
 
-    def step(self, state: OwnMovesState, images) -> tuple:
+    def step(self, state: OwnMovesState, images, allowed=None) -> tuple:
+        """``allowed(offsets)``: for (B, J) offsets from where the finisher started (rad), a
+        (B,) mask of the ones that keep clear of the keep-out boxes (None: all are)."""
         c = self.config
+        self._allowed = allowed
         s = dataclasses.replace(state, rel=state.rel.copy(), target=state.target.copy(),
                                 centre=state.centre.copy())
         s.steps += 1
@@ -239,11 +246,21 @@ class OwnMovesLogic:
             & (s.R[:n] > s.rounds - self.config.memory_rounds)
         return X[near], Y[near]
 
+    def _clear(self, targets: np.ndarray) -> np.ndarray:
+        """Which of the (B, J) targets keep clear of the keep-out boxes."""
+        if self._allowed is None:
+            return np.ones(len(targets), bool)
+        return np.asarray(self._allowed(np.asarray(targets)), bool)
+
     def _move(self, s: OwnMovesState, radius_deg: float) -> None:
+        """The next sample's move: the first of a few draws that keeps clear of the
+        keep-out boxes (the centre again where none does)."""
         rng = np.random.default_rng([self.config.seed, s.draws])
         s.draws += 1
         r = np.radians(radius_deg)
-        s.target = s.centre + rng.uniform(-r, r, len(self.joints))
+        draws = s.centre + rng.uniform(-r, r, (8, len(self.joints)))
+        clear = np.flatnonzero(self._clear(draws))
+        s.target = draws[clear[0]] if len(clear) else s.centre.copy()
         s.sample_pending = True
         s.moves_left -= 1
 
@@ -271,11 +288,14 @@ class OwnMovesLogic:
             or s.rounds >= c.rounds
         if stopping and far and s.end_ratio > c.end_ratio:
             return self._start_anchors(s, 0)
+        target = s.centre + np.clip(step, -limit, limit)
+        if not self._clear(target[None])[0]:  # the estimate lies in a keep-out box: stay
+            stopping, target = True, s.centre.copy()
         if stopping:
-            s.mode, s.target = "final", s.centre + np.clip(step, -limit, limit)
+            s.mode, s.target = "final", target
             s.sample_pending = False
             return s
-        s.centre = s.centre + np.clip(step, -limit, limit)
+        s.centre = target
         s.target, s.sample_pending, s.moves_left = s.centre.copy(), True, c.moves
         return s
 
@@ -287,6 +307,18 @@ class OwnMovesLogic:
         offsets = np.arange(-np.floor(span / spacing), np.floor(span / spacing) + 1) * spacing
         anchors = np.repeat(s.centre[None], len(offsets), 0)
         anchors[:, self.anchor_axes[stage]] += offsets
+        # The anchors reached from the centre without entering a keep-out box (the path
+        # checked every quarter of a spacing): those beyond a blocked one are dropped too.
+        path = np.linspace(0.0, 1.0, 4 * len(offsets) + 1)[:, None]
+        reach = []
+        for side in (np.flatnonzero(offsets < 0)[::-1], np.flatnonzero(offsets > 0)):
+            for i in side:
+                line = s.centre + path * (anchors[i] - s.centre)
+                if not self._clear(line).all():
+                    break
+                reach.append(i)
+        reach = sorted([*reach, int(np.flatnonzero(offsets == 0)[0])])
+        anchors = anchors[reach]
         s.mode, s.anchors, s.anchor_stage, s.anchor_index = "anchors", anchors, stage, 0
         s.anchor_scores = np.full(len(anchors), np.inf)
         return self._at_anchor(s)

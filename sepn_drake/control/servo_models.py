@@ -393,6 +393,11 @@ class KinematicTransition:
         self._K2 = self._K @ self._K
         self._p_BM = X_BM[:, :3, 3]
 
+    def turn_batch(self, poses: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """(B, 7, 3, 4) link poses after each of the (B, 7, 3, 4) poses has its joints
+        turned by the (B, 7) ``angles`` (rad)."""
+        return self.predict_batch(poses, angles, 1.0 / self._dt)
+
     def predict_batch(self, poses: np.ndarray, controls: np.ndarray,
                       periods: float = 1.0) -> np.ndarray:
         """(B, 7, 3, 4) link poses ``periods`` periods after each of the (B, 7, 3, 4) poses

@@ -122,3 +122,34 @@ def test_settings_are_checked_by_name():
     config = apply_overrides(ServoConfig(), {"own_moves.enabled": True, "own_moves.rounds": 4})
     assert config.own_moves.enabled and config.own_moves.rounds == 4
     assert dataclasses.replace(config.own_moves).validate() is None
+
+
+def test_keep_out_holds_during_its_moves_and_blocks_anchors_beyond_a_box():
+    """A box at w0 > 0.5 degrees (in the offsets' own terms): no move, no centre and no
+    anchor the finisher goes to lies in it, and anchors past it are not visited."""
+    goal = np.zeros(6)
+    camera = Camera(goal)
+    blocked = np.radians(0.5)
+    visited = []
+
+    def allowed(offsets):
+        offsets = np.atleast_2d(offsets)
+        visited.append(offsets[:, 4].max())
+        return offsets[:, 4] < blocked
+
+    config = OwnMovesConfig(enabled=True, recover=False, rounds=3)
+    logic = OwnMovesLogic(config, list(range(6)), u_max=1.0, rate_hz=RATE)
+    state = logic.start(400)
+    q, goal_image = np.radians([1, -1, 1, 1, -1, 1]), camera(goal)
+    start = q.copy()
+    for _ in range(3000):
+        state, u, done, _ = logic.step(state, lambda q=q: (camera(q), goal_image), allowed)
+        q = q + u / RATE
+        assert q[4] - start[4] < blocked + 1e-9  # every move, and the path to it
+        if done:
+            break
+    assert done and visited
+    # The anchors: none past the box (+w0) is kept, every one on the free side is.
+    s = dataclasses.replace(state, recovered=False, centre=np.zeros(6))
+    anchors = logic._start_anchors(s, 0).anchors
+    assert anchors[:, 4].max() < blocked and len(anchors) == 7  # 0, -15, ..., -90
