@@ -6,7 +6,10 @@ configuration, rendered once (any (3, H, W) point cloud of the scene would do, s
 a recorded frame). Two PoseEncoders of one SE3-Pose-Net turn the live point cloud and
 the goal point cloud into poses; a PoseController (Gauss-Newton) or a PoseMPC (the
 planner, ``--method mpc``: the same ports) sends joint velocities to the station's
-velocity integrator until the live poses reach the goal poses.
+velocity integrator until the live poses reach the goal poses. For a depth-only model the
+controller then finishes from its own small moves (``own_moves``, ``docs/servoing.md``): it
+reads the live and the goal image itself, on its ``point_cloud`` and ``goal_point_cloud``
+ports (``--no-own-moves``: the pose step alone).
 
     python examples/servo_to_goal_image.py [--model CKPT] [--method gn|mpc] [--task 0] \
         [--max-steps 200] [--goal-relative models/checkpoints/goal_relative/goal_relative.pt]
@@ -68,9 +71,13 @@ def build(station_config, model, servo_config, goal_cloud, q_goal, goal_relative
         "goal_image", ConstantValueSource(AbstractValue.Make(goal_cloud)))
     transition = LearnedTransition(model.net, model.horizon(1.0 / servo_config.rate_hz))
     system = PoseMPC if servo_config.method == "mpc" else PoseController
-    controller = builder.AddNamedSystem("controller", system(transition, servo_config))
-    builder.Connect(station.GetOutputPort("camera.point_cloud_image"),
-                    encoder.GetInputPort("point_cloud"))
+    cloud = station.GetOutputPort("camera.point_cloud_image")
+    controller = builder.AddNamedSystem("controller", system(
+        transition, servo_config, image_shape=goal_cloud.shape[1:]))
+    builder.Connect(cloud, encoder.GetInputPort("point_cloud"))
+    if controller.HasInputPort("goal_point_cloud"):  # the finisher reads both images
+        builder.Connect(cloud, controller.GetInputPort("point_cloud"))
+        builder.Connect(goal_image.get_output_port(), controller.GetInputPort("goal_point_cloud"))
     if model.joint_angles:
         builder.Connect(station.GetOutputPort("baxter.position_measured"),
                         encoder.GetInputPort("joint_angles"))
@@ -100,6 +107,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--method", default="gn", choices=["gn", "backprop", "mpc"])
     parser.add_argument("--task", type=int, default=0, help="start and goal: this task's")
     parser.add_argument("--max-steps", type=int, default=200)
+    parser.add_argument("--no-own-moves", action="store_true",
+                        help="the pose step alone, without the finisher")
     parser.add_argument("--goal-relative", default="",
                         help="a goal-relative estimator checkpoint (near the goal the servo "
                         "steers by it: docs/servoing.md)")
@@ -115,7 +124,10 @@ def main(argv=None) -> dict:
         parser.error(f"--model {args.model} is not an SE3-Pose-Net checkpoint")
     if not 0 <= args.task < len(tasks):
         parser.error(f"--task {args.task}: {args.tasks} holds tasks 0 to {len(tasks) - 1}")
-    servo_config = servo_config_for(model, args.method, {"stop.max_steps": args.max_steps})
+    overrides = {"stop.max_steps": args.max_steps}
+    if args.no_own_moves:
+        overrides["own_moves.enabled"] = False
+    servo_config = servo_config_for(model, args.method, overrides)
     task = tasks[args.task]
     q_goal = goal_configuration(task, servo_config)  # w2 held for a six-joint servo
     goal_relative = None
@@ -130,23 +142,29 @@ def main(argv=None) -> dict:
     set_arm_positions(station, station.GetMyMutableContextFromRoot(
         simulator.get_mutable_context()), task.start)
     controller_context = controller.GetMyContextFromRoot(simulator.get_context())
-    errors = []
+    errors, steps = [], 0
     with compute_threads(servo_config.runtime.threads):
         while not controller.state(controller_context).done:
             # To just before the controller's next step: the one before it has run.
-            simulator.AdvanceTo((len(errors) + 1) / servo_config.rate_hz - 1e-9)
-            errors.append(controller.state(controller_context).error)
-            if len(errors) % 10 == 1:
-                print(f"step {len(errors):3d}  pose error {errors[-1]:.4g}", flush=True)
+            steps += 1
+            simulator.AdvanceTo(steps / servo_config.rate_hz - 1e-9)
+            state = controller.state(controller_context)
+            if state.iterations > len(errors):  # a pose step (the finisher's moves are not)
+                errors.append(state.error)
+            if steps % 30 == 1:
+                print(f"step {steps:4d}  pose error {state.error:.4g}"
+                      + ("  (finishing from its own moves)" if state.own_moves else ""),
+                      flush=True)
     q = station.GetOutputPort("baxter.position_measured").Eval(
         station.GetMyContextFromRoot(simulator.get_context()))
     joint_error = np.degrees(np.abs(q - q_goal))[servo_config.controlled_joints]
     state = controller.state(controller_context)
-    print(f"{state.reason} after {state.iterations} steps: pose error {errors[0]:.4g} -> "
-          f"{state.error:.4g}, largest joint error {joint_error.max():.2f} deg")
-    return {"reason": state.reason, "iterations": state.iterations, "errors": errors,
-            "joint_error_deg": joint_error.tolist()}
+    print(f"{state.reason} after {steps} steps ({state.iterations} pose steps): pose error "
+          f"{errors[0]:.4g} -> {state.error:.4g}, largest joint error "
+          f"{joint_error.max():.2f} deg")
+    return {"reason": state.reason, "iterations": state.iterations, "steps": steps,
+            "failed": state.failed, "errors": errors, "joint_error_deg": joint_error.tolist()}
 
 
 if __name__ == "__main__":
-    sys.exit(0 if main()["reason"] == "converged" else 1)
+    sys.exit(1 if main()["failed"] else 0)

@@ -42,8 +42,8 @@ def test_checkpoint_servos_in_the_loop(checkpoints, sim_config, kind):
     """An untrained checkpoint runs in the loop: one pose error per iteration, a joint
     history from the task's start, and a stop for a reason within the step budget."""
     task = load_tasks()[0]
-    result = run_task(sim_config, str(checkpoints[kind]), "gn", task,
-                      servo_overrides={"stop.max_steps": 3})
+    result = run_task(sim_config, str(checkpoints[kind]), "gn", task,  # the pose step alone
+                      servo_overrides={"stop.max_steps": 3, "own_moves.enabled": False})
     n = result["iterations"]
     assert 1 <= n <= 3 + 1 and len(result["pose_errors"]) == n
     assert all(np.isfinite(result["pose_errors"])) or result["servo_failed"]

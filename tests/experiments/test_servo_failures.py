@@ -57,7 +57,9 @@ def test_summary_counts_the_classes():
 def test_a_real_run_records_the_pose_errors_behind_its_class(sim_config):
     task = load_tasks(DIAGRAMS_DIR / "tasks.yaml")[0]
     model = str(MODELS_DIR / "checkpoints" / "table1_sensor" / "sepn.pt")
-    result = run_task(sim_config, model, "gn", task, servo_overrides={"stop.max_steps": 8})
+    # The pose step alone (the finisher would take over from where it stops).
+    result = run_task(sim_config, model, "gn", task, servo_overrides={
+        "stop.max_steps": 8, "own_moves.enabled": False})
     assert not result["success"] and result["stop_reason"].startswith("max")
     # eight steps from ~30 degrees away: far, and rated far by the encoder
     assert 0 < result["pose_error_probe"] < result["pose_error_stop"]

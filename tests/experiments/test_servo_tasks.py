@@ -42,7 +42,8 @@ def test_oracle_servo_solves_task0(sim_config, method):
 
 @pytest.mark.parametrize("model,source,controller_inputs", [
     ("oracle", "true_poses", ["poses", "goal_poses"]),
-    ("sepn_cpu_60x80.pt", "encoder", ["poses", "goal_poses"]),
+    # A depth-only SE3-Pose-Net's controller reads the images too (the finisher, own_moves).
+    ("sepn_cpu_60x80.pt", "encoder", ["poses", "goal_poses", "point_cloud", "goal_point_cloud"]),
     ("se3net_ja_cpu_60x80.pt", None,
      ["point_cloud", "joint_angles", "part_image", "link_poses", "goal_link_poses"]),
 ])
@@ -70,7 +71,9 @@ def test_servo_diagram_wires_a_pose_source_and_controller_to_the_integrator(
     assert wires[("station", "baxter.velocity_command")] == ("controller", "joint_velocities")
     if source:
         assert wires[("controller", "poses")] == (source, "poses")
-    else:
+    if source and "point_cloud" in controller_inputs:  # the finisher reads the live image
+        assert wires[("controller", "point_cloud")] == ("station", "camera.point_cloud_image")
+    if not source:
         assert wires[("controller", "point_cloud")] == ("station", "camera.point_cloud_image")
 
 

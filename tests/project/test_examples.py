@@ -17,12 +17,23 @@ def _example(name):
     return module
 
 
-def _same_as_run_task(sim_config, max_steps):
+def _same_as_run_task(sim_config, max_steps, own_moves=True, rounds=2):
     example = _example("servo_to_goal_image")
-    result = example.main(["--task", "0", "--max-steps", str(max_steps)])
+    quick = {"own_moves.rounds": rounds, "own_moves.min_rounds": 1, "own_moves.recover": False}
+    argv = ["--task", "0", "--max-steps", str(max_steps)]
+    if not own_moves:
+        argv.append("--no-own-moves")
+    servo = example.servo_config_for  # the example's settings, the finisher's quick ones
+    example.servo_config_for = lambda model, method, overrides: servo(
+        model, method, {**overrides, **quick})
+    result = example.main(argv)
     reference = run_task(sim_config, str(example.DEPTH_ONLY), "gn", load_tasks()[0],
-                         servo_overrides={"stop.max_steps": max_steps})
+                         servo_overrides={"stop.max_steps": max_steps, **quick,
+                                          "own_moves.enabled": own_moves})
     np.testing.assert_array_equal(result["errors"], reference["pose_errors"])
+    assert result["steps"] == reference["steps"]  # the finisher's moves too
+    np.testing.assert_allclose(result["joint_error_deg"],
+                               np.asarray(reference["final_joint_error_deg"])[:6], atol=2e-3)
     return result
 
 
@@ -32,12 +43,13 @@ def test_servo_to_goal_image_steps_as_the_servo_diagram_does(sim_config):
     result = _same_as_run_task(sim_config, 15)
     assert len(result["errors"]) >= 15
     assert result["errors"][-1] < 0.7 * result["errors"][0]
+    assert result["steps"] > len(result["errors"])  # then its own moves
 
 
 @pytest.mark.slow
 def test_servo_to_goal_image_converges_as_the_servo_diagram_does(sim_config):
     """... and the depth-only SE3-Pose-Net reaches task 0's goal."""
-    result = _same_as_run_task(sim_config, 100)
+    result = _same_as_run_task(sim_config, 100, own_moves=False)
     assert result["reason"] == "converged"
     assert result["errors"][-1] < 1e-4 * result["errors"][0]
     assert max(result["joint_error_deg"]) < 1.5
@@ -51,9 +63,10 @@ def test_servo_to_goal_image_with_the_goal_relative_estimator_steps_as_the_servo
 
     estimator = str(MODELS_DIR / "checkpoints" / "goal_relative" / "goal_relative.pt")
     example = _example("servo_to_goal_image")
-    result = example.main(["--task", "0", "--max-steps", "10", "--goal-relative", estimator])
+    result = example.main(["--task", "0", "--max-steps", "10", "--goal-relative", estimator,
+                           "--no-own-moves"])
     reference = run_task(sim_config, str(example.DEPTH_ONLY), "gn", load_tasks()[0],
-                         servo_overrides={"stop.max_steps": 10,
+                         servo_overrides={"stop.max_steps": 10, "own_moves.enabled": False,
                                           "goal_relative.checkpoint": estimator})
     np.testing.assert_array_equal(result["errors"], reference["pose_errors"])
     assert result["errors"][-1] < result["errors"][0]
