@@ -58,8 +58,8 @@ class OwnMovesConfig:
     # controlled joint); no round moves the centre more than max_round_step_deg.
     stop_deg: float = 0.2
     max_round_step_deg: float = 3.0
-    # Periods the finisher and the recovery may use together (30 Hz: 80 s).
-    max_steps: int = 2400
+    # Periods the finisher and the recovery may use together (30 Hz: 100 s).
+    max_steps: int = 3000
     # Rounds before the finisher may stop on its estimate (one round's read-out can be off).
     min_rounds: int = 2
     # The far-stall recovery: fires when the forward-model residual on the goal image is
@@ -68,7 +68,7 @@ class OwnMovesConfig:
     # explained where it stands.
     recover: bool = True
     far_ratio: float = 4.0
-    end_ratio: float = 2.0
+    end_ratio: float = 1.0
     # Anchors along each of anchor_joints (0-based, s0..w2; w0 then w1), spacing and
     # span (+-) in degrees; at each, anchor_moves moves of up to anchor_radius_deg.
     anchor_joints: list[int] = dataclasses.field(default_factory=lambda: [4])
