@@ -58,8 +58,9 @@ class OwnMovesConfig:
     # controlled joint); no round moves the centre more than max_round_step_deg.
     stop_deg: float = 0.2
     max_round_step_deg: float = 3.0
-    # Periods the finisher and the recovery may use together (30 Hz: 100 s).
-    max_steps: int = 3000
+    # Periods the finisher and the recovery may use together (30 Hz: 150 s; a recovery
+    # and the finisher after it took 2,400-3,100 on the development sets, and ran out).
+    max_steps: int = 4500
     # Rounds before the finisher may stop on its estimate (one round's read-out can be off).
     min_rounds: int = 2
     # The far-stall recovery: fires when the forward-model residual on the goal image is
