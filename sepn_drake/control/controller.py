@@ -21,7 +21,7 @@ from .mpc import box_depth
 from .own_moves import OwnMovesLogic
 from .servo_config import ServoConfig
 from .servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
-from .servo_models import WeightedResidual, point_cloud_problem
+from .servo_models import point_cloud_problem
 
 
 class BadObservation(ValueError):
@@ -85,15 +85,10 @@ class PoseController(_Controller):
     the camera frame, from a ``PoseEncoder`` (the goal's from a goal point cloud), a
     ``TruePoses`` source (the oracle) or any other source. ``transition`` predicts them one
     period ahead (``LearnedTransition``, ``KinematicTransition``). ``logic``: the step
-    (default ``ServoLogic``; ``PoseMPC`` passes ``MPCLogic``).
-
-    ``metric``: a ``servo_models.PoseMetric`` or None (the plain residual). With one, the
-    residual is weighted, r -> W r, W looked up from the goal_poses input: the error the
-    controller outputs and its stop rules (and the monitor) see is then the weighted one,
-    and the backprop method takes the finite-difference gradient of it."""
+    (default ``ServoLogic``; ``PoseMPC`` passes ``MPCLogic``)."""
 
     def __init__(self, transition, config: ServoConfig, logic: ServoLogic | None = None,
-                 metric=None, image_shape=None, kinematics=None):
+                 image_shape=None, kinematics=None):
         own_moves = initial = None
         if config.own_moves.enabled:
             if image_shape is None:
@@ -117,7 +112,6 @@ class PoseController(_Controller):
                              "out of them.")
         self._kinematics = kinematics
         self._transition = transition
-        self._metric = metric
         self._shape = (transition.num_poses, 3, 4)
         blank = AbstractValue.Make(np.zeros(self._shape))
         self._poses = self.DeclareAbstractInputPort("poses", blank)
@@ -178,12 +172,7 @@ class PoseController(_Controller):
 
     def _residuals(self, context):
         poses, goal = self._inputs(context)
-        return self._weighted(self._transition.residuals(poses, goal, self._logic.joints), goal)
-
-    def _weighted(self, residuals, goal):
-        if self._metric is None:
-            return residuals
-        return WeightedResidual(residuals, self._metric.lookup(goal))
+        return self._transition.residuals(poses, goal, self._logic.joints)
 
     def _inputs(self, context) -> tuple:
         """The poses and goal poses, checked."""
@@ -205,23 +194,19 @@ class PoseMPC(PoseController):
     ``poses`` and ``goal_poses``, (K, 3, 4) in the camera frame; outputs
     ``joint_velocities`` (7), ``error``, ``done``, ``failed``) and stop rules, with
     ``MPCLogic``'s command. ``transition`` needs ``rollout`` (``LearnedTransition``,
-    ``KinematicTransition``). With a ``metric`` the residual its stop rules and
-    Gauss-Newton plan see is weighted (``PoseController``); the planner's rollout cost is
-    not."""
+    ``KinematicTransition``)."""
 
-    def __init__(self, transition, config: ServoConfig, metric=None, image_shape=None,
-                 kinematics=None):
+    def __init__(self, transition, config: ServoConfig, image_shape=None, kinematics=None):
         if not hasattr(transition, "rollout"):
             raise TypeError(f"PoseMPC plans by rolling its transition forward: "
                             f"{type(transition).__name__} has no rollout(poses, "
                             "controls); use a LearnedTransition or KinematicTransition.")
-        super().__init__(transition, config, MPCLogic(config, transition), metric, image_shape,
+        super().__init__(transition, config, MPCLogic(config, transition), image_shape,
                          kinematics)
 
     def _residuals(self, context):
         poses, goal = self._inputs(context)
-        residuals = self._weighted(self._transition.residuals(poses, goal, self._logic.joints),
-                                   goal)
+        residuals = self._transition.residuals(poses, goal, self._logic.joints)
         return PoseProblem(residuals, np.asarray(poses, float), np.asarray(goal, float))
 
 

@@ -6,7 +6,6 @@
 - ``runtime``: where and in what precision a learned model runs (``RuntimeConfig``);
 - ``mpc``: PoseMPC's planner (``MPCConfig``; the planners: ``mpc``);
 - ``goal_relative``: the goal-relative estimator near the goal (``GoalRelativeConfig``);
-- ``metric``: a state-dependent weighting of the pose residual (``MetricConfig``);
 - ``own_moves``: the finisher that reads the last degrees from the servo's own small moves,
   and its far-stall recovery (``own_moves.OwnMovesConfig``);
 
@@ -14,7 +13,8 @@ and the step's own constants at the top. Overrides (a sweep's ``--servo KEY=VALU
 a setting by its dotted key, ``monitor.window`` or ``u_max`` (``setting_keys``,
 ``apply_overrides``); the flat keys of the config before it was nested (``mpc_horizon``,
 ``monitor_window``, ...) are read from old sweep folders (``LEGACY_KEYS``) and refused on
-the command line with their new name.
+the command line with their new name; a retired setting's key (``RETIRED_KEYS``) is refused
+with the issue that retired it.
 """
 
 import copy
@@ -109,22 +109,6 @@ class GoalRelativeConfig:
         if not 0.0 <= self.near_deg < self.far_deg:
             raise ValueError(f"servo goal_relative.near_deg ({self.near_deg}) must be >= 0 and "
                              f"below goal_relative.far_deg ({self.far_deg}).")
-
-
-@dataclasses.dataclass
-class MetricConfig:
-    """A metric for the pose residual (``servo_models.PoseMetric``): ``bank`` is a metric
-    bank (``python -m sepn_drake.experiments.servo_metric build``, an .npz made for the
-    servo's SE3-Pose-Net checkpoint) and the residual r is weighted to W r, W looked up from
-    the goal's encoded poses (the ``neighbours`` nearest bank entries). '' is off: the plain
-    residual, bit for bit. The oracle's true poses are never weighted."""
-
-    bank: str = ""
-    neighbours: int = 3
-
-    def validate(self) -> None:
-        if self.neighbours < 1:
-            raise ValueError(f"servo metric.neighbours ({self.neighbours}) must be >= 1.")
 
 
 @dataclasses.dataclass
@@ -229,7 +213,6 @@ class ServoConfig:
     runtime: RuntimeConfig = dataclasses.field(default_factory=RuntimeConfig)
     mpc: MPCConfig = dataclasses.field(default_factory=MPCConfig)
     goal_relative: GoalRelativeConfig = dataclasses.field(default_factory=GoalRelativeConfig)
-    metric: MetricConfig = dataclasses.field(default_factory=MetricConfig)
     own_moves: OwnMovesConfig = dataclasses.field(default_factory=OwnMovesConfig)
 
     def validate(self) -> None:
@@ -241,7 +224,6 @@ class ServoConfig:
         self.monitor.validate()
         self.mpc.validate()  # for every method: a sweep's overrides are shared
         self.goal_relative.validate()
-        self.metric.validate()
         self.own_moves.validate()
         for i, box in enumerate(self.keepout_boxes):
             if len(box) != 6 or not np.all(np.isfinite(box)) or \
@@ -283,9 +265,17 @@ LEGACY_KEYS = {
 }
 
 
+# Settings that were retired, with why: refused by name rather than as unknown keys.
+_METRIC_RETIRED = (
+    "the state-dependent metric was retired in issue 39 (it servoed fewer development tasks "
+    "than the plain residual and no result used it: studies/servo_metric/README.md); the "
+    "servo always uses the plain pose residual now: drop the setting")
+RETIRED_KEYS = {"metric.bank": _METRIC_RETIRED, "metric.neighbours": _METRIC_RETIRED}
+
+
 def check_keys(keys, where: str = "--servo") -> None:
-    """Raises a ConfigError naming the valid keys (and a renamed key's new name) for any
-    of ``keys`` that is not a setting."""
+    """Raises a ConfigError naming the valid keys (a renamed key's new name, a retired
+    key's issue) for any of ``keys`` that is not a setting."""
     valid = setting_keys()
     for key in keys:
         if key in valid:
@@ -293,6 +283,8 @@ def check_keys(keys, where: str = "--servo") -> None:
         if key in LEGACY_KEYS:
             raise ConfigError(f"{where} {key}: the servo setting is now {LEGACY_KEYS[key]} "
                               f"(ServoConfig is nested); pass {LEGACY_KEYS[key]}=VALUE.")
+        if key in RETIRED_KEYS:
+            raise ConfigError(f"{where} {key}: {RETIRED_KEYS[key]}.")
         raise ConfigError(f"{where} {key}: not a servo setting; the settings are "
                           f"{', '.join(valid)}.")
 

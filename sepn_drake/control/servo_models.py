@@ -7,9 +7,6 @@ servo period ahead.
   ``NumpyTransition``).
 - ``KinematicTransition``: the oracle's: the arm's true kinematics applied to the links'
   true poses.
-- ``PoseMetric``, ``WeightedResidual``: a state-dependent metric W for the pose residual,
-  looked up from the goal's encoded poses in a bank of the encoder's local spread, and the
-  residual function weighted by it (r -> W r).
 - ``PointSpaceModel``: an SE3-Net or flow net predicting the point cloud, compared with the
   goal points given by ground-truth data association (the paper's baselines).
 
@@ -484,77 +481,3 @@ class PointSpaceModel:
 
         return _TorchResidual(fn, joints, horizon=None)  # its pixels change every frame
 
-
-class PoseMetric:
-    """A metric for the pose residual that depends on where the arm is: a bank of B entries,
-    each the encoder's poses at a bank configuration (``keys`` (B, m), m = K x 12) and a
-    symmetric whitening matrix (``whitening`` (B, m, m): the inverse square root of the
-    encoder's shrunk local residual covariance there, ``sepn_drake.experiments.
-    servo_metric``). ``lookup(goal_poses)`` averages the precisions W_i W_i of the
-    ``neighbours`` entries whose keys are nearest (Euclidean) to the goal's poses and
-    returns their symmetric square root, scaled so that ||W||_F^2 = m (an isotropic
-    residual keeps its size; the metric only reshapes it). No ground truth is used."""
-
-    def __init__(self, keys, whitening, neighbours: int = 3, info: dict | None = None):
-        self.keys = np.asarray(keys, np.float64).reshape(len(keys), -1)
-        self.whitening = np.asarray(whitening, np.float64)
-        m = self.keys.shape[1]
-        if self.whitening.shape != (len(self.keys), m, m):
-            raise ValueError(f"a metric bank's whitening matrices have shape "
-                             f"{self.whitening.shape}; its keys {self.keys.shape} need "
-                             f"({len(self.keys)}, {m}, {m}).")
-        if not 1 <= neighbours <= len(self.keys):
-            raise ValueError(f"metric neighbours ({neighbours}) must be within 1.."
-                             f"{len(self.keys)} (the bank's entries).")
-        self.neighbours = neighbours
-        self.info = dict(info or {})
-        self._cache = (None, None)
-
-    @classmethod
-    def load(cls, path, neighbours: int = 3) -> "PoseMetric":
-        with np.load(path, allow_pickle=False) as bank:
-            info = {k: bank[k].item() for k in bank.files if bank[k].ndim == 0}
-            return cls(bank["keys"], bank["whitening"], neighbours, info)
-
-    def nearest(self, goal_poses) -> np.ndarray:
-        """The indices of the ``neighbours`` bank entries nearest the goal, nearest first."""
-        key = np.asarray(goal_poses, np.float64).reshape(-1)
-        if key.size != self.keys.shape[1]:
-            raise ValueError(f"goal poses of {key.size} entries, the metric bank's keys have "
-                             f"{self.keys.shape[1]}: a bank made for another model.")
-        distance = np.linalg.norm(self.keys - key, axis=1)
-        return np.argsort(distance, kind="stable")[:self.neighbours]
-
-    def lookup(self, goal_poses) -> np.ndarray:
-        """W (m, m), symmetric (module docstring); the last goal's is cached."""
-        goal = np.asarray(goal_poses, np.float64)
-        if self._cache[0] is not None and np.array_equal(self._cache[0], goal):
-            return self._cache[1]
-        W = mean_whitening(self.whitening[self.nearest(goal)])
-        self._cache = (goal.copy(), W)
-        return W
-
-
-def mean_whitening(whitening: np.ndarray) -> np.ndarray:
-    """The symmetric square root of the mean precision W_i W_i of symmetric whitening
-    matrices (k, m, m), scaled so that ||W||_F^2 = m."""
-    whitening = np.asarray(whitening, np.float64)
-    precision = np.mean(whitening @ whitening, axis=0)
-    values, vectors = np.linalg.eigh(0.5 * (precision + precision.T))
-    W = (vectors * np.sqrt(np.clip(values, 0.0, None))) @ vectors.T
-    return W * np.sqrt(len(W) / max(float(np.sum(W * W)), 1e-300))
-
-
-class WeightedResidual:
-    """A residual function r(U) (B, m) weighted by a metric: W r(U) for each row. Keeps
-    ``horizon`` (the monitor compares weighted residuals alike); offers no ``gradient``,
-    so the backprop method takes the finite-difference gradient of the weighted error."""
-
-    def __init__(self, residuals, W: np.ndarray):
-        self.residuals = residuals
-        self.W = np.asarray(W, np.float64)
-        self.horizon = getattr(residuals, "horizon", 1.0)
-
-    def __call__(self, U):
-        r = np.asarray(self.residuals(U), np.float64)
-        return r.reshape(len(r), -1) @ self.W.T

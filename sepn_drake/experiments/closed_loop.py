@@ -19,7 +19,6 @@ the goal.
 """
 
 import dataclasses
-import hashlib
 import time
 import zlib
 from pathlib import Path
@@ -42,7 +41,6 @@ from ..control.servo_models import (
     LearnedPoses,
     LearnedTransition,
     PointSpaceModel,
-    PoseMetric,
 )
 from ..control.steps import error_of
 from ..learning.checkpoints import (
@@ -207,23 +205,6 @@ def _pose_source(builder, station, model: ServoModel, config: ServoConfig):
     return source, LearnedTransition(model.net, model.horizon(dt)), poses.choice
 
 
-def _pose_metric(model: ServoModel, config: ServoConfig):
-    """The servo's ``PoseMetric`` (``config.metric``), or None: off, or the oracle (its true
-    poses are not the encoder's the bank holds). A bank made for another checkpoint (its
-    sha256) is refused."""
-    if not config.metric.bank or model.net is None:
-        return None
-    metric = PoseMetric.load(config.metric.bank, config.metric.neighbours)
-    sha = hashlib.sha256(Path(model.name).read_bytes()).hexdigest()
-    if metric.info.get("checkpoint_sha256") != sha:
-        raise CheckpointMismatch(
-            f"metric bank {config.metric.bank} was made for checkpoint "
-            f"{metric.info.get('checkpoint')} (sha256 {metric.info.get('checkpoint_sha256')}),"
-            f" not {model.name}: build one for it (python -m sepn_drake.experiments."
-            "servo_metric build).")
-    return metric
-
-
 def _goal_relative(model: ServoModel, poses, config: ServoConfig) -> GoalRelativeGoal:
     """The goal-relative estimator of ``config.goal_relative``, checked against the model it
     serves before anything runs: a depth-only SE3-Pose-Net (background + the 7 links'
@@ -260,8 +241,8 @@ def _controller(builder, station, model: ServoModel, config: ServoConfig):
         system = PoseMPC if config.method == "mpc" else PoseController
         image_shape = out("camera.point_cloud_image").Allocate().get_value().shape[1:]
         controller = builder.AddNamedSystem(
-            "controller", system(transition, config, metric=_pose_metric(model, config),
-                                 image_shape=image_shape, kinematics=KinematicTransition(
+            "controller", system(transition, config, image_shape=image_shape,
+                                 kinematics=KinematicTransition(
                                      station.GetSubsystemByName("plant"),
                                      1.0 / config.rate_hz)))
         poses = source.GetOutputPort("poses")

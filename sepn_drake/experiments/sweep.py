@@ -138,7 +138,7 @@ def _run_one(job: dict) -> dict:
 
 
 # Servo settings that name a file the servo reads (their bytes key a kept run).
-FILE_SETTINGS = ("goal_relative.checkpoint", "metric.bank")
+FILE_SETTINGS = ("goal_relative.checkpoint",)
 
 
 def _file_digest(spec: str) -> str | None:
@@ -458,7 +458,7 @@ def run_sweep(models, methods, tasks_path, config_path, out_dir, workers=1,
     if task_names:
         tasks = [t for t in tasks if t.name in set(task_names)]
     digests = {m: _file_digest(m) for m in models}
-    # Files the servo reads beside the model (an estimator, a metric bank): a run is kept
+    # Files the servo reads beside the model (the goal-relative estimator): a run is kept
     # only for the same bytes. Absent where none is named, as in folders written before.
     named = {key: _file_digest(str(overrides[key])) for key in FILE_SETTINGS
              if overrides.get(key)}

@@ -371,3 +371,22 @@ def test_servo_config_loads_nested_from_yaml_and_takes_dotted_overrides():
     assert "runtime.precision" in setting_keys() and "mpc" not in setting_keys()
     with pytest.raises(ConfigError, match=r"mpc\.horizn: not a servo setting"):
         apply_overrides(config, {"mpc.horizn": 3})
+
+
+@pytest.mark.parametrize("key,value", [("metric.bank", "outputs/metrics/bank.npz"),
+                                       ("metric.neighbours", 3)])
+def test_the_retired_state_dependent_metric_is_refused_by_name(key, value):
+    """The state-dependent metric (issue 33's study) was retired in issue 39: its keys are
+    no settings any more, and an override or a sweep's --servo naming one says so."""
+    from sepn_drake.config import ConfigError
+    from sepn_drake.control.servo_config import apply_overrides, check_keys, setting_keys
+    from sepn_drake.experiments.sweep import parse_overrides
+
+    assert not [k for k in setting_keys() if k.startswith("metric")]
+    retired = rf"{key}: the state-dependent metric was retired in issue 39"
+    with pytest.raises(ConfigError, match=retired):
+        apply_overrides(ServoConfig(), {key: value})
+    with pytest.raises(ConfigError, match=rf"--servo {retired}"):
+        check_keys([key])
+    with pytest.raises(ConfigError, match=rf"--servo {retired}"):
+        parse_overrides([f"{key}={value}"])
