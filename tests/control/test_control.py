@@ -4,6 +4,7 @@ anywhere."""
 import numpy as np
 import pytest
 import torch
+from keypoint_nets import keypoint_net
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -327,18 +328,21 @@ def test_kinematic_transition_is_the_plants_kinematics(station, sim_config):
         np.testing.assert_allclose(prediction, link_poses.Eval(context)[:, :3, :], atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["sepn_cpu_60x80.pt", "sepn_kp_noisy_cpu_60x80.pt"])
-def test_bf16_servo_matches_fp32_on_the_shipped_model(station, sim_config, name):
-    """Control runs the encoder in bf16 where "auto" measures it faster: on the
-    shipped depth-only models (both pose heads) its poses and Gauss-Newton steps must
-    match fp32's."""
+@pytest.mark.parametrize("head", ["fc", "keypoints"])
+def test_bf16_servo_matches_fp32_on_the_shipped_model(station, sim_config, head):
+    """Control runs the encoder in bf16 where "auto" measures it faster: on the shipped
+    depth-only model, with either pose head (the keypoint head over its trained encoder
+    and transition: ``keypoint_nets``), its poses and Gauss-Newton steps must match
+    fp32's."""
     context = station.CreateDefaultContext()
     clouds = []
     for offset in (0.0, 0.15, -0.15):
         set_arm_positions(station, context, np.add(sim_config.arm.initial_positions, offset))
         clouds.append(observe(station, context)["point_cloud"])
-    path = MODELS_DIR / "checkpoints" / name
-    net32, net16 = load_model(path)[0], load_model(path)[0]
+    path = MODELS_DIR / "checkpoints" / "sepn_cpu_60x80.pt"
+    load = (lambda: load_model(path)[0]) if head == "fc" else (lambda: keypoint_net(path))
+    net32, net16 = load(), load()
+    assert net32.config.pose_head == head
     fp32, bf16 = LearnedPoses(net32, "fp32"), LearnedPoses(net16, "bf16")
     joints = np.arange(6)
     for cloud, goal in ((clouds[0], clouds[1]), (clouds[2], clouds[0])):

@@ -5,6 +5,7 @@ transition's shared pose embedding against its forward, Rodrigues against roma."
 import numpy as np
 import roma
 import torch
+from keypoint_nets import keypoint_net
 
 from sepn_drake.config import REPO_ROOT
 from sepn_drake.control.runtimes import FoldedEncoder, pose_encoder
@@ -24,10 +25,12 @@ def _cloud(batch=1, height=60, width=80, seed=0):
 
 
 def test_eager_fp32_poses_match_the_module_path_on_the_shipped_checkpoints():
-    # Depth only, +JA, and the keypoint head (it reads two of the encoder's inner maps).
-    for name in ("sensor/sepn_sensor_60x80.pt", "sepn_ja_cpu_60x80.pt",
-                 "sepn_kp_noisy_cpu_60x80.pt"):
-        net, _ = load_model(CHECKPOINTS / name)
+    # Depth only, +JA, and the keypoint head (it reads two of the encoder's inner maps; no
+    # shipped checkpoint has it: the depth-only one's trained encoder with one, keypoint_nets).
+    nets = {name: load_model(CHECKPOINTS / name)[0]
+            for name in ("table1_sensor/sepn.pt", "sepn_ja_cpu_60x80.pt")}
+    nets["keypoints"] = keypoint_net(CHECKPOINTS / "sepn_cpu_60x80.pt")
+    for name, net in nets.items():
         x = _cloud()
         q = torch.linspace(-0.5, 0.5, 7)[None] if net.config.joint_angles else None
         with torch.no_grad():
@@ -55,7 +58,7 @@ def test_folded_encoder_keeps_a_batchnorm_with_a_negative_scale_apart():
 
 
 def test_transition_residuals_match_its_forward():
-    net, _ = load_model(CHECKPOINTS / "sensor" / "sepn_sensor_60x80.pt")
+    net, _ = load_model(CHECKPOINTS / "table1_sensor" / "sepn.pt")
     with torch.no_grad():
         P, goal = net.poses(_cloud(2))
     joints = np.arange(6)
@@ -88,7 +91,7 @@ def test_numpy_transition_and_rodrigues_match_torch():
     v[:2] *= 0.0
     np.testing.assert_allclose(se3.axis_angle_to_rotation(v.double().numpy()),
                                se3_torch.axis_angle_to_rotation(v.double()).numpy(), atol=1e-12)
-    net, _ = load_model(CHECKPOINTS / "sensor" / "sepn_sensor_60x80.pt")
+    net, _ = load_model(CHECKPOINTS / "table1_sensor" / "sepn.pt")
     with torch.no_grad():
         P = net.poses(_cloud())[0]
         controls = torch.randn(9, 7, generator=torch.Generator().manual_seed(2))
@@ -101,7 +104,7 @@ def test_numpy_transition_and_rodrigues_match_torch():
 
 def test_servo_residual_calls_and_gradient_agree():
     """The backprop method's torch residual and the steps' numpy one are the same r(u)."""
-    net, _ = load_model(CHECKPOINTS / "sensor" / "sepn_sensor_60x80.pt")
+    net, _ = load_model(CHECKPOINTS / "table1_sensor" / "sepn.pt")
     with torch.no_grad():
         P, goal = net.poses(_cloud(2))
     r = LearnedTransition(net).residuals(P.numpy(), goal.numpy(), np.arange(6))

@@ -44,7 +44,7 @@ def test_oracle_servo_solves_task0(sim_config, method):
     ("oracle", "true_poses", ["poses", "goal_poses"]),
     # A depth-only SE3-Pose-Net's controller reads the images too (the finisher, own_moves).
     ("sepn_cpu_60x80.pt", "encoder", ["poses", "goal_poses", "point_cloud", "goal_point_cloud"]),
-    ("se3net_ja_cpu_60x80.pt", None,
+    ("table1_sensor/se3net_ja.pt", None,
      ["point_cloud", "joint_angles", "part_image", "link_poses", "goal_link_poses"]),
 ])
 def test_servo_diagram_wires_a_pose_source_and_controller_to_the_integrator(

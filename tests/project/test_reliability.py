@@ -247,13 +247,17 @@ def test_bad_checkpoints_give_one_error_naming_the_file(tmp_path, fault, says):
 
 
 def test_shipped_checkpoints_hold_only_weights_and_plain_metadata():
-    paths = sorted(SHIPPED.glob("*.pt"))
+    paths = sorted(SHIPPED.rglob("*.pt"))
     readme = (SHIPPED / "README.md").read_text()
-    assert len(paths) >= 4 and all(f"`{p.name}`" in readme for p in paths)  # each documented
+    # Each documented by its path in models/checkpoints/.
+    assert len(paths) >= 4 and all(f"`{p.relative_to(SHIPPED)}`" in readme for p in paths)
     for path in paths:
-        torch.load(path, weights_only=True)  # no allowlist at all
+        checkpoint = torch.load(path, weights_only=True)  # no allowlist at all
+        assert "optimizer" not in checkpoint
+        if path.parent.name == "goal_relative":  # the estimator's own loop wrote it
+            continue
         model, checkpoint = load_model(path)
-        assert "optimizer" not in checkpoint and checkpoint["exported_from"]["iteration"]
+        assert checkpoint["exported_from"]["iteration"]
 
 
 def _tiny_train_config(**kw):
