@@ -66,3 +66,21 @@ def test_closed_loop_breakdown_rows_add_up(tmp_path):
     assert r[f"loop_hz_{res}"] == pytest.approx(1000 / r[f"loop_ms_total_{res}"], rel=1e-2)
     # The loop without simulation, and without rendering too, runs faster than the whole.
     assert r[f"loop_hz_{res}"] < r[f"sensor_control_hz_{res}"] < r[f"real_camera_control_hz_{res}"]
+
+
+def test_the_loop_while_the_finisher_moves_names_its_share(tmp_path):
+    """The own-moves loop rows: the parts add up to the period, the rate is its inverse,
+    and a period that fits the read-out is timed."""
+    out = tmp_path / "bench.json"
+    res = "240x320_to_60x80_own_moves"
+    parts = [f"loop_ms_{p}_{res}" for p in ("simulate", "render", "resize", "own_moves")]
+    benchmark_run.main(["--quick", "--only", *parts, f"loop_ms_total_{res}",
+                        f"loop_ms_fit_{res}", f"loop_hz_{res.replace('_own_moves', '')}"
+                        "_own_moves", "--json", str(out)])
+    results = json.loads(out.read_text())
+    r = results["results"]
+    assert sum(r[p] for p in parts) == pytest.approx(r[f"loop_ms_total_{res}"], abs=5e-3)
+    assert r["loop_hz_240x320_to_60x80_own_moves"] == pytest.approx(
+        1000 / r[f"loop_ms_total_{res}"], rel=1e-3)  # the results are rounded
+    assert r[f"loop_ms_fit_{res}"] > 0  # the quick run's 60 periods hold a round's end
+    assert "of the mean period" in results["notes"]["loop_hz_240x320_to_60x80_own_moves"]

@@ -56,3 +56,35 @@ def test_the_finisher_is_refused_where_it_cannot_serve(config):
     servo = closed_loop.servo_config_for(model, "gn", {"own_moves.enabled": True})
     with pytest.raises(CheckpointMismatch, match="own_moves"):
         closed_loop.build_servo_diagram(config, model, servo)
+
+
+def test_sweeps_count_the_finisher_and_the_time_to_success():
+    from sepn_drake.experiments import sweep
+
+    records = [{"success": True, "own_moves_fired": True, "own_moves_recovered": False,
+                "steps": 300, "sim_time_s": 10.0},
+               {"success": True, "own_moves_fired": True, "own_moves_recovered": True,
+                "steps": 900, "sim_time_s": 30.0},
+               {"success": False, "own_moves_fired": True, "own_moves_recovered": True,
+                "steps": 4500, "sim_time_s": 150.0},
+               {"success": True, "own_moves_fired": False, "steps": 60, "sim_time_s": 2.0}]
+    assert sweep.own_moves_counts(records) == {"fired": 3, "home": 2, "recovery_fired": 2,
+                                               "recovery_home": 1}
+    t = sweep.time_to_success(records)
+    assert (t["runs"], t["median_steps"], t["max_steps"]) == (3, 300, 900)
+    assert (t["median_s"], t["max_s"]) == pytest.approx((10.0, 30.0))
+    assert sweep.time_to_success([{"success": False}]) == {"runs": 0}
+
+
+def test_the_measures_start_about_each_goal_with_w2_held():
+    tasks = load_tasks(DIAGRAMS_DIR / "tasks.yaml")
+    near = start_tasks(tasks, 5.0, far=False)
+    far = start_tasks(tasks, 2.0, far=True)
+    for task, a, b in zip(tasks, near.tasks, far.tasks, strict=True):
+        assert a.goal[6] == b.goal[6] == pytest.approx(task.start[6], abs=1e-6)
+        offset = np.degrees(np.subtract(a.start, a.goal))
+        assert np.all(np.abs(offset[:6]) <= 5.0 + 1e-3) and offset[6] == pytest.approx(0)
+        far_offset = np.degrees(np.subtract(b.start, b.goal))
+        assert 30 - 1e-3 <= abs(far_offset[4]) <= 90 + 1e-3
+        assert np.all(np.abs(far_offset[[0, 1, 2, 3, 5]]) <= 2.0 + 1e-3)
+    assert start_tasks(tasks, 5.0, far=False).tasks[3].start == near.tasks[3].start  # seeded
