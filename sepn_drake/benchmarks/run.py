@@ -278,7 +278,7 @@ def _loop_rows(quick: bool) -> dict[str, Row]:
     # The loop while the finisher (own_moves) moves: its rate, the finisher's share of a
     # period, and the ms of a period that fits the read-out.
     own = functools.cache(lambda: loop_timing.own_moves_parts(
-        SIM, 60, 80, (240, 320), 60 if quick else 300))
+        SIM, 60, 80, (240, 320), 90 if quick else 300))  # a round is ~65 periods
     for part in (*loop_timing.OWN_MOVES_PARTS, "total", "fit"):
         table[f"loop_ms_{part}_240x320_to_60x80_own_moves"] = Row(
             lambda p=part: own()[p], "-", "-")

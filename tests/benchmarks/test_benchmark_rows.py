@@ -82,5 +82,5 @@ def test_the_loop_while_the_finisher_moves_names_its_share(tmp_path):
     assert sum(r[p] for p in parts) == pytest.approx(r[f"loop_ms_total_{res}"], abs=5e-3)
     assert r["loop_hz_240x320_to_60x80_own_moves"] == pytest.approx(
         1000 / r[f"loop_ms_total_{res}"], rel=1e-3)  # the results are rounded
-    assert r[f"loop_ms_fit_{res}"] > 0  # the quick run's 60 periods hold a round's end
+    assert r[f"loop_ms_fit_{res}"] > 0  # the quick run's 90 periods hold a round's end
     assert "of the mean period" in results["notes"]["loop_hz_240x320_to_60x80_own_moves"]
