@@ -32,11 +32,12 @@ def _own_moves(args) -> None:
     from .own_moves_eval import write_own_moves
 
     try:
-        limits = joint_limits(make_station(load_station_config(args.config)))
+        station = make_station(load_station_config(args.config))
         for checkpoint in args.checkpoints:
             out = Path(args.out) / Path(checkpoint).stem
             write_own_moves(checkpoint, args.own_moves, out, args.own_moves_conditions,
-                            workers=args.workers, limits=limits)
+                            workers=args.workers, limits=joint_limits(station),
+                            station=station)
             print(f"wrote own_moves.md, own_moves.json in {out}")
     except (CheckpointError, ConfigError, TaskError) as e:
         sys.exit(f"evaluate.py: error: {e}")

@@ -31,24 +31,42 @@ CONTROLLED = list(range(6))  # a depth-only servo's joints, w2 held
 
 
 def start_tasks(tasks: list[ServoTask], spread_deg: float, far: bool, seed: int = 0,
-                limits=None) -> TaskSet:
+                limits=None, station=None) -> TaskSet:
     """One task a goal: the goal with w2 held at the task's start (the servo's own goal),
-    the start drawn about it (seeded by the goal's index and the measure)."""
+    the start drawn about it (seeded by the goal's index and the measure); with a
+    ``station``, drawn again (up to 50 times) until every link is in view there."""
     out = []
     for i, task in enumerate(tasks):
         rng = np.random.default_rng([seed, i, int(round(10 * spread_deg)), int(far)])
         goal = np.asarray(task.goal, float).copy()
         goal[6] = task.start[6]
-        start = goal.copy()
-        start[CONTROLLED] += np.radians(rng.uniform(-spread_deg, spread_deg, len(CONTROLLED)))
-        if far:
-            start[W0] = goal[W0] + np.radians(rng.choice([-1.0, 1.0]) * rng.uniform(*FAR_DEG))
-        if limits is not None:
-            start = np.clip(start, limits[0] + 0.02, limits[1] - 0.02)
         name = f"{task.name}_{'far' if far else 'pm'}{spread_deg:g}"
-        out.append(ServoTask(name=name, start=start.round(6).tolist(),
-                             goal=goal.round(6).tolist()))
+        for _ in range(50):
+            start = goal.copy()
+            start[CONTROLLED] += np.radians(rng.uniform(-spread_deg, spread_deg,
+                                                        len(CONTROLLED)))
+            if far:
+                start[W0] = goal[W0] + np.radians(rng.choice([-1.0, 1.0])
+                                                  * rng.uniform(*FAR_DEG))
+            if limits is not None:
+                start = np.clip(start, limits[0] + 0.02, limits[1] - 0.02)
+            candidate = ServoTask(name=name, start=start.round(6).tolist(),
+                                  goal=goal.round(6).tolist())
+            if station is None or _in_view(station, candidate):
+                break
+        out.append(candidate)
     return TaskSet(seed=seed, tasks=out)
+
+
+def _in_view(station, task: ServoTask) -> bool:
+    from ..task_set import TaskError
+    from .tasks import check_task
+
+    try:
+        check_task(station, task)
+    except TaskError:
+        return False
+    return True
 
 
 def _summary(records: list[dict]) -> dict:
@@ -79,7 +97,7 @@ def markdown(rows: list[dict]) -> str:
 
 def write_own_moves(checkpoint: str, tasks_path: str, out_dir, conditions=("sim", "noisy"),
                     starts=STARTS_DEG, workers: int = 1, overrides: dict | None = None,
-                    limits=None) -> list[dict]:
+                    limits=None, station=None) -> list[dict]:
     """Runs every measure (resumable sweeps under ``out_dir``) and writes the table."""
     out = Path(out_dir) / "own_moves"
     tasks = load_tasks(tasks_path)
@@ -88,7 +106,7 @@ def write_own_moves(checkpoint: str, tasks_path: str, out_dir, conditions=("sim"
                      True))
     rows = []
     for label, spread, far in measures:
-        task_set = start_tasks(tasks, spread, far, limits=limits)
+        task_set = start_tasks(tasks, spread, far, limits=limits, station=station)
         name = f"{'far' if far else 'pm'}{spread:g}"
         task_file = out / "tasks" / f"{name}.yaml"
         task_file.parent.mkdir(parents=True, exist_ok=True)
