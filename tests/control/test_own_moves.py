@@ -170,5 +170,4 @@ def test_undo_goes_back_where_the_finisher_started_and_ends_there():
         if done:
             break
     assert done and reason == "own moves: back where the pose step stopped"
-    np.testing.assert_allclose(q, start, atol=1e-9)
-    assert state.undone
+    np.testing.assert_allclose(q, start, atol=1e-9) and state.undone
