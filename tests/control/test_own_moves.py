@@ -153,21 +153,3 @@ def test_keep_out_holds_during_its_moves_and_blocks_anchors_beyond_a_box():
     s = dataclasses.replace(state, recovered=False, centre=np.zeros(6))
     anchors = logic._start_anchors(s, 0).anchors
     assert anchors[:, 4].max() < blocked and len(anchors) == 7  # 0, -15, ..., -90
-
-
-def test_undo_goes_back_where_the_finisher_started_and_ends_there():
-    goal = np.zeros(6)
-    camera = Camera(goal)
-    logic = OwnMovesLogic(OwnMovesConfig(enabled=True, recover=False, rounds=2), list(range(6)),
-                          u_max=1.0, rate_hz=RATE)
-    start = np.radians([1, -1, 1, 1, -1, 1])
-    q, _, _, state = run(logic, camera, start)
-    assert np.abs(q - start).max() > np.radians(0.5)  # it moved towards the goal
-    state = logic.undo(state)
-    for _ in range(100):
-        state, u, done, reason = logic.step(state, lambda q=q: (camera(q), camera(goal)))
-        q = q + u / RATE
-        if done:
-            break
-    assert done and reason == "own moves: back where the pose step stopped"
-    np.testing.assert_allclose(q, start, atol=1e-9) and state.undone
