@@ -22,7 +22,6 @@ from .own_moves import OwnMovesLogic
 from .servo_config import ServoConfig
 from .servo_logic import MPCLogic, PoseProblem, ServoLogic, ServoState
 from .servo_models import point_cloud_problem
-from .steps import error_of
 
 
 class BadObservation(ValueError):
@@ -151,21 +150,9 @@ class PoseController(_Controller):
         command = np.zeros(NUM_JOINTS)
         command[self._logic.joints] = u
         new = dataclasses.replace(current, own_moves=own, command=command)
-        if done and self._worse_than_the_hand_over(context, current, own, reason):
-            return dataclasses.replace(new, own_moves=self._own_moves.undo(own))
         if done:
             return self._logic.stop(new, f"{current.reason.split('; ')[0]}; {reason}")
         return new
-
-    def _worse_than_the_hand_over(self, context, current: ServoState, own, reason) -> bool:
-        """Whether the finisher ended with the pose error above own_moves.undo_ratio times
-        the pose step's last (at the hand-over; none when the finisher ran first)."""
-        ratio = self._own_moves.config.undo_ratio
-        if not ratio or own.undone or not reason.startswith("own moves: finished") \
-                or not np.isfinite(current.error):
-            return False
-        r0 = self._residuals(context)(np.zeros((1, len(self._logic.joints))))[0]
-        return error_of(r0, self._logic.config.error_scale) > ratio * current.error
 
     def _clear_of_boxes(self, own):
         """The finisher's keep-out check: offsets (B, J) from where it started -> (B,) True

@@ -61,10 +61,6 @@ class OwnMovesConfig:
     # Periods the finisher and the recovery may use together (30 Hz: 150 s; a recovery
     # and the finisher after it took 2,400-3,100 on the development sets, and ran out).
     max_steps: int = 4500
-    # Where the finisher ends with the pose source's error above undo_ratio times its value
-    # at the hand-over, it goes back to where the pose step stopped (0: never). The encoder
-    # sees s0..e1 well and w0 poorly: a finisher that moved the seen joints away is undone.
-    undo_ratio: float = 0.0
     # Rounds before the finisher may stop on its estimate (one round's read-out can be off).
     min_rounds: int = 2
     # The far-stall recovery: fires when the forward-model residual on the goal image is
@@ -126,7 +122,6 @@ class OwnMovesState:
     far_ratio: float = float("nan")  # after the first round
     end_ratio: float = float("nan")  # after the latest round
     recovered: bool = False
-    undone: bool = False  # sent back to the hand-over by undo_ratio
     anchors: np.ndarray = None  # (A, J) rad
     anchor_scores: np.ndarray = None  # (A,)
     anchor_index: int = 0
@@ -230,19 +225,11 @@ class OwnMovesLogic:
             s.settle_left -= 1
             return s, zero, False, ""
         if s.mode == "final":
-            what = "back where the pose step stopped" if s.undone else \
-                f"finished ({s.estimate_deg:.2f} deg estimated)"
-            return s, zero, True, f"own moves: {what}"
+            return s, zero, True, f"own moves: finished ({s.estimate_deg:.2f} deg estimated)"
         image, goal = images()
         if s.sample_pending:
             self._keep(s, image)
         return self._next(s, np.asarray(goal, np.float64)), zero, False, ""
-
-    @staticmethod
-    def undo(s: OwnMovesState) -> OwnMovesState:
-        """Back to where the finisher started, and end there."""
-        return dataclasses.replace(s, mode="final", target=np.zeros_like(s.rel), undone=True,
-                                   sample_pending=False)
 
     def _keep(self, s: OwnMovesState, image) -> None:
         i = s.n % self.capacity
@@ -371,5 +358,5 @@ class OwnMovesLogic:
         return {"own_moves_fired": True, "own_moves_steps": s.steps,
                 "own_moves_rounds": s.rounds, "own_moves_samples": s.draws,
                 "own_moves_far_ratio": s.far_ratio, "own_moves_end_ratio": s.end_ratio,
-                "own_moves_recovered": s.recovered, "own_moves_undone": s.undone,
+                "own_moves_recovered": s.recovered,
                 "own_moves_estimate_deg": s.estimate_deg}
