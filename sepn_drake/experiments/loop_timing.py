@@ -23,6 +23,17 @@ from .closed_loop import make_servo_station, observe
 LOOP_PARTS = ("simulate", "render", "resize", "encoder", "controller")
 
 
+def _loop_station(config_path, height: int, width: int, sensor) -> tuple:
+    """The servo's station at the model's (height, width) from a ``sensor`` (H, W) or one
+    ray a pixel (None), in a simulator: (config, station, simulator, its context)."""
+    config = load_station_config(config_path)
+    config.camera.height, config.camera.width = height, width
+    config.camera.sensor_height, config.camera.sensor_width = sensor or (0, 0)
+    station = make_servo_station(config)
+    simulator = Simulator(station)
+    return config, station, simulator, simulator.get_mutable_context()
+
+
 def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
                       frames: int = 50, threads: int = 1, net=None,
                       goal_relative: bool = False) -> dict:
@@ -41,12 +52,7 @@ def closed_loop_parts(config_path, height: int, width: int, sensor=(240, 320),
     ``goal_relative``: one more part, ``goal_relative``, after the encoder: the goal-relative
     estimator on the current and the goal image and the goal it gives (an untrained
     estimator, its estimate used throughout)."""
-    config = load_station_config(config_path)
-    config.camera.height, config.camera.width = height, width
-    config.camera.sensor_height, config.camera.sensor_width = sensor or (0, 0)
-    station = make_servo_station(config)
-    simulator = Simulator(station)
-    context = simulator.get_mutable_context()
+    config, station, simulator, context = _loop_station(config_path, height, width, sensor)
     set_arm_positions(station, context, np.add(config.arm.initial_positions, 0.3))
     goal = observe(station, context)
     set_arm_positions(station, context, config.arm.initial_positions)
@@ -118,12 +124,7 @@ def own_moves_parts(config_path, height: int = 60, width: int = 80, sensor=(240,
     ``fit`` the median ms of the periods that fitted the read-out."""
     from ..control.own_moves import OwnMovesConfig, OwnMovesLogic
 
-    config = load_station_config(config_path)
-    config.camera.height, config.camera.width = height, width
-    config.camera.sensor_height, config.camera.sensor_width = sensor or (0, 0)
-    station = make_servo_station(config)
-    simulator = Simulator(station)
-    context = simulator.get_mutable_context()
+    config, station, simulator, context = _loop_station(config_path, height, width, sensor)
     q0 = np.asarray(config.arm.initial_positions, float)
     set_arm_positions(station, context, q0 + np.radians(1.0))
     goal = observe(station, context)["point_cloud"][2].ravel()
