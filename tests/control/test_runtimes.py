@@ -137,13 +137,14 @@ def test_int8_runtime_runs_int8_convolutions_close_to_eager_fp32(kind, pose_head
     convolutions = [op.get_rt_info()["runtimePrecision"].astype(str)
                     for op in encode.compiled_model.get_runtime_model().get_ops()
                     if op.get_rt_info()["layerType"].astype(str) == "Convolution"]
-    if {"avx512_vnni", "avx_vnni", "amx_int8"} & cpu_info()[1]:
-        assert set(convolutions) == {"i8"}  # OpenVINO did not fall back to fp32 convolutions
-    else:
-        # Without VNNI (an AMD EPYC with AVX2 only, seen): u8 activations, and a layer or
-        # two kept in f32; most convolutions still run in 8 bits.
-        eight_bit = sum(c in ("i8", "u8") for c in convolutions)
-        assert eight_bit > len(convolutions) / 2, convolutions
+    # OpenVINO picks the 8-bit kernels by CPU: i8 throughout on the Xeon with AMX; u8
+    # activations, and a layer or two kept in f32, on an AMD EPYC with AVX2 only and on one
+    # with AVX-512 VNNI (family 26: {u8}, and {u8, f32} for the keypoint head). Most
+    # convolutions run in 8 bits on every CPU kind seen; none fell back wholesale to f32.
+    eight_bit = sum(c in ("i8", "u8") for c in convolutions)
+    assert eight_bit > len(convolutions) / 2, convolutions
+    if "amx_int8" in cpu_info()[1]:
+        assert set(convolutions) == {"i8"}
 
 
 def test_int8_runtime_says_what_calibration_to_pass():
