@@ -350,7 +350,7 @@ def _time_cell(records) -> str:
 
 def failure_counts(records) -> dict:
     """{"near miss": n, "blind": n, "stopped early": n, "keep-out": n} over the records'
-    ``failure`` classes (closed_loop.failure_class; blind of any joint counted together)."""
+    ``failure`` classes (servo_record.failure_class; blind of any joint counted together)."""
     counts = {"near miss": 0, "blind": 0, "stopped early": 0, "keep-out": 0}
     for r in records:
         kind = r.get("failure", "")
