@@ -311,7 +311,8 @@ def summary_markdown(results: list[dict]) -> str:
             f"{np.mean([r['iterations'] for r in rs]):.1f} | "
             f"{np.mean([r['final_mean_error_deg'] for r in rs]):.1f} | {joints} | "
             f"{sum(r.get('keepout_violations', 0) > 0 for r in rs)} | "
-            f"{_format_ms(mean_compute_ms(rs))} | {_own_moves_cell(rs)} | {_time_cell(rs)} |")
+            f"{_format_ms(mean_compute_ms(rs))} | {own_moves_text(own_moves_counts(rs))} | "
+            f"{time_text(time_to_success(rs))} |")
     return "\n".join(lines) + "\n"
 
 
@@ -332,20 +333,23 @@ def time_to_success(records) -> dict:
     if not done:
         return {"runs": 0}
     steps = np.array([r["steps"] for r in done])
-    period = np.array([r["sim_time_s"] / max(r["steps"], 1) for r in done])
+    seconds = np.array([r["sim_time_s"] for r in done])
     return {"runs": len(done), "median_steps": float(np.median(steps)),
-            "max_steps": int(steps.max()), "median_s": float(np.median(steps * period)),
-            "max_s": float((steps * period).max())}
+            "max_steps": int(steps.max()), "median_s": float(np.median(seconds)),
+            "max_s": float(seconds.max())}
 
 
-def _own_moves_cell(records) -> str:
-    c = own_moves_counts(records)
-    return f"{c['fired']} / {c['home']}; {c['recovery_fired']} / {c['recovery_home']}"
+def own_moves_text(counts: dict | None) -> str:
+    """An ``own_moves_counts`` as a table cell: "fired / home; recovery fired / home"."""
+    if not counts:
+        return "-"
+    return (f"{counts['fired']} / {counts['home']}; "
+            f"{counts['recovery_fired']} / {counts['recovery_home']}")
 
 
-def _time_cell(records) -> str:
-    t = time_to_success(records)
-    return f"{t['median_s']:.1f} / {t['max_s']:.1f}" if t["runs"] else "-"
+def time_text(t: dict | None) -> str:
+    """A ``time_to_success`` as a table cell: "median / worst" seconds, "-" for none."""
+    return f"{t['median_s']:.1f} / {t['max_s']:.1f}" if t and t.get("runs") else "-"
 
 
 def failure_counts(records) -> dict:

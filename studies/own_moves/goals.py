@@ -11,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 
+from sepn_drake.experiments.sweep import time_text
+
 
 def rows(path: Path) -> dict:
     if not path.is_file():
@@ -39,17 +41,14 @@ def main() -> None:
         base = [off.get((name, c)) for c in ("sim", "noisy")]
         base_text = " / ".join(f"{b['mean']:.2f}" if b else "-" for b in base)
 
-        def time(row):
-            t = (row or {}).get("time_to_success") or {}
-            return f"{t['median_s']:.1f} / {t['max_s']:.1f}" if t.get("runs") else "-"
-
         print(f"| {name} | {clean['mean']:.2f} ({clean['min']}-{clean['max']}): "
               f"{met(clean['mean'] >= 10)} | {noisy['mean']:.2f} ({noisy['min']}-"
               f"{noisy['max']}): {met(noisy['mean'] >= 9)} | {clean['original_mean']:.2f}: "
               f"{met(clean['original_mean'] >= 10.5)} | {blind}: {met(blind == 0)} | "
               f"{clean['mean_final_error_deg']:.2f} / {noisy['mean_final_error_deg']:.2f}: "
               f"{met(max(clean['mean_final_error_deg'], noisy['mean_final_error_deg']) <= 0.5)}"
-              f" | {base_text} | {time(clean)}; {time(base[0])} |")
+              f" | {base_text} | {time_text(clean.get('time_to_success'))}; "
+              f"{time_text((base[0] or {}).get('time_to_success'))} |")
 
 
 if __name__ == "__main__":

@@ -45,17 +45,6 @@ def rate(records_by_variant: dict) -> dict:
             "time_to_success": sweep.time_to_success(every)}
 
 
-def _own_moves(row: dict) -> str:
-    c = row.get("own_moves") or {}
-    return f"{c['fired']} / {c['home']}; {c['recovery_fired']} / {c['recovery_home']}" \
-        if c else "-"
-
-
-def _time(row: dict) -> str:
-    t = row.get("time_to_success") or {}
-    return f"{t['median_s']:.1f} / {t['max_s']:.1f}" if t.get("runs") else "-"
-
-
 def markdown(rows: list[dict]) -> str:
     lines = ["| task set | condition | sweeps | successes: mean (range) | original test: "
              "mean | failures over the sweeps: near miss / blind / stopped early | "
@@ -68,7 +57,8 @@ def markdown(rows: list[dict]) -> str:
                      f"{r['mean']:.2f}/{r['tasks']} ({r['min']}-{r['max']}) | "
                      f"{r['original_mean']:.2f} | {f['near miss']} / {f['blind']}{blind} / "
                      f"{f['stopped early']} | {r['mean_final_error_deg']:.2f} | "
-                     f"{_own_moves(r)} | {_time(r)} |")
+                     f"{sweep.own_moves_text(r.get('own_moves'))} | "
+                     f"{sweep.time_text(r.get('time_to_success'))} |")
     return "\n".join(lines) + "\n"
 
 
