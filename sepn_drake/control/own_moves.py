@@ -180,7 +180,7 @@ class OwnMovesLogic:
     def __init__(self, config: OwnMovesConfig, joints, u_max: float, rate_hz: float):
         config.validate()
         self.config, self.joints = config, np.asarray(joints)
-        self._allowed = None
+        self._allowed = None  # the keep-out check of the step in progress (step sets it)
         self.u_max, self.dt = u_max, 1.0 / rate_hz
         # A round's samples, the recovery's anchor samples and the arrival at each centre.
         self.capacity = max(config.memory_rounds * (config.moves + 2), config.anchor_moves + 1)
